@@ -1,0 +1,29 @@
+"""fara-gym: the SAMSUNG FARA-AT2 arm of Vo et al. (2025) as a Gymnasium environment.
+
+``import fara_gym`` registers ``FaraAT2-v0``; ``gym.make("fara_gym:FaraAT2-v0")`` works
+without the import.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from fara_gym.model import ArmParameters, RobotModel
+from fara_gym.spaces import OBS, OBS_DIM, action_to_torque, torque_to_action
+
+__all__ = ["ArmParameters", "RobotModel", "OBS", "OBS_DIM", "action_to_torque",
+           "torque_to_action", "FaraAT2Env"]
+__version__ = "0.1.0"
+
+EPISODE_STEPS = 30_000  # 30 s at the paper's 1 ms step
+
+if "FaraAT2-v0" not in registry:
+    register(id="FaraAT2-v0", entry_point="fara_gym.env:FaraAT2Env",
+             max_episode_steps=EPISODE_STEPS)
+
+
+def __getattr__(name: str):
+    # The env pulls in PyBullet; keep `import fara_gym` (and the controllers, which use
+    # only the model) free of it until the env is asked for.
+    if name == "FaraAT2Env":
+        from fara_gym.env import FaraAT2Env
+        return FaraAT2Env
+    raise AttributeError(name)

@@ -1,0 +1,309 @@
+"""The FARA-AT2 joint-space tracking task as a Gymnasium environment."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from fara_gym.disturbances import COULOMB, VISCOUS, friction_torque, paper_disturbance
+from fara_gym.model import ArmParameters, RobotModel
+from fara_gym.references import DERIVATIVE_MODES, paper_reference, random_reference
+from fara_gym.sim import BulletArm
+from fara_gym.spaces import OBS, OBS_DIM
+
+PAPER_INITIAL_POSITION = (0.2, 0.1, 0.15)  # rad; the extraction may have lost minus signs
+REFERENCES = ("paper", "random")
+MAX_TIME_S = 1e5  # s: the observation bound on time (1e8 steps), far beyond any episode
+MAX_REFERENCE_ACCELERATION = 100.0  # rad/s²: the references here stay below ~3
+
+
+def _vector3(name: str, value: ArrayLike, low: float = -np.inf, high: float = np.inf,
+             strict_low: bool = False) -> NDArray:
+    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (3,)).copy() \
+        if np.ndim(value) == 0 else np.asarray(value, dtype=np.float64)
+    bad = (arr.shape != (3,) or not np.all(np.isfinite(arr))
+           or np.any(arr <= low if strict_low else arr < low) or np.any(arr > high))
+    if bad:
+        op = ">" if strict_low else ">="
+        raise ValueError(f"{name} must be a finite scalar or 3-vector with values {op} {low}"
+                         f"{'' if high == np.inf else f' and <= {high}'}, got {value!r}")
+    return arr
+
+
+def _scalar(name: str, value: float, low: float, high: float = np.inf,
+            strict_low: bool = False) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(x) or (x <= low if strict_low else x < low) or x > high:
+        lo = "(" if strict_low else "["
+        raise ValueError(f"{name} must be in {lo}{low}, {high}], got {value!r}")
+    return x
+
+
+def _choice(name: str, value: str, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+    return value
+
+
+class FaraAT2Env(gym.Env):
+    """Joint-space trajectory tracking with the 3-DOF SAMSUNG FARA-AT2 (Vo et al., 2025).
+
+    ## Description
+    A PyBullet model of the arm (``urdf/fara_at2.urdf``) under the paper's joint friction
+    and time-varying external torques tracks a joint-space reference at a fixed 1 ms step.
+    The controller's knowledge of the arm is ``nominal_model`` = (1 − mismatch) × the
+    true model (``model``); both are exposed so a controller can be built from the env.
+
+    ## Action Space
+    ``Box(-1, 1, (3,), float64)``: torques normalised by ``torque_limit``, τ = a · τ_max.
+    Normalised rather than raw N·m because every Stable-Baselines3 algorithm assumes a
+    symmetric unit box (SAC/TD3 squash to it, PPO's initial noise is scaled to it);
+    controllers convert with ``fara_gym.torque_to_action``. Values outside [-1, 1] are
+    clipped and reported in ``info["action_clipped"]``; NaN, inf or a wrong shape raise
+    ``ValueError`` and leave the simulator untouched.
+
+    ## Observation Space
+    ``Box(-inf, inf, (19,), float64)``, float64 so that errors of 1e-8 rad survive; the
+    layout is ``fara_gym.OBS`` (named slices: q, qd, q_ref, qd_ref, qdd_ref, torque, time).
+
+    ## Rewards
+    ``r = reward_tracking + reward_velocity + reward_torque_rate``, each in ``info``:
+    −w_pos Σ e², −w_vel Σ ė², −w_rate Σ (Δτ/τ_max)², with e = q − q_d [rad].
+
+    ## Starting State
+    q(0) = ``initial_position`` (+ optional uniform noise of ``initial_position_noise``
+    rad drawn from the env's seeded generator), q̇(0) = 0, t = 0.
+
+    ## Episode End
+    Truncation: the registered time limit (30 000 steps = 30 s; pass
+    ``max_episode_steps`` to ``gym.make`` to change it), or ``episode_length_s`` if given.
+    Termination: a non-finite state, |q̇| > ``max_velocity`` or |q| > ``max_position``;
+    ``info["termination_reason"]`` says which, and the last finite observation is
+    returned.
+
+    ## Arguments
+    reference: ``"paper"`` or ``"random"`` (a seeded sum of cosines per joint, new at
+        every reset; see ``fara_gym.references.random_reference``).
+    reference_derivatives: ``"discrete"`` (the finite differences that a semi-implicit
+        Euler plant follows exactly) or ``"analytic"``.
+    initial_position: (3,) [rad]. initial_position_noise: half-width [rad].
+    disturbance: apply τ_d(t). disturbance_scale: multiplies τ_d (≥ 0).
+    friction: apply f_r(q̇). mismatch: nominal model = (1 − mismatch) × true, in [0, 1).
+    payload_mass: a point mass [kg] at the tool (link 3, l3 along its axis) that the
+        plant has and the nominal model does not (0 in the paper).
+    torque_limit: τ_max per joint [N·m] (scalar or (3,)).
+    episode_length_s: optional truncation time [s].
+    w_pos, w_vel, w_rate: reward weights (≥ 0).
+    max_velocity [rad/s], max_position [rad]: divergence bounds.
+    render_mode: None, ``"rgb_array"`` (headless) or ``"human"`` (PyBullet GUI).
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
+    dt = 0.001  # s, the paper's fixed step
+
+    def __init__(
+        self,
+        reference: str = "paper",
+        reference_derivatives: str = "discrete",
+        initial_position: ArrayLike = PAPER_INITIAL_POSITION,
+        initial_position_noise: float = 0.0,
+        disturbance: bool = True,
+        disturbance_scale: float = 1.0,
+        friction: bool = True,
+        mismatch: float = 0.15,
+        payload_mass: float = 0.0,
+        torque_limit: ArrayLike = 1000.0,
+        episode_length_s: float | None = None,
+        w_pos: float = 100.0,
+        w_vel: float = 1.0,
+        w_rate: float = 10.0,
+        max_velocity: float = 50.0,
+        max_position: float = 2.0 * np.pi,
+        render_mode: str | None = None,
+    ) -> None:
+        self.reference_kind = _choice("reference", reference, REFERENCES)
+        self.reference_derivatives = _choice("reference_derivatives", reference_derivatives,
+                                             DERIVATIVE_MODES)
+        self.initial_position = _vector3("initial_position", initial_position)
+        self.initial_position_noise = _scalar("initial_position_noise", initial_position_noise, 0.0, np.pi)
+        self.disturbance = bool(disturbance)
+        self.disturbance_scale = _scalar("disturbance_scale", disturbance_scale, 0.0)
+        self.friction = bool(friction)
+        self.mismatch = _scalar("mismatch", mismatch, 0.0, 1.0)
+        if self.mismatch >= 1.0:
+            raise ValueError(f"mismatch must be in [0, 1), got {mismatch!r}")
+        self.payload_mass = _scalar("payload_mass", payload_mass, 0.0, 1000.0)
+        self.torque_limit = _vector3("torque_limit", torque_limit, 0.0, strict_low=True)
+        self.episode_length_s = None if episode_length_s is None else _scalar(
+            "episode_length_s", episode_length_s, 0.0, strict_low=True)
+        self.w_pos = _scalar("w_pos", w_pos, 0.0)
+        self.w_vel = _scalar("w_vel", w_vel, 0.0)
+        self.w_rate = _scalar("w_rate", w_rate, 0.0)
+        self.max_velocity = _scalar("max_velocity", max_velocity, 0.0, strict_low=True)
+        self.max_position = _scalar("max_position", max_position, 0.0, strict_low=True)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of "
+                             f"{self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+
+        arm = ArmParameters.from_urdf()
+        self.model = RobotModel(arm.with_payload(self.payload_mass) if self.payload_mass > 0 else arm)
+        self.nominal_model = (RobotModel(arm, scale=1.0 - self.mismatch) if self.payload_mass > 0
+                              else self.model.scaled(1.0 - self.mismatch))
+
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float64)
+        self.observation_space = gym.spaces.Box(*self._observation_bounds(), dtype=np.float64)
+
+        self._sim = BulletArm(self.dt, gui=render_mode == "human",
+                              params=self.model.params if self.payload_mass > 0 else None)
+        self._reference = paper_reference()
+        self._step_count = 0
+        self._q = np.zeros(3)
+        self._qd = np.zeros(3)
+        self._prev_tau = np.zeros(3)
+        self._obs = np.zeros(OBS_DIM)
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if self.reference_kind == "random":
+            self._reference = random_reference(self.np_random)
+        q0 = self.initial_position.copy()
+        if self.initial_position_noise > 0:
+            q0 += self.np_random.uniform(-self.initial_position_noise,
+                                         self.initial_position_noise, size=3)
+        self._q, self._qd = q0, np.zeros(3)
+        self._sim.reset(self._q, self._qd)
+        self._step_count = 0
+        self._prev_tau = np.zeros(3)
+        self._obs = self._observation()
+        return self._obs.copy(), {"time": 0.0}
+
+    def step(self, action: ArrayLike):
+        a = self._check_action(action)
+        clipped = np.abs(a) > 1.0
+        tau = np.clip(a, -1.0, 1.0) * self.torque_limit
+        t = self.time
+        q, qd = self._q, self._qd
+        tau_d = self.disturbance_scale * paper_disturbance(t) if self.disturbance else np.zeros(3)
+        f_r = friction_torque(qd) if self.friction else np.zeros(3)
+        lumped = self._lumped_disturbance(q, qd, tau, f_r + tau_d)
+
+        self._sim.step(tau - f_r - tau_d)
+        self._step_count += 1
+        q_new, qd_new = self._sim.state()
+
+        reason = self._divergence(q_new, qd_new)
+        if reason and not (np.all(np.isfinite(q_new)) and np.all(np.isfinite(qd_new))):
+            obs = self._obs.copy()  # never hand NaN to the caller
+        else:
+            self._q, self._qd = q_new, qd_new
+            obs = self._obs = self._observation(prev_tau=tau)
+        e = obs[OBS.q] - obs[OBS.q_ref]
+        ed = obs[OBS.qd] - obs[OBS.qd_ref]
+        rate = (tau - self._prev_tau) / self.torque_limit
+        terms = {
+            "reward_tracking": -self.w_pos * float(e @ e),
+            "reward_velocity": -self.w_vel * float(ed @ ed),
+            "reward_torque_rate": -self.w_rate * float(rate @ rate),
+        }
+        self._prev_tau = tau
+        truncated = (self.episode_length_s is not None
+                     and self.time >= self.episode_length_s - 0.5 * self.dt)
+        info = {
+            "time": self.time,
+            "tracking_error": e,
+            "velocity_error": ed,
+            "applied_torque": tau,
+            "disturbance_torque": tau_d,
+            "friction_torque": f_r,
+            "lumped_disturbance": lumped,
+            "action_clipped": clipped,
+            "termination_reason": reason,
+            **terms,
+        }
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(sum(terms.values())), bool(reason), bool(truncated), info
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self._sim.render()
+        return None
+
+    def close(self) -> None:
+        self._sim.close()
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def time(self) -> float:
+        """Simulated time of the current state [s]."""
+        return self._step_count * self.dt
+
+    @property
+    def reference(self):
+        """The reference of the current episode (``fara_gym.references.SinusoidReference``)."""
+        return self._reference
+
+    def _observation_bounds(self) -> tuple[NDArray, NDArray]:
+        # Finite where the env enforces a bound (q and q̇ end the episode beyond them; the
+        # references stay within a few rad; torques are clipped); time up to MAX_TIME_S.
+        high = np.empty(OBS_DIM)
+        high[OBS.q] = high[OBS.q_ref] = self.max_position
+        high[OBS.qd] = high[OBS.qd_ref] = self.max_velocity
+        high[OBS.qdd_ref] = MAX_REFERENCE_ACCELERATION
+        high[OBS.torque] = self.torque_limit
+        high[OBS.time] = MAX_TIME_S
+        low = -high
+        low[OBS.time] = 0.0
+        return low, high
+
+    def _observation(self, prev_tau: NDArray | None = None) -> NDArray:
+        pos, vel, acc = self._reference.derivatives(self.time, self.dt, self.reference_derivatives)
+        tau = np.zeros(3) if prev_tau is None else prev_tau
+        return np.concatenate((self._q, self._qd, pos, vel, acc, tau, [self.time]))
+
+    def _lumped_disturbance(self, q: NDArray, qd: NDArray, tau: NDArray,
+                            resist: NDArray) -> NDArray:
+        """The paper's D (eq. 4) [rad/s²]: true q̈ minus what the nominal model predicts.
+
+        D = q̈ − Ŵ⁻¹(τ − ĥ), with q̈ = W⁻¹(τ − h − f_r − τ_d) from the true model, which is
+        the acceleration PyBullet's step applies (checked in the tests).
+        """
+        w, h = self.model.dynamics(q, qd)
+        if self.nominal_model.params is self.model.params:
+            # Ŵ = s W, ĥ = s h: D = W⁻¹(τ − h − f_r − τ_d) − W⁻¹(τ/s − h), one solve.
+            s = self.nominal_model.scale / self.model.scale
+            return np.linalg.solve(w, tau * (1.0 - 1.0 / s) - resist)
+        qdd = np.linalg.solve(w, tau - h - resist)
+        w_n, h_n = self.nominal_model.dynamics(q, qd)
+        return qdd - np.linalg.solve(w_n, tau - h_n)
+
+    def _check_action(self, action: ArrayLike) -> NDArray:
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be a numeric array of shape (3,), got {action!r}") from None
+        if a.shape != (3,):
+            raise ValueError(f"action must have shape (3,), got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite (no NaN or inf), got {a}")
+        return a
+
+    def _divergence(self, q: NDArray, qd: NDArray) -> str:
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+            return "non-finite state"
+        if np.any(np.abs(qd) > self.max_velocity):
+            return f"joint velocity {np.abs(qd).max():.3g} rad/s exceeds max_velocity={self.max_velocity}"
+        if np.any(np.abs(q) > self.max_position):
+            return f"joint position {np.abs(q).max():.3g} rad exceeds max_position={self.max_position:.4g}"
+        return ""

@@ -1,0 +1,1 @@
+"""Robot description files, installed as the data package ``fara_gym.urdf``."""
