@@ -1,0 +1,149 @@
+"""A4: the paper's adaptive nonsingular fixed-time sliding-mode control (AFxTSMC).
+
+Observer 3 (modified TOSMO) estimates D; the singularity-free fixed-time sliding function
+(eq. 11) and the adaptive reaching law (eq. 15, 19) act on what is left.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from controllers._math import floored_abs, spow
+from controllers.base import ControllerPolicy, StepModel
+from controllers.config import NON_NEGATIVE, POSITIVE, check_fields
+from controllers.observers import TOSMO, TOSMOGains
+
+GAMMA_READINGS = ("psi2_squared", "psi2_half")
+DECAY_READINGS = ("product", "difference")
+
+
+@dataclass(frozen=True)
+class AFxTSMCConfig:
+    """Parameters of A4. Table 1: ψ1 = 0.2, κ1 = 3, μ1 = 1.3, ρ1 = 0.6, ψ2 = 2, κ2 = 22,
+    ρ2 = 0.6, κ3 = 0.1, ρ3 = 1.2, λ_i = 0.05, β_i = 0.05; Observer 3 with L = 20.
+
+    Sliding function: Υ = ψ1 [e1]^μ1 + ė1, s = e1 + (1/κ1)^(1/ρ1) [Υ]^(1/ρ1).
+    Control: u = −Z⁻¹(ψ1 μ1 |e1|^(μ1−1) ė1 + H + D̂) − Z⁻¹ S⁻¹ ė1
+             − Z⁻¹(κ2 Γ [s]^ρ2 + θ̂ sign(s)),  S_i = (1/κ1)^(1/ρ1) (1/ρ1) |Υ_i|^(1/ρ1 − 1),
+             Γ = diag(1 + c_Γ |s_i|^(2(1−ρ2))).
+
+    Choices where the paper is silent or ambiguous:
+    - ``upsilon_floor`` [rad/s] = 1e-3: |Υ_i| is floored there in S (and so in S⁻¹).
+      S⁻¹ė1 is a damping gain ρ1 κ1^(1/ρ1) |Υ|^(1 − 1/ρ1) on ė1 that is unbounded at
+      Υ = 0; the sampled loop needs it below ~2/dt = 2000 1/s, which sets |Υ| > 8e-5.
+      At 1e-3 the gain is at most 374 1/s (a factor 5 of margin). The tests measure the
+      effect of the floor on the steady state.
+    - ``gamma_reading``: c_Γ of Γ, extracted as "ψ 2 2": ``"psi2_squared"`` (c_Γ = ψ2² = 4,
+      default) or ``"psi2_half"`` (c_Γ = ψ2/2 = 1).
+    - ``kappa3_sign`` = −1: the sign inside the growth branch, θ̇ = S (|s| + sign·κ3
+      [θ̃]^ρ3)/λ; the Lyapunov step needs −κ3 (the extraction lost the minus).
+    - ``decay_reading``: the decay branch θ̇ = −(θ/λ)(ρ_res |s| + β e^(−|s|)) as printed
+      (``"product"``, default), or ``"difference"``: −(θ/λ)((ρ_res − |s|) + β e^(−|s|)).
+      Integrated exactly (θ ← θ·exp(−rate·dt)), so θ keeps its sign, as the paper claims.
+    - ``rho_res`` [rad] = 1e-3: the growth/decay boundary on |s_i|. The transient has
+      |s| ~ 0.1–0.3, steady state |s| < 1e-5; 1e-3 separates them by two decades each way.
+    - ``theta_bar`` [rad/s²] = 1: nominal bound of |D − D̂| after the observer converged.
+    - ``theta0`` [rad/s²] = 0.1: θ(0), small and positive (θ = 0 would stay 0 in the
+      decay branch).
+    - ``observer``: Observer 3's gains; the default is the paper's (L = 20).
+      ``AFxTSMCConfig.fast_observer()`` uses L = 40 (see the README for why joint 3 needs it).
+    """
+
+    psi1: float = 0.2
+    kappa1: float = 3.0
+    mu1: float = 1.3
+    rho1: float = 0.6
+    psi2: float = 2.0
+    kappa2: float = 22.0
+    rho2: float = 0.6
+    kappa3: float = 0.1
+    rho3: float = 1.2
+    lam: float = 0.05
+    beta: float = 0.05
+    rho_res: float = 1e-3
+    theta_bar: float = 1.0
+    theta0: float = 0.1
+    upsilon_floor: float = 1e-3
+    gamma_reading: str = "psi2_squared"
+    kappa3_sign: float = -1.0
+    decay_reading: str = "product"
+    observer: TOSMOGains = field(default_factory=TOSMOGains)
+
+    def __post_init__(self) -> None:
+        check_fields(self, {
+            "psi1": POSITIVE, "kappa1": POSITIVE, "mu1": (1.0, np.inf, True, False),
+            "rho1": (0.5, 1.0, True, True), "psi2": POSITIVE, "kappa2": POSITIVE,
+            "rho2": (0.0, 1.0, True, True), "kappa3": POSITIVE, "rho3": POSITIVE,
+            "lam": POSITIVE, "beta": NON_NEGATIVE, "rho_res": POSITIVE,
+            "theta_bar": NON_NEGATIVE, "theta0": POSITIVE, "upsilon_floor": POSITIVE})
+        if self.gamma_reading not in GAMMA_READINGS:
+            raise ValueError(f"gamma_reading must be one of {GAMMA_READINGS}, got {self.gamma_reading!r}")
+        if self.decay_reading not in DECAY_READINGS:
+            raise ValueError(f"decay_reading must be one of {DECAY_READINGS}, got {self.decay_reading!r}")
+        if self.kappa3_sign not in (-1.0, 1.0):
+            raise ValueError(f"kappa3_sign must be -1 or 1, got {self.kappa3_sign!r}")
+        if not isinstance(self.observer, TOSMOGains):
+            raise ValueError(f"observer must be TOSMOGains, got {type(self.observer).__name__}")
+
+    @property
+    def c_gamma(self) -> float:
+        return self.psi2**2 if self.gamma_reading == "psi2_squared" else self.psi2 / 2.0
+
+    @property
+    def settling_bound(self) -> float:
+        """T_max = 1/(ψ1(μ1−1)) + 1/(κ1(1−ρ1)) [s] on the sliding surface."""
+        return 1.0 / (self.psi1 * (self.mu1 - 1.0)) + 1.0 / (self.kappa1 * (1.0 - self.rho1))
+
+    @classmethod
+    def fast_observer(cls, bound: float = 40.0) -> AFxTSMCConfig:
+        """Table 1 with Observer 3's gains built from a larger rate bound L."""
+        return replace(cls(), observer=TOSMOGains.from_bound(bound))
+
+
+class AFxTSMC(ControllerPolicy):
+    def __init__(self, nominal_model, dt, torque_limit, config: AFxTSMCConfig | None = None):
+        super().__init__(nominal_model, dt, torque_limit)
+        self.config = config or AFxTSMCConfig()
+        self.observer = TOSMO(self.dt, self.config.observer)
+
+    def _allocate(self, n):
+        self.theta = np.full((n, 3), self.config.theta0)
+        self.observer.allocate(n)
+
+    def _reset(self, mask, m):
+        self.theta[mask] = self.config.theta0
+
+    def _control(self, m: StepModel, reset):
+        c, dt = self.config, self.dt
+        d_hat = self.observer.step(m, reset)
+        e1, e2 = m.e1, m.e2
+        k = (1.0 / c.kappa1) ** (1.0 / c.rho1)
+        upsilon = c.psi1 * spow(e1, c.mu1) + e2
+        s = e1 + k * spow(upsilon, 1.0 / c.rho1)
+        ups = floored_abs(upsilon, c.upsilon_floor)
+        s_gain = k / c.rho1 * ups ** (1.0 / c.rho1 - 1.0)  # S_i
+        s_inv = c.rho1 / k * ups ** (1.0 - 1.0 / c.rho1)  # S_i⁻¹
+        a_eq = m.qdd_ref - c.psi1 * c.mu1 * np.abs(e1) ** (c.mu1 - 1.0) * e2 - d_hat - s_inv * e2
+        gamma = 1.0 + c.c_gamma * np.abs(s) ** (2.0 * (1.0 - c.rho2))
+        a_r = -(c.kappa2 * gamma * spow(s, c.rho2) + self.theta * np.sign(s))
+        u_eq = m.torque(a_eq)
+        u_r = (m.w @ a_r[..., None])[..., 0]
+        tau = u_eq + u_r
+        self.internals = {"s": s, "upsilon": upsilon, "gain": self.theta.copy(),
+                          "d_hat": d_hat.copy(), "u_eq": u_eq, "u_r": u_r, "torque": tau}
+        self._adapt(s, s_gain)
+        return tau
+
+    def _adapt(self, s, s_gain):
+        """Eq. 19, applied after the torque of this step used the current θ̂."""
+        c, dt = self.config, self.dt
+        abs_s = np.abs(s)
+        growth = s_gain * (abs_s + c.kappa3_sign * c.kappa3 * spow(self.theta - c.theta_bar, c.rho3)) / c.lam
+        if c.decay_reading == "product":
+            rate = (c.rho_res * abs_s + c.beta * np.exp(-abs_s)) / c.lam
+        else:
+            rate = ((c.rho_res - abs_s) + c.beta * np.exp(-abs_s)) / c.lam
+        self.theta = np.where(abs_s >= c.rho_res, self.theta + dt * growth,
+                              self.theta * np.exp(-rate * dt))

@@ -1,0 +1,140 @@
+"""The policy interface every controller shares with a Stable-Baselines3 agent.
+
+``predict(observation, state, episode_start, deterministic) -> (action, state)`` takes one
+observation ``(19,)`` or a batch ``(n_envs, 19)`` in the layout of ``fara_gym.OBS`` and
+returns normalised actions of the matching shape, so that
+``stable_baselines3.common.evaluation.evaluate_policy(controller, vec_env)`` runs it
+unchanged. Everything a controller remembers between steps (observer states, adaptive
+gains, integrals, the previous step's model terms) lives in this object, one slot per
+environment; ``episode_start`` resets exactly the slots it marks. The returned ``state``
+is always ``None``, as for SB3's feed-forward policies.
+
+Subclasses implement ``_reset(mask, obs)`` and ``_control(obs, model) -> τ``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fara_gym.model import RobotModel
+from fara_gym.spaces import OBS, OBS_DIM, torque_to_action
+
+
+@dataclass
+class StepModel:
+    """The nominal model and errors at the current step of a batch ``(n, ...)``.
+
+    Attributes: q, qd [rad, rad/s]; e1 = q − q_d, e2 = q̇ − q̇_d; qdd_ref = p̈_d;
+    w = Ŵ (n, 3, 3); h = ĥ = Q̂ q̇ + ĝ (n, 3) [N·m]; tau_prev: torque applied in the
+    previous step (n, 3) [N·m]; time (n,) [s].
+    """
+
+    q: NDArray
+    qd: NDArray
+    e1: NDArray
+    e2: NDArray
+    qdd_ref: NDArray
+    w: NDArray
+    h: NDArray
+    tau_prev: NDArray
+    time: NDArray
+
+    def torque(self, acceleration: NDArray) -> NDArray:
+        """u = ĥ + Ŵ a: the torque that makes the nominal model accelerate by ``a`` (n, 3)."""
+        return self.h + (self.w @ acceleration[..., None])[..., 0]
+
+
+def _env_attr(env: Any, name: str) -> Any:
+    """``name`` of a Gymnasium env, or of the first env of an SB3/Gymnasium vector env."""
+    if hasattr(env, "get_attr"):  # SB3 VecEnv or Gymnasium VectorEnv
+        values = env.get_attr(name)
+        return values[0]
+    return getattr(env.unwrapped, name)
+
+
+class ControllerPolicy:
+    """Base of the model-based controllers.
+
+    Args:
+        nominal_model: the controller's model of the arm (Ŵ, Q̂, ĝ).
+        dt: control period [s] (the env's physics step).
+        torque_limit: (3,) [N·m], the env's action scale.
+    """
+
+    def __init__(self, nominal_model: RobotModel, dt: float, torque_limit: NDArray) -> None:
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a finite number > 0 s, got {dt}")
+        limit = np.broadcast_to(np.asarray(torque_limit, dtype=np.float64), (3,))
+        if not (np.all(np.isfinite(limit)) and np.all(limit > 0)):
+            raise ValueError(f"torque_limit must be finite and > 0 N·m, got {torque_limit}")
+        self.nominal_model = nominal_model
+        self.dt = float(dt)
+        self.torque_limit = limit.copy()
+        self.n_envs = 0
+        self.internals: dict[str, NDArray] = {}
+
+    @classmethod
+    def from_env(cls, env: Any, **kwargs: Any) -> ControllerPolicy:
+        """Build from a Gymnasium env or a vectorised env (SB3 or Gymnasium), reading its
+        ``nominal_model``, ``dt`` and ``torque_limit``; ``kwargs`` go to the constructor."""
+        return cls(_env_attr(env, "nominal_model"), float(_env_attr(env, "dt")),
+                   np.asarray(_env_attr(env, "torque_limit")), **kwargs)
+
+    # ------------------------------------------------------------------ SB3 interface
+    def predict(self, observation: NDArray, state: Any = None, episode_start: NDArray | None = None,
+                deterministic: bool = True) -> tuple[NDArray, None]:
+        """Normalised actions for one observation (19,) or a batch (n_envs, 19)."""
+        obs = np.asarray(observation, dtype=np.float64)
+        single = obs.ndim == 1
+        obs = obs.reshape(1, -1) if single else obs
+        if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
+            raise ValueError(f"observation must have shape ({OBS_DIM},) or (n_envs, {OBS_DIM}), "
+                             f"got {np.shape(observation)}")
+        if not np.all(np.isfinite(obs)):
+            raise ValueError("observation contains NaN or inf")
+        n = obs.shape[0]
+        if n != self.n_envs:
+            self.n_envs = n
+            self._allocate(n)
+            reset = np.ones(n, dtype=bool)
+        elif episode_start is None:
+            reset = np.zeros(n, dtype=bool)
+        else:
+            reset = np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
+        tau = self.compute_torque(obs, reset)
+        action = torque_to_action(tau, self.torque_limit)
+        return (action[0] if single else action), None
+
+    def reset(self) -> None:
+        """Forget every environment's state; the next call starts fresh episodes."""
+        self.n_envs = 0
+
+    def compute_torque(self, obs: NDArray, reset: NDArray) -> NDArray:
+        """Torques (n, 3) [N·m] for a batch of observations (n, 19); ``reset`` (n,) marks
+        the slots whose episode starts with this observation."""
+        m = self._step_model(obs)
+        if np.any(reset):
+            self._reset(reset, m)
+        return self._control(m, reset)
+
+    # ------------------------------------------------------------------ hooks
+    def _allocate(self, n: int) -> None:
+        """Create per-environment state arrays for ``n`` environments."""
+
+    def _reset(self, mask: NDArray, m: StepModel) -> None:
+        """Initialise the slots in ``mask`` (n,) from the episode's first observation."""
+
+    def _control(self, m: StepModel, reset: NDArray) -> NDArray:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ helpers
+    def _step_model(self, obs: NDArray) -> StepModel:
+        q, qd = obs[:, OBS.q], obs[:, OBS.qd]
+        w, h = self.nominal_model.dynamics(q, qd)
+        return StepModel(q=q, qd=qd, e1=q - obs[:, OBS.q_ref], e2=qd - obs[:, OBS.qd_ref],
+                         qdd_ref=obs[:, OBS.qdd_ref], w=w, h=h, tau_prev=obs[:, OBS.torque],
+                         time=obs[:, OBS.time][:, 0])

@@ -1,0 +1,62 @@
+"""A2: nonsingular terminal sliding-mode control (NTSMC, eq. 32)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers._math import spow
+from controllers.base import ControllerPolicy, StepModel
+from controllers.config import POSITIVE, check_fields
+
+
+@dataclass(frozen=True)
+class NTSMCConfig:
+    """Table 1 (A2): ϖ2 = 0.6, j = 5, l = 3, κ2 = 18, Λ2 = 7.
+
+    The extracted surface is garbled; this is the reading consistent with the printed
+    u_eq (PAPER_SPEC §5):
+
+        F(e1) = (1 + e1²)^(j/l) arctan(e1)
+        s = F(e1) + ϖ2 [ė1]^(j/l)
+        u = −Z⁻¹ (H + (l/(ϖ2 j)) F'(e1) [ė1]^(2 − j/l) + Λ2 s + κ2 sign(s))
+
+    which gives ṡ = ϖ2 (j/l) |ė1|^(j/l − 1) (−Λ2 s − κ2 sign(s) + D) on the nominal
+    model: no singularity, since 2 − j/l > 0. j, l must be positive odd integers with
+    1 < j/l < 2.
+    """
+
+    varpi2: float = 0.6
+    j: int = 5
+    l: int = 3  # noqa: E741 (the paper's name)
+    kappa2: float = 18.0
+    lambda2: float = 7.0
+
+    def __post_init__(self) -> None:
+        check_fields(self, {"varpi2": POSITIVE, "kappa2": POSITIVE, "lambda2": POSITIVE})
+        for name in ("j", "l"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and v > 0 and v % 2 == 1):
+                raise ValueError(f"{name} must be a positive odd integer, got {v!r}")
+        if not 1.0 < self.j / self.l < 2.0:
+            raise ValueError(f"j/l must be in (1, 2), got j={self.j}, l={self.l}")
+
+
+class NTSMC(ControllerPolicy):
+    def __init__(self, nominal_model, dt, torque_limit, config: NTSMCConfig | None = None):
+        super().__init__(nominal_model, dt, torque_limit)
+        self.config = config or NTSMCConfig()
+
+    def _control(self, m: StepModel, reset):
+        c = self.config
+        r = c.j / c.l
+        e = m.e1
+        f = (1.0 + e**2) ** r * np.arctan(e)
+        f_prime = (1.0 + e**2) ** (r - 1.0) * (1.0 + 2.0 * r * e * np.arctan(e))
+        s = f + c.varpi2 * spow(m.e2, r)
+        u_eq = m.torque(m.qdd_ref - (c.l / (c.varpi2 * c.j)) * f_prime * spow(m.e2, 2.0 - r))
+        u_r = (m.w @ (-(c.lambda2 * s + c.kappa2 * np.sign(s)))[..., None])[..., 0]
+        tau = u_eq + u_r
+        self.internals = {"s": s, "u_eq": u_eq, "u_r": u_r, "torque": tau}
+        return tau

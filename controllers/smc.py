@@ -1,0 +1,47 @@
+"""Conventional SMC with the three observers watching it: the setup of Example 1 (Fig. 3).
+
+The observers estimate D alongside; the control law does not use their estimates, so all
+three see the same closed-loop trajectory and can be compared on it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.base import ControllerPolicy, StepModel
+from controllers.config import POSITIVE, check_fields
+from controllers.observers import make_observer
+
+
+@dataclass(frozen=True)
+class SMCConfig:
+    """s = ė1 + c e1, u = Ŵ (−c ė1 + p̈_d − k sign(s)) + ĥ (the spec's reading; the paper
+    does not print it). c [1/s] > 0; k [rad/s²] > 0 must exceed |D| on the paper's setup,
+    measured below ~25 rad/s² on this plant, hence 30."""
+
+    c: float = 5.0
+    k: float = 30.0
+
+    def __post_init__(self) -> None:
+        check_fields(self, {"c": POSITIVE, "k": POSITIVE})
+
+
+class ConventionalSMC(ControllerPolicy):
+    """Conventional SMC; ``observers`` names the observers run beside it (Example 1)."""
+
+    def __init__(self, nominal_model, dt, torque_limit, config: SMCConfig | None = None,
+                 observers: tuple[str, ...] = ("observer1", "observer2", "observer3")):
+        super().__init__(nominal_model, dt, torque_limit)
+        self.config = config or SMCConfig()
+        self.observers = {name: make_observer(name, self.dt) for name in observers}
+
+    def _control(self, m: StepModel, reset):
+        c = self.config
+        for name, obs in self.observers.items():
+            self.internals[f"d_hat_{name}"] = obs.step(m, reset).copy()
+        s = m.e2 + c.c * m.e1
+        tau = m.torque(m.qdd_ref - c.c * m.e2 - c.k * np.sign(s))
+        self.internals.update(s=s, torque=tau)
+        return tau
