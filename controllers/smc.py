@@ -17,15 +17,23 @@ from controllers.observers import make_observer
 
 @dataclass(frozen=True)
 class SMCConfig:
-    """s = ė1 + c e1, u = Ŵ (−c ė1 + p̈_d − k sign(s)) + ĥ (the spec's reading; the paper
-    does not print it). c [1/s] > 0; k [rad/s²] > 0 must exceed |D| on the paper's setup,
-    measured below ~25 rad/s² on this plant, hence 30."""
+    """s = ė1 + c e1, u = Ŵ (−c ė1 + p̈_d − k sat(s/φ)) + ĥ (the spec's reading, with a
+    boundary layer; the paper does not print its SMC). c [1/s] > 0; k [rad/s²] > 0 must
+    exceed |D| on the paper's setup, measured below ~25 rad/s² on this plant, hence 30.
+
+    ``boundary_layer`` φ [rad/s] > 0: with a bare sign(s) the torque switches by ±2kŴ
+    every few steps, and since D contains the model error 0.15·Ŵ⁻¹-scaled torque
+    (D = W⁻¹((1 − 1/0.85) u − f_r − τ_d) on this setup), D itself would chatter by
+    ±5 rad/s²: no observer can follow a square wave at 500 Hz, and the comparison would
+    measure that chatter instead of the observers. sat(s/φ) keeps u, hence D, smooth.
+    """
 
     c: float = 5.0
     k: float = 30.0
+    boundary_layer: float = 0.05
 
     def __post_init__(self) -> None:
-        check_fields(self, {"c": POSITIVE, "k": POSITIVE})
+        check_fields(self, {"c": POSITIVE, "k": POSITIVE, "boundary_layer": POSITIVE})
 
 
 class ConventionalSMC(ControllerPolicy):
@@ -42,6 +50,6 @@ class ConventionalSMC(ControllerPolicy):
         for name, obs in self.observers.items():
             self.internals[f"d_hat_{name}"] = obs.step(m, reset).copy()
         s = m.e2 + c.c * m.e1
-        tau = m.torque(m.qdd_ref - c.c * m.e2 - c.k * np.sign(s))
+        tau = m.torque(m.qdd_ref - c.c * m.e2 - c.k * np.clip(s / c.boundary_layer, -1.0, 1.0))
         self.internals.update(s=s, torque=tau)
         return tau

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -21,6 +23,10 @@ def paper_disturbance(t: NDArray | float) -> NDArray:
     τ_d1 = 4.5 sin t + 1.5 sin 2t; τ_d2 = 6.5 sin(t − π) − 1.7 cos(2t − π/2);
     τ_d3 = 5.5 sin(3t/2) + 3.2 cos(2t − π/2).
     """
+    if isinstance(t, float):  # the env's per-step call: scalar math is 5x faster than ufuncs
+        return np.array((4.5 * math.sin(t) + 1.5 * math.sin(2.0 * t),
+                         6.5 * math.sin(t - math.pi) - 1.7 * math.cos(2.0 * t - math.pi / 2.0),
+                         5.5 * math.sin(1.5 * t) + 3.2 * math.cos(2.0 * t - math.pi / 2.0)))
     t = np.asarray(t, dtype=np.float64)
     return np.stack(
         (

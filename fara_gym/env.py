@@ -279,11 +279,11 @@ class FaraAT2Env(gym.Env):
         D = q̈ − Ŵ⁻¹(τ − ĥ), with q̈ = W⁻¹(τ − h − f_r − τ_d) from the true model, which is
         the acceleration PyBullet's step applies (checked in the tests).
         """
-        w, h = self.model.dynamics(q, qd)
         if self.nominal_model.params is self.model.params:
-            # Ŵ = s W, ĥ = s h: D = W⁻¹(τ − h − f_r − τ_d) − W⁻¹(τ/s − h), one solve.
+            # Ŵ = s W, ĥ = s h: D = W⁻¹(τ − h − f_r − τ_d) − W⁻¹(τ/s − h), one solve, no h.
             s = self.nominal_model.scale / self.model.scale
-            return np.linalg.solve(w, tau * (1.0 - 1.0 / s) - resist)
+            return np.linalg.solve(self.model.mass_matrix(q), tau * (1.0 - 1.0 / s) - resist)
+        w, h = self.model.dynamics(q, qd)
         qdd = np.linalg.solve(w, tau - h - resist)
         w_n, h_n = self.nominal_model.dynamics(q, qd)
         return qdd - np.linalg.solve(w_n, tau - h_n)
@@ -300,10 +300,11 @@ class FaraAT2Env(gym.Env):
         return a
 
     def _divergence(self, q: NDArray, qd: NDArray) -> str:
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+        vmax, pmax = float(np.abs(qd).max()), float(np.abs(q).max())
+        if vmax <= self.max_velocity and pmax <= self.max_position:  # the common case, one test
+            return ""
+        if not (np.isfinite(vmax) and np.isfinite(pmax)):
             return "non-finite state"
-        if np.any(np.abs(qd) > self.max_velocity):
-            return f"joint velocity {np.abs(qd).max():.3g} rad/s exceeds max_velocity={self.max_velocity}"
-        if np.any(np.abs(q) > self.max_position):
-            return f"joint position {np.abs(q).max():.3g} rad exceeds max_position={self.max_position:.4g}"
-        return ""
+        if vmax > self.max_velocity:
+            return f"joint velocity {vmax:.3g} rad/s exceeds max_velocity={self.max_velocity}"
+        return f"joint position {pmax:.3g} rad exceeds max_position={self.max_position:.4g}"

@@ -136,19 +136,20 @@ def _trig_basis(q: NDArray) -> tuple[NDArray, NDArray, NDArray]:
 
     φ = [1, cos θ_k, sin θ_k] for θ = (q2, q2+q3, 2q2, 2(q2+q3), 2q2+q3, q3): (..., 13) each.
     """
-    q2, q3 = q[..., 1], q[..., 2]
-    a = q2 + q3
-    theta = np.stack((q2, a, 2.0 * q2, 2.0 * a, 2.0 * q2 + q3, q3), axis=-1)
+    theta = q @ _THETA  # (..., 6)
     c, s = np.cos(theta), np.sin(theta)
-    zero = np.zeros_like(q2)[..., None]
-    phi = np.concatenate((np.ones_like(zero), c, s), axis=-1)
-    d2 = np.concatenate((zero, -s * _DTHETA2, c * _DTHETA2), axis=-1)
-    d3 = np.concatenate((zero, -s * _DTHETA3, c * _DTHETA3), axis=-1)
+    one = np.ones(theta.shape[:-1] + (1,))
+    phi = np.concatenate((one, c, s), axis=-1)
+    zero = np.zeros_like(one)
+    d2 = np.concatenate((zero, -s * _THETA[1], c * _THETA[1]), axis=-1)
+    d3 = np.concatenate((zero, -s * _THETA[2], c * _THETA[2]), axis=-1)
     return phi, d2, d3
 
 
-_DTHETA2 = np.array([1.0, 1.0, 2.0, 2.0, 2.0, 0.0])  # ∂θ/∂q2
-_DTHETA3 = np.array([0.0, 1.0, 0.0, 2.0, 1.0, 1.0])  # ∂θ/∂q3
+# θ = q @ _THETA; row j holds ∂θ/∂q_j (the waist angle q1 never enters).
+_THETA = np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                   [1.0, 1.0, 2.0, 2.0, 2.0, 0.0],
+                   [0.0, 1.0, 0.0, 2.0, 1.0, 1.0]])
 
 
 class RobotModel:
@@ -281,7 +282,10 @@ class RobotModel:
     # ------------------------------------------------------------------ dynamics
     def mass_matrix(self, q: ArrayLike) -> NDArray:
         """Inertia matrix W(q): (..., 3, 3) [kg·m²], symmetric positive definite."""
-        return self.scale * self._fast_terms(np.asarray(q, dtype=np.float64))[0]
+        q = np.asarray(q, dtype=np.float64)
+        theta = q @ _THETA
+        phi = np.concatenate((np.ones(theta.shape[:-1] + (1,)), np.cos(theta), np.sin(theta)), axis=-1)
+        return (self.scale * (phi @ self._cw)).reshape(q.shape[:-1] + (3, 3))
 
     def mass_matrix_derivative(self, q: ArrayLike) -> NDArray:
         """∂W/∂q_k stacked on axis -3: (..., k=3, 3, 3) [kg·m²/rad]."""

@@ -1,0 +1,146 @@
+"""The paper's Figures 4–8 from the saved traces of a reproduction (matplotlib, no screen)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from fara_gym.experiments.io import atomic_write  # noqa: E402
+
+COLORS = {"A1": "tab:blue", "A2": "tab:green", "A3": "tab:purple", "A4": "tab:red",
+          "observer1": "tab:blue", "observer2": "tab:green", "observer3": "tab:red"}
+JOINTS = ("joint 1", "joint 2", "joint 3")
+
+
+def _load(out: Path, name: str) -> dict | None:
+    path = out / "runs" / f"{name}.npz"
+    return dict(np.load(path)) if path.is_file() else None
+
+
+def _save(fig, path: Path) -> str:
+    fig.tight_layout()
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
+    plt.close(fig)
+    return path.name
+
+
+def fig_observers(out: Path) -> str | None:
+    tr = _load(out, "example1")
+    if tr is None:
+        return None
+    t = tr["t"][: len(tr["d"])]
+    fig, ax = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
+    for j in range(3):
+        ax[0, j].plot(t, tr["d"][:, j], "k", lw=2.0, label="true D")
+        for o in ("observer1", "observer2", "observer3"):
+            # estimate of step k describes step k−1
+            est = tr[f"d_hat_{o}"][:, j]
+            ax[0, j].plot(t[:-1], est[1:], color=COLORS[o], lw=0.9, label=o)
+            ax[1, j].plot(t[:-1], est[1:] - tr["d"][:-1, j], color=COLORS[o], lw=0.9, label=o)
+        ax[0, j].set_title(f"(a) {JOINTS[j]}: lumped disturbance")
+        ax[1, j].set_title(f"(b) {JOINTS[j]}: estimation error")
+        ax[0, j].set_ylabel("D [rad/s²]")
+        ax[1, j].set_ylabel("D̂ − D [rad/s²]")
+        ax[1, j].set_xlabel("time [s]")
+        ax[1, j].set_ylim(-10, 10)
+    ax[0, 0].legend(fontsize=8)
+    return _save(fig, out / "fig4_observers.png")
+
+
+def fig_tracking(out: Path, methods: list[str]) -> str | None:
+    traces = {m: _load(out, m) for m in methods}
+    traces = {m: v for m, v in traces.items() if v is not None}
+    if not traces:
+        return None
+    fig, ax = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
+    ref = next(iter(traces.values()))
+    for j in range(3):
+        ax[0, j].plot(ref["t"], ref["q_ref"][:, j], "k--", lw=1.5, label="reference")
+        ax[1, j].plot(ref["t"], ref["tool_ref"][:, j], "k--", lw=1.5, label="reference")
+        for m, tr in traces.items():
+            ax[0, j].plot(tr["t"], tr["q"][:, j], color=COLORS.get(m[:2]), lw=0.9, label=m)
+            ax[1, j].plot(tr["t"], tr["tool"][:, j], color=COLORS.get(m[:2]), lw=0.9, label=m)
+        ax[0, j].set_title(f"{JOINTS[j]} position")
+        ax[0, j].set_ylabel("q [rad]")
+        ax[1, j].set_title(f"tool {'xyz'[j]}")
+        ax[1, j].set_ylabel(f"{'xyz'[j]} [m]")
+        ax[1, j].set_xlabel("time [s]")
+    ax[0, 0].legend(fontsize=8)
+    return _save(fig, out / "fig5_tracking.png")
+
+
+def fig_sliding(out: Path, methods: list[str]) -> str | None:
+    traces = {m: _load(out, m) for m in methods}
+    traces = {m: v for m, v in traces.items() if v is not None and "s" in v}
+    if not traces:
+        return None
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    for j in range(3):
+        for m, tr in traces.items():
+            ax[j].plot(tr["t"][: len(tr["s"])], tr["s"][:, j], color=COLORS.get(m[:2]), lw=0.9, label=m)
+        ax[j].set_title(f"{JOINTS[j]} sliding variable (each method's own s)")
+        ax[j].set_xlabel("time [s]")
+        ax[j].set_ylabel("s [rad/s] (A4, A2: rad)")
+        ax[j].set_xlim(0, 3)
+    ax[0].legend(fontsize=8)
+    return _save(fig, out / "fig6_sliding.png")
+
+
+def fig_errors(out: Path, methods: list[str]) -> str | None:
+    traces = {m: _load(out, m) for m in methods}
+    traces = {m: v for m, v in traces.items() if v is not None}
+    if not traces:
+        return None
+    fig, ax = plt.subplots(2, 3, figsize=(13, 6.5))
+    for j in range(3):
+        for m, tr in traces.items():
+            c = COLORS.get(m[:2])
+            ax[0, j].plot(tr["t"], tr["e"][:, j], color=c, lw=0.9, label=m)
+            late = tr["t"] >= 1.0
+            ax[1, j].semilogy(tr["t"][late], np.abs(tr["e"][late, j]) + 1e-12, color=c, lw=0.6, label=m)
+        ax[0, j].set_title(f"{JOINTS[j]} tracking error")
+        ax[0, j].set_ylabel("e1 [rad]")
+        ax[0, j].set_xlim(0, 3)
+        ax[1, j].set_title(f"{JOINTS[j]} |e1| after 1 s (log)")
+        ax[1, j].set_ylabel("|e1| [rad]")
+        for a in ax[:, j]:
+            a.set_xlabel("time [s]")
+    ax[0, 0].legend(fontsize=8)
+    return _save(fig, out / "fig7_errors.png")
+
+
+def fig_gains_torques(out: Path, methods: list[str]) -> str | None:
+    traces = {m: _load(out, m) for m in methods}
+    traces = {m: v for m, v in traces.items() if v is not None}
+    if not traces:
+        return None
+    fig, ax = plt.subplots(2, 3, figsize=(13, 6.5))
+    for j in range(3):
+        for m, tr in traces.items():
+            c = COLORS.get(m[:2])
+            if "gain" in tr:
+                ax[0, j].plot(tr["t"][: len(tr["gain"])], tr["gain"][:, j], color=c, lw=1.0, label=m)
+            ax[1, j].plot(tr["t"][: len(tr["u"])], tr["u"][:, j], color=c, lw=0.5, label=m)
+        ax[0, j].set_title(f"(a) {JOINTS[j]} adaptive switching gain")
+        ax[0, j].set_ylabel("gain [rad/s²]")
+        ax[1, j].set_title(f"(b) {JOINTS[j]} torque (every 10th step)")
+        ax[1, j].set_ylabel("τ [N·m]")
+        for a in ax[:, j]:
+            a.set_xlabel("time [s]")
+    ax[0, 0].legend(fontsize=8)
+    ax[1, 0].legend(fontsize=8)
+    return _save(fig, out / "fig8_gains_torques.png")
+
+
+def draw_all(out: Path, names: list[str]) -> list[str]:
+    """Draw every figure whose runs exist; return the file names written."""
+    methods = [n for n in ("A1", "A2", "A3", "A4") if n in names]
+    drawn = [fig_observers(out) if "example1" in names else None,
+             fig_tracking(out, methods), fig_sliding(out, methods), fig_errors(out, methods),
+             fig_gains_torques(out, [m for m in methods if m in ("A3", "A4")] or methods)]
+    return [d for d in drawn if d]

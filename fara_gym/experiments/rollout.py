@@ -1,0 +1,59 @@
+"""Run one policy on one environment and record what the metrics and figures need."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fara_gym.env import FaraAT2Env
+from fara_gym.spaces import OBS
+
+
+def rollout(env: FaraAT2Env, policy: Any, duration_s: float, seed: int | None = 0,
+            internals: tuple[str, ...] = (), on_step: Callable[[int], None] | None = None
+            ) -> dict[str, Any]:
+    """Roll ``policy`` (anything with SB3's ``predict``) for ``duration_s`` seconds.
+
+    Returns arrays sampled at every step, index k = state at t_k = k·dt (k = 0..N):
+    ``t`` (N+1,), ``q``, ``q_ref``, ``e`` (N+1, 3); per control step k = 0..N−1:
+    ``u`` (applied torque), ``d`` (the exact lumped disturbance of that step) and each
+    requested policy internal (``policy.internals[name]`` after the call of step k).
+    ``terminated``/``reason``/``steps`` describe how the run ended.
+    """
+    n = int(round(duration_s / env.dt))
+    obs, _ = env.reset(seed=seed)
+    q = np.empty((n + 1, 3))
+    q_ref = np.empty((n + 1, 3))
+    u = np.empty((n, 3))
+    d = np.empty((n, 3))
+    rec = {name: np.empty((n, 3)) for name in internals}
+    q[0], q_ref[0] = obs[OBS.q], obs[OBS.q_ref]
+    start = np.ones(1, dtype=bool)
+    reason, steps = "", n
+    for k in range(n):
+        action, _ = policy.predict(obs[None], episode_start=start, deterministic=True)
+        start = np.zeros(1, dtype=bool)
+        for name in internals:
+            rec[name][k] = policy.internals[name][0]
+        obs, _, terminated, _, info = env.step(action[0])
+        u[k], d[k] = info["applied_torque"], info["lumped_disturbance"]
+        q[k + 1], q_ref[k + 1] = obs[OBS.q], obs[OBS.q_ref]
+        if on_step is not None:
+            on_step(k)
+        if terminated:
+            reason, steps = info["termination_reason"], k + 1
+            break
+    t = np.arange(steps + 1) * env.dt
+    out = {"t": t, "q": q[: steps + 1], "q_ref": q_ref[: steps + 1],
+           "e": q[: steps + 1] - q_ref[: steps + 1], "u": u[:steps], "d": d[:steps],
+           "terminated": bool(reason), "reason": reason, "steps": steps}
+    out.update({name: arr[:steps] for name, arr in rec.items()})
+    return out
+
+
+def decimate(trace: dict[str, Any], every: int) -> dict[str, NDArray]:
+    """Every ``every``-th sample of each array (for figures), plus the scalars."""
+    return {k: (v[::every] if isinstance(v, np.ndarray) else np.asarray(v))
+            for k, v in trace.items()}
