@@ -95,8 +95,9 @@ class FaraAT2Env(gym.Env):
     initial_position: (3,) [rad]. initial_position_noise: half-width [rad].
     disturbance: apply τ_d(t). disturbance_scale: multiplies τ_d (≥ 0).
     friction: apply f_r(q̇). mismatch: nominal model = (1 − mismatch) × true, in [0, 1).
-    payload_mass: a point mass [kg] at the tool (link 3, l3 along its axis) that the
-        plant has and the nominal model does not (0 in the paper).
+    payload_mass: a point mass [kg] on link 3 at the tool height l3, above the link's CoM
+        (``ArmParameters.with_payload``), that the plant has and the nominal model does
+        not (0 in the paper).
     torque_limit: τ_max per joint [N·m] (scalar or (3,)).
     episode_length_s: optional truncation time [s].
     w_pos, w_vel, w_rate: reward weights (≥ 0).

@@ -113,18 +113,25 @@ class ArmParameters:
             inertias.append([float(tensor.get(k)) for k in ("ixx", "iyy", "izz")])
         return cls(np.array(origins), np.array(coms), np.array(masses), np.array(inertias))
 
-    def with_payload(self, mass: float, offset: ArrayLike = (0.0, 0.0, 0.41)) -> ArmParameters:
-        """Return parameters with a point mass [kg] rigidly fixed to link 3 at ``offset`` [m]."""
+    def with_payload(self, mass: float, height: float = 0.41) -> ArmParameters:
+        """Parameters with a point mass [kg] rigidly fixed to link 3, ``height`` [m] along
+        its z axis, directly above link 3's CoM: at (com_x, com_y, height) in link 3's frame.
+
+        Placing it on the line through the CoM parallel to z keeps every shift of the
+        parallel-axis theorem along z, so the combined link has no product of inertia and
+        stays exactly representable by principal inertias (which is all the model and the
+        URDF hold); a mass on the tool axis itself, 5.5 cm from the CoM, would add
+        ixz ≈ 0.15 kg·m² that would be silently dropped.
+        """
         if not mass >= 0:
             raise ValueError(f"payload mass must be >= 0 kg, got {mass}")
-        offset = np.asarray(offset, dtype=np.float64)
+        if not np.isfinite(height):
+            raise ValueError(f"payload height must be finite, got {height}")
+        offset = np.array([self.com[2, 0], self.com[2, 1], float(height)])
         m3 = self.mass[2] + mass
         c3 = (self.mass[2] * self.com[2] + mass * offset) / m3
-        # Parallel-axis theorem: the diagonal inertia about the new CoM (the point mass adds
-        # products of inertia too when its offset is not on a principal axis; they are
-        # small for a tool on the link axis and dropped, as in the URDF).
-        d_old, d_new = self.com[2] - c3, offset - c3
-        shift = lambda d, m: m * (np.sum(d**2) - d**2)  # noqa: E731
+        d_old, d_new = self.com[2] - c3, offset - c3  # both along z only
+        shift = lambda d, m: m * (np.sum(d**2) - d**2)  # noqa: E731  (parallel axes)
         i3 = self.inertia[2] + shift(d_old, self.mass[2]) + shift(d_new, mass)
         return replace(self, com=np.vstack([self.com[:2], c3]),
                        mass=np.array([*self.mass[:2], m3]),

@@ -23,14 +23,18 @@ from fara_gym.model import GRAVITY, N_JOINTS, ArmParameters
 def _urdf_with_inertia(params: ArmParameters) -> str:
     """The packaged URDF text with the three actuated links' <inertial> blocks replaced."""
     text = URDF_PATH.read_text()
-    blocks = list(re.finditer(r"<inertial>.*?</inertial>", text, flags=re.S))[1:]  # skip base
+    body = text.index("<robot")  # the header comment mentions <inertial> too
+    blocks = list(re.finditer(r"<inertial>.*?</inertial>", text[body:], flags=re.S))[1:]  # skip base
     for i, match in reversed(list(enumerate(blocks))):
-        c, (ixx, iyy, izz) = params.com[i], params.inertia[i]
-        new = (f'<inertial><origin xyz="{c[0]!r} {c[1]!r} {c[2]!r}"/>'
-               f'<mass value="{params.mass[i]!r}"/>'
-               f'<inertia ixx="{ixx!r}" ixy="0" ixz="0" iyy="{iyy!r}" iyz="0" izz="{izz!r}"/>'
+        # repr of a Python float is the shortest round-trip decimal; numpy >= 2 would
+        # print np.float64 as "np.float64(0.1)", which the URDF parser reads as 0.
+        c = [repr(float(x)) for x in params.com[i]]
+        ixx, iyy, izz = (repr(float(x)) for x in params.inertia[i])
+        new = (f'<inertial><origin xyz="{c[0]} {c[1]} {c[2]}"/>'
+               f'<mass value="{float(params.mass[i])!r}"/>'
+               f'<inertia ixx="{ixx}" ixy="0" ixz="0" iyy="{iyy}" iyz="0" izz="{izz}"/>'
                f"</inertial>")
-        text = text[: match.start()] + new + text[match.end():]
+        text = text[: body + match.start()] + new + text[body + match.end():]
     return text
 
 
