@@ -251,6 +251,11 @@ class FaraAT2Env(gym.Env):
         return self._step_count * self.dt
 
     @property
+    def tracking_error(self) -> NDArray:
+        """q − q_d (3,) [rad] of the current observation."""
+        return self._obs[OBS.q] - self._obs[OBS.q_ref]
+
+    @property
     def reference(self):
         """The reference of the current episode (``fara_gym.references.SinusoidReference``)."""
         return self._reference

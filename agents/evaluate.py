@@ -1,0 +1,152 @@
+"""``fara-gym evaluate``: controllers and trained agents on the same seeded episodes.
+
+A controller runs on the bare env, an agent on the wrapper it was trained with; both go
+through ``run_episode`` and the metrics of the reproduction, computed on every 1 kHz
+physics step (an agent's wrapper reports its substeps).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.scenarios import scenario_kwargs
+from fara_gym.experiments.io import atomic_write, write_json, write_text
+from fara_gym.experiments.metrics import tracking_metrics
+
+METRICS = ("rmse_transient", "rmse_steady", "chattering", "max_abs_error_steady")
+
+
+def run_episode(env: Any, policy: Any, seed: int) -> dict:
+    """One episode until truncation or termination; errors and torques at every physics step."""
+    obs, _ = env.reset(seed=seed)
+    errors, torques = [env.unwrapped.tracking_error[None]], []
+    start = np.ones(1, dtype=bool)
+    terminated = truncated = False
+    info: dict = {}
+    while not (terminated or truncated):
+        action, _ = policy.predict(obs[None], episode_start=start, deterministic=True)
+        start = np.zeros(1, dtype=bool)
+        obs, _, terminated, truncated, info = env.step(action[0])
+        sub = info.get("substeps")
+        errors.append(sub["tracking_error"] if sub else info["tracking_error"][None])
+        torques.append(sub["applied_torque"] if sub else info["applied_torque"][None])
+    e, u = np.concatenate(errors), np.concatenate(torques)
+    t = np.arange(len(e)) * env.unwrapped.dt
+    out = tracking_metrics(t, e, u)
+    out.update(terminated=bool(terminated), termination_reason=info.get("termination_reason", ""),
+               simulated_s=float(t[-1]))
+    return out
+
+
+def _candidates(controllers: list[str], agents: list[str]):
+    import controllers as ctrl
+
+    for name in controllers:
+        if name not in ctrl.METHODS:
+            raise ValueError(f"unknown controller {name!r}; choose from {', '.join(ctrl.METHODS)}")
+    loaded = []
+    for path in agents:
+        from agents.policy import AgentPolicy
+
+        loaded.append(AgentPolicy(path))
+    for name in controllers:
+        yield name, (lambda env, n=name: (env, ctrl.METHODS[n].from_env(env)))
+    for agent in loaded:
+        yield agent.name, (lambda env, a=agent: (a.wrap(env), a))
+
+
+def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes: int, out: str | Path,
+             duration_s: float = 30.0, seed: int = 0, initial_noise: float = 0.0,
+             progress: bool = True) -> dict:
+    """Every candidate on episodes seeded seed..seed+episodes−1; writes evaluation.json/.md/.png."""
+    from fara_gym.env import FaraAT2Env
+
+    kwargs = scenario_kwargs(scenario)
+    if not (isinstance(episodes, int) and episodes >= 1):
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    if not (duration_s > 0):
+        raise ValueError(f"duration must be > 0 s, got {duration_s}")
+    if not controllers and not agents:
+        raise ValueError("nothing to evaluate: give --controllers and/or --agent")
+    candidates = list(_candidates(controllers, agents))
+    results: dict[str, Any] = {"scenario": scenario, "episodes": episodes, "duration_s": duration_s,
+                               "seed": seed, "initial_noise": initial_noise, "candidates": {}}
+    bar = None
+    if progress:
+        try:
+            from tqdm.auto import tqdm
+            bar = tqdm(total=len(candidates) * episodes, desc="evaluate", unit="episode")
+        except ImportError:
+            pass
+    for label, build in candidates:
+        per_episode = []
+        for i in range(episodes):
+            env, policy = build(FaraAT2Env(**kwargs, episode_length_s=duration_s,
+                                           initial_position_noise=initial_noise))
+            try:
+                per_episode.append(run_episode(env, policy, seed + i))
+            finally:
+                env.close()
+            if bar is not None:
+                bar.update()
+        results["candidates"][label] = _aggregate(per_episode)
+    if bar is not None:
+        bar.close()
+    out = Path(out)
+    write_json(out / "evaluation.json", results)
+    write_text(out / "evaluation.md", markdown(results))
+    try:
+        _plot(results, out / "evaluation.png")
+    except ImportError:
+        pass
+    return results
+
+
+def _aggregate(per_episode: list[dict]) -> dict:
+    agg = {}
+    for key in METRICS:
+        arr = np.array([ep[key] for ep in per_episode])
+        agg[key] = {"mean": np.nanmean(arr, axis=0).tolist(), "std": np.nanstd(arr, axis=0).tolist()}
+    agg["terminated"] = sum(ep["terminated"] for ep in per_episode)
+    agg["termination_reasons"] = sorted({ep["termination_reason"] for ep in per_episode if ep["terminated"]})
+    agg["episodes"] = per_episode
+    return agg
+
+
+def markdown(results: dict) -> str:
+    lines = [f"# Evaluation on scenario `{results['scenario']}` ({results['episodes']} episode(s) "
+             f"of {results['duration_s']:g} s, seeds {results['seed']}..{results['seed'] + results['episodes'] - 1})",
+             "", "Mean ± std over episodes, per joint (J1, J2, J3).", "",
+             "| candidate | RMSE 0–1.5 s [rad] | RMSE 1.5 s–end [rad] | chattering Σ\\|Δτ\\| [N·m] | max \\|e\\| after 1.5 s [rad] | diverged |",
+             "|---|---|---|---|---|---|"]
+    for label, c in results["candidates"].items():
+        cells = [", ".join(f"{m:.3g}±{s:.2g}" for m, s in zip(c[k]["mean"], c[k]["std"])) for k in METRICS]
+        div = f"{c['terminated']} ({'; '.join(c['termination_reasons'])})" if c["terminated"] else "0"
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {div} |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot(results: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(results["candidates"])
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4))
+    width = 0.8 / max(len(labels), 1)
+    for k, (key, title) in enumerate((("rmse_transient", "RMSE 0–1.5 s"), ("rmse_steady", "RMSE 1.5 s–end"))):
+        for i, label in enumerate(labels):
+            c = results["candidates"][label][key]
+            ax[k].bar(np.arange(3) + i * width, c["mean"], width, yerr=c["std"], label=label)
+        ax[k].set_yscale("log")
+        ax[k].set_xticks(np.arange(3) + width * (len(labels) - 1) / 2, ["joint 1", "joint 2", "joint 3"])
+        ax[k].set_ylabel("RMSE of e1 [rad]")
+        ax[k].set_title(f"{title} ({results['scenario']})")
+    ax[0].legend(fontsize=8)
+    fig.tight_layout()
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
+    plt.close(fig)

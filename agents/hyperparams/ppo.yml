@@ -1,0 +1,24 @@
+residual:
+  n_envs: 2
+  learning_rate: 0.0003
+  n_steps: 512
+  batch_size: 128
+  n_epochs: 10
+  gamma: 0.98
+  gae_lambda: 0.95
+  policy_kwargs: {net_arch: [64, 64], log_std_init: -2.0}
+  normalize_obs: true
+  wrapper: {action_repeat: 10, scale: 20.0, gate_error: 0.001, action_penalty: 0.01}
+  env: {episode_length_s: 6.0}
+pure:
+  n_envs: 2
+  learning_rate: 0.0003
+  n_steps: 512
+  batch_size: 128
+  n_epochs: 10
+  gamma: 0.98
+  gae_lambda: 0.95
+  policy_kwargs: {net_arch: [64, 64]}
+  normalize_obs: true
+  wrapper: {action_repeat: 10, scale: [100.0, 300.0, 150.0], action_penalty: 0.0}
+  env: {episode_length_s: 6.0}

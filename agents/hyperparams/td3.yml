@@ -1,0 +1,28 @@
+residual:
+  n_envs: 1
+  learning_rate: 0.001
+  buffer_size: 100000
+  learning_starts: 1000
+  batch_size: 256
+  gamma: 0.98
+  train_freq: 1
+  gradient_steps: 1
+  action_noise_std: 0.1
+  policy_kwargs: {net_arch: [64, 64]}
+  normalize_obs: true
+  wrapper: {action_repeat: 10, scale: 20.0, gate_error: 0.001, action_penalty: 0.01}
+  env: {episode_length_s: 6.0}
+pure:
+  n_envs: 1
+  learning_rate: 0.001
+  buffer_size: 100000
+  learning_starts: 1000
+  batch_size: 256
+  gamma: 0.98
+  train_freq: 1
+  gradient_steps: 1
+  action_noise_std: 0.1
+  policy_kwargs: {net_arch: [64, 64]}
+  normalize_obs: true
+  wrapper: {action_repeat: 10, scale: [100.0, 300.0, 150.0], action_penalty: 0.0}
+  env: {episode_length_s: 6.0}

@@ -1,0 +1,27 @@
+"""Named scenarios: the paper's setup and harder ones in which a residual has something to learn.
+
+A scenario is a set of ``FaraAT2-v0`` options; training and evaluation select it by name.
+
+| name | what changes | why it is harder for AFxTSMC |
+|---|---|---|
+| ``paper`` | nothing: the paper's section 4.1 | (the reference case) |
+| ``payload`` | a 10 kg tool on link 3 that the nominal model does not know | the lumped disturbance grows by ~W⁻¹·(payload gravity and inertia), far above what Observer 3 (L = 20) follows on joint 3 |
+| ``heavy_mismatch`` | nominal model 0.6 × the true one (mismatch 0.4) and disturbance torques ×2 | D is ~3× larger and changes faster; the observer lags more |
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+SCENARIOS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "payload": {"payload_mass": 10.0},
+    "heavy_mismatch": {"mismatch": 0.4, "disturbance_scale": 2.0},
+}
+
+
+def scenario_kwargs(name: str) -> dict[str, Any]:
+    """The env options of scenario ``name``; ``ValueError`` lists the choices otherwise."""
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; choose from {', '.join(SCENARIOS)}")
+    return dict(SCENARIOS[name])

@@ -1,0 +1,135 @@
+"""The agent's view of the arm: a base controller at 1 kHz inside, the agent at a lower rate.
+
+``ControllerActionWrapper`` is a Gymnasium wrapper (not an override of ``predict``), so every
+SB3 algorithm, its replay buffer and ``SubprocVecEnv`` see one consistent action:
+
+- ``mode="residual"``: τ = τ_base + g · scale · a, with τ_base from the base controller
+  (default AFxTSMC) recomputed at every physics step, a ∈ [-1, 1]³ held for
+  ``action_repeat`` steps, ``scale`` [N·m] per joint and an optional gate g (below).
+- ``mode="pure"``: τ = scale · a; no base controller.
+
+The base controller's state lives here, one slot (this env), and restarts with the episode.
+Rewards are summed over the repeated physics steps; every physics step's error and torque
+are returned in ``info["substeps"]`` so that metrics (chattering, RMSE) are computed at
+1 kHz exactly as for a controller.
+
+Observation (float32, (OBS_DIM_AGENT,) = 20): the tracking error e1 ×100 and its log-scaled
+magnitude sign(e)·log10(1 + |e|/1e-7)/8 (which resolves 1e-7 rad as well as 1e-1), ė1 ×10,
+q, q̇, the base torque / scale (zeros in pure mode), and sin, cos of the time at 1 rad/s.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from fara_gym.spaces import OBS, torque_to_action
+
+MODES = ("residual", "pure")
+OBS_DIM_AGENT = 20
+LOG_ERROR_FLOOR = 1e-7  # rad: the log feature is linear below, logarithmic above
+
+
+def agent_features(obs: NDArray, base_torque: NDArray, scale: NDArray) -> NDArray:
+    """The agent's observation (20,) float32 from the env's (19,) and the base torque (3,)."""
+    e = obs[OBS.q] - obs[OBS.q_ref]
+    ed = obs[OBS.qd] - obs[OBS.qd_ref]
+    t = obs[OBS.time][0]
+    log_e = np.sign(e) * np.log10(1.0 + np.abs(e) / LOG_ERROR_FLOOR) / 8.0
+    return np.concatenate((100.0 * e, log_e, 10.0 * ed, obs[OBS.q], obs[OBS.qd],
+                           base_torque / scale, [np.sin(t), np.cos(t)])).astype(np.float32)
+
+
+class ControllerActionWrapper(gym.Wrapper):
+    """Residual (or pure) RL on top of a base controller; see the module docstring.
+
+    Args:
+        env: a ``FaraAT2-v0`` env (the wrapper reads ``env.unwrapped``'s model and limits).
+        mode: ``"residual"`` or ``"pure"``.
+        base_factory: builds the base controller from ``env`` (residual mode), e.g.
+            ``AFxTSMC.from_env``.
+        action_repeat: physics steps per agent step (≥ 1); 10 = a 100 Hz agent.
+        scale: residual (or, in pure mode, total) torque per unit action [N·m], (3,) or scalar.
+        gate_error: if set [rad], the residual of joint i is multiplied by
+            g_i = min(1, |e1_i| / gate_error): where the base controller already tracks
+            below ``gate_error`` the residual fades out proportionally, so its precision
+            is not traded away (see docs/rl_results.md); None applies it everywhere.
+        action_penalty: reward term −w Σ a² per physics step (≥ 0), so that a residual
+            that does not help costs something even where the tracking reward is flat.
+    """
+
+    def __init__(self, env: gym.Env, mode: str = "residual",
+                 base_factory: Callable[[gym.Env], Any] | None = None, action_repeat: int = 10,
+                 scale: ArrayLike = 20.0, gate_error: float | None = None,
+                 action_penalty: float = 0.0) -> None:
+        super().__init__(env)
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if not (isinstance(action_repeat, (int, np.integer)) and action_repeat >= 1):
+            raise ValueError(f"action_repeat must be an integer >= 1, got {action_repeat!r}")
+        scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), (3,)).copy()
+        if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
+            raise ValueError(f"scale must be finite and > 0 N·m, got {scale}")
+        if gate_error is not None and not (np.isfinite(gate_error) and gate_error > 0):
+            raise ValueError(f"gate_error must be None or > 0 rad, got {gate_error!r}")
+        if not (np.isfinite(action_penalty) and action_penalty >= 0):
+            raise ValueError(f"action_penalty must be >= 0, got {action_penalty!r}")
+        if mode == "residual" and base_factory is None:
+            raise ValueError("mode='residual' needs a base_factory (e.g. AFxTSMC.from_env)")
+        self.mode = mode
+        self.action_repeat = int(action_repeat)
+        self.scale = scale
+        self.gate_error = gate_error
+        self.action_penalty = float(action_penalty)
+        self.base = base_factory(env) if mode == "residual" else None
+        self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=np.float64)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(OBS_DIM_AGENT,),
+                                                dtype=np.float32)
+        self._obs = None
+        self._base_tau = np.zeros(3)
+        self._start = True
+
+    def _base_torque(self, obs: NDArray) -> NDArray:
+        if self.base is None:
+            return np.zeros(3)
+        action, _ = self.base.predict(obs[None], episode_start=np.array([self._start]))
+        self._start = False
+        return action[0] * self.torque_limit
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._obs, self._start = obs, True
+        self._base_tau = self._base_torque(obs)
+        return agent_features(obs, self._base_tau, self.scale), info
+
+    def step(self, action: ArrayLike):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be a finite array of shape (3,), got {action!r}")
+        a = np.clip(a, -1.0, 1.0)
+        total, errors, torques = 0.0, [], []
+        obs, terminated, truncated, info = self._obs, False, False, {}
+        for _ in range(self.action_repeat):
+            tau = self._base_tau + self._residual(obs, a) if self.mode == "residual" else self.scale * a
+            obs, reward, terminated, truncated, info = self.env.step(torque_to_action(tau, self.torque_limit))
+            total += reward - self.action_penalty * float(a @ a)
+            errors.append(info["tracking_error"])
+            torques.append(info["applied_torque"])
+            if terminated or truncated:
+                break
+            self._base_tau = self._base_torque(obs)
+        self._obs = obs
+        info = dict(info, substeps={"tracking_error": np.array(errors),
+                                    "applied_torque": np.array(torques)})
+        return agent_features(obs, self._base_tau, self.scale), total, terminated, truncated, info
+
+    def _residual(self, obs: NDArray, a: NDArray) -> NDArray:
+        res = self.scale * a
+        if self.gate_error is not None:
+            e = np.abs(obs[OBS.q] - obs[OBS.q_ref])
+            res = res * np.minimum(1.0, e / self.gate_error)
+        return res
