@@ -56,6 +56,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     tr.add_argument("--no-progress", action="store_true")
 
+    be = sub.add_parser("bench", help="benchmark the simulation loop (figures and ratios to the PyBullet floor)")
+    be.add_argument("--out", default="bench", help="folder for bench.json and bench_batch.png")
+    be.add_argument("--quick", action="store_true", help="fewer repeats, a 5 s episode")
+    be.add_argument("--no-reproduce", action="store_true", help="skip timing the full reproduction")
+
     ev = sub.add_parser("evaluate", help="controllers and agents on the same seeded episodes")
     ev.add_argument("--scenario", default="paper")
     ev.add_argument("--controllers", default="", help="comma-separated: A1,A2,A3,A4,CT")
@@ -105,6 +110,11 @@ def _run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "bench":
+        from fara_gym.experiments.bench import run
+
+        run(args.out, quick=args.quick, reproduce=not args.no_reproduce)
+        return 0
     if args.command in ("train", "evaluate"):
         try:
             return _run(args)
