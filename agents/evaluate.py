@@ -108,8 +108,12 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
 def _aggregate(per_episode: list[dict]) -> dict:
     agg = {}
     for key in METRICS:
-        arr = np.array([ep[key] for ep in per_episode])
-        agg[key] = {"mean": np.nanmean(arr, axis=0).tolist(), "std": np.nanstd(arr, axis=0).tolist()}
+        arr = np.array([ep[key] for ep in per_episode])  # (episodes, 3); NaN: window empty
+        ok = np.isfinite(arr)
+        n = ok.sum(axis=0)
+        mean = np.where(n > 0, np.where(ok, arr, 0.0).sum(axis=0) / np.maximum(n, 1), np.nan)
+        var = np.where(ok, (arr - mean) ** 2, 0.0).sum(axis=0) / np.maximum(n, 1)
+        agg[key] = {"mean": mean.tolist(), "std": np.where(n > 0, np.sqrt(var), np.nan).tolist()}
     agg["terminated"] = sum(ep["terminated"] for ep in per_episode)
     agg["termination_reasons"] = sorted({ep["termination_reason"] for ep in per_episode if ep["terminated"]})
     agg["episodes"] = per_episode

@@ -1,0 +1,176 @@
+"""RL agents: the residual wrapper, zero-initialised actors, train/save/load/evaluate."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents.evaluate import evaluate  # noqa: E402
+from agents.policy import AgentPolicy  # noqa: E402
+from agents.scenarios import SCENARIOS, scenario_kwargs  # noqa: E402
+from agents.train import load_hyperparams, train  # noqa: E402
+from agents.wrappers import OBS_DIM_AGENT, ControllerActionWrapper  # noqa: E402
+from controllers import AFxTSMC  # noqa: E402
+from fara_gym.env import FaraAT2Env  # noqa: E402
+from fara_gym.experiments.rollout import rollout  # noqa: E402
+
+
+def test_zero_residual_reproduces_afxtsmc_exactly():
+    env = FaraAT2Env()
+    ref = rollout(env, AFxTSMC.from_env(env), 0.5)
+    env.close()
+    wrapped = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, action_repeat=10)
+    obs, _ = wrapped.reset(seed=0)
+    assert obs.shape == (OBS_DIM_AGENT,) and obs.dtype == np.float32
+    errors, torques = [], []
+    for _ in range(50):  # 50 agent steps x 10 physics steps = 0.5 s
+        obs, reward, term, trunc, info = wrapped.step(np.zeros(3))
+        errors.append(info["substeps"]["tracking_error"])
+        torques.append(info["substeps"]["applied_torque"])
+    wrapped.close()
+    # Bit for bit: the wrapper adds an exact 0 to the same torques, in the same order.
+    np.testing.assert_array_equal(np.concatenate(errors), ref["e"][1:])
+    np.testing.assert_array_equal(np.concatenate(torques), ref["u"])
+
+
+def test_rewards_are_summed_over_repeated_steps():
+    plain = FaraAT2Env()
+    plain.reset(seed=0)
+    wrapped = ControllerActionWrapper(FaraAT2Env(), mode="pure", action_repeat=5, scale=10.0)
+    wrapped.reset(seed=0)
+    a = np.array([0.5, -0.2, 0.1])
+    expected = sum(plain.step(a * 10.0 / plain.torque_limit)[1] for _ in range(5))
+    _, reward, _, _, info = wrapped.step(a)
+    assert reward == pytest.approx(expected, rel=1e-12)  # the same floats, summed in the same order
+    assert info["substeps"]["tracking_error"].shape == (5, 3)
+
+
+def test_gate_fades_the_residual_where_tracking_is_precise():
+    env = FaraAT2Env(initial_position=(0.0, 0.0, 0.0))  # start on the reference: e = 0
+    wrapped = ControllerActionWrapper(env, base_factory=AFxTSMC.from_env, action_repeat=1, gate_error=1e-3)
+    wrapped.reset(seed=0)
+    base = AFxTSMC.from_env(FaraAT2Env(initial_position=(0.0, 0.0, 0.0)))
+    # With e1 = 0 exactly, the gate is 0 and a full residual of 1 adds nothing.
+    _, _, _, _, info = wrapped.step(np.ones(3))
+    env2 = FaraAT2Env(initial_position=(0.0, 0.0, 0.0))
+    obs, _ = env2.reset(seed=0)
+    action, _ = base.predict(obs, episode_start=np.array([True]))
+    np.testing.assert_array_equal(info["applied_torque"], action * env2.torque_limit)
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"mode": "hybrid"}, "mode"), ({"action_repeat": 0}, "action_repeat"),
+    ({"scale": -1.0}, "scale"), ({"gate_error": 0.0}, "gate_error"),
+    ({"action_penalty": -1.0}, "action_penalty"), ({"base_factory": None}, "base_factory")])
+def test_wrapper_rejects_bad_options(bad, match):
+    kwargs = {"base_factory": AFxTSMC.from_env, **bad}
+    with pytest.raises(ValueError, match=match):
+        ControllerActionWrapper(FaraAT2Env(), **kwargs)
+
+
+def test_wrapper_rejects_nan_action():
+    wrapped = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env)
+    wrapped.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        wrapped.step(np.array([np.nan, 0.0, 0.0]))
+
+
+def test_scenarios_are_valid_env_options():
+    for name in SCENARIOS:
+        FaraAT2Env(**scenario_kwargs(name)).close()
+    with pytest.raises(ValueError, match="unknown scenario"):
+        scenario_kwargs("moon")
+
+
+def test_hyperparameter_overrides_and_errors(tmp_path):
+    hp = load_hyperparams("sac", "residual", overrides=["wrapper.action_repeat=20", "batch_size=64"])
+    assert hp["wrapper"]["action_repeat"] == 20 and hp["batch_size"] == 64
+    with pytest.raises(ValueError, match="unknown wrapper"):
+        load_hyperparams("sac", "residual", overrides=["wrapper.colour=1"])
+    bad = tmp_path / "bad.yml"
+    bad.write_text("residual: [1, 2")
+    with pytest.raises(ValueError, match="not valid YAML"):
+        load_hyperparams("sac", "residual", path=bad)
+    with pytest.raises(ValueError, match="no mapping for mode"):
+        load_hyperparams("sac", "pure", path=tmp_path / "bad.yml") if False else \
+            load_hyperparams("sac", "pure", path=_write(tmp_path / "m.yml", "residual: {}\n"))
+    with pytest.raises(ValueError, match="cannot read"):
+        load_hyperparams("sac", "residual", path=tmp_path / "missing.yml")
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+# A few hundred agent steps per algorithm and mode, then save, load, evaluate. Short
+# episodes (0.3 s = 30 agent steps) and tiny networks keep all six under a minute.
+FAST = ["env.episode_length_s=0.3", "learning_starts=50", "policy_kwargs.net_arch=[16, 16]"]
+FAST_PPO = ["env.episode_length_s=0.3", "n_steps=64", "batch_size=32", "n_epochs=2",
+            "policy_kwargs.net_arch=[16, 16]"]
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+@pytest.mark.parametrize("mode", ["residual", "pure"])
+def test_train_save_load_evaluate(tmp_path, algo, mode):
+    out = tmp_path / f"{algo}_{mode}"
+    overrides = FAST_PPO if algo == "ppo" else FAST
+    train(mode, algo, 200, seed=0, out=out, scenario="paper", overrides=overrides,
+          eval_freq=100, checkpoint_freq=100, progress_bar=False)
+    for name in ("model.zip", "config.json", "vecnormalize.pkl"):
+        assert (out / name).is_file()
+    assert json.loads((out / "config.json").read_text())["algo"] == algo
+    agent = AgentPolicy(out)
+    res = evaluate("paper", ["A4"], [str(out)], episodes=1, out=tmp_path / "ev", duration_s=0.2,
+                   progress=False)
+    entry = res["candidates"][out.name]
+    assert all(np.isfinite(entry["rmse_transient"]["mean"]))
+    assert (tmp_path / "ev" / "evaluation.md").is_file()
+    assert agent.config["mode"] == mode
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+def test_zero_initialised_actor_applies_zero_residual(algo):
+    from stable_baselines3 import PPO, SAC, TD3
+
+    from agents.train import make_env, zero_last_layer
+
+    env = make_env("paper", "residual", {"action_repeat": 10})
+    model = {"sac": SAC, "td3": TD3, "ppo": PPO}[algo]("MlpPolicy", env, seed=0, device="cpu")
+    zero_last_layer(model, algo)
+    obs = np.random.default_rng(0).normal(size=(5, OBS_DIM_AGENT)).astype(np.float32)
+    action, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(action, np.zeros((5, 3)))  # tanh(0) = 0 / clip(0) = 0 exactly
+    env.close()
+
+
+def test_resume_continues_from_latest_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    train("residual", "sac", 100, seed=0, out=out, scenario="paper", overrides=FAST,
+          eval_freq=1000, checkpoint_freq=50, progress_bar=False)
+    train("residual", "sac", 150, seed=0, out=out, scenario="paper", overrides=FAST,
+          eval_freq=1000, checkpoint_freq=50, resume=True, progress_bar=False)
+    from stable_baselines3 import SAC
+
+    assert SAC.load(str(out / "model.zip")).num_timesteps == 150
+    with pytest.raises(ValueError, match="no checkpoint"):
+        train("residual", "sac", 10, seed=0, out=tmp_path / "empty", scenario="paper",
+              overrides=FAST, resume=True, progress_bar=False)
+
+
+def test_agent_policy_rejects_bad_folders(tmp_path):
+    with pytest.raises(ValueError, match="config.json"):
+        AgentPolicy(tmp_path)
+    (tmp_path / "config.json").write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        AgentPolicy(tmp_path)
+    (tmp_path / "config.json").write_text(json.dumps({"algo": "sac", "mode": "residual", "hyperparams": {}}))
+    with pytest.raises(ValueError, match="no model.zip"):
+        AgentPolicy(tmp_path)
+    (tmp_path / "model.zip").write_bytes(b"torn")
+    with pytest.raises(ValueError, match="cannot load"):
+        AgentPolicy(tmp_path)
