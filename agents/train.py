@@ -12,6 +12,7 @@ replay buffer and normalisation, for ``--resume``), ``eval/`` (periodic evaluati
 from __future__ import annotations
 
 import copy
+import inspect
 import json
 import os
 from pathlib import Path
@@ -70,7 +71,12 @@ def make_env(scenario: str, mode: str, wrapper: dict, env_options: dict | None =
     from controllers import AFxTSMC
     from fara_gym.env import FaraAT2Env
 
-    env = FaraAT2Env(**{**scenario_kwargs(scenario), **(env_options or {})})
+    options = {**scenario_kwargs(scenario), **(env_options or {})}
+    valid = set(inspect.signature(FaraAT2Env.__init__).parameters) - {"self"}
+    unknown = sorted(set(options) - valid)
+    if unknown:
+        raise ValueError(f"unknown env option(s) {unknown}; valid: {sorted(valid)}")
+    env = FaraAT2Env(**options)
     return ControllerActionWrapper(env, mode=mode, base_factory=AFxTSMC.from_env, **wrapper)
 
 
@@ -123,13 +129,8 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
           scenario: str = "payload", hyperparams: str | Path | None = None,
           overrides: list[str] | None = None, eval_freq: int = 5000, eval_episodes: int = 1,
           checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True) -> Path:
-    """Train one agent; return the output folder. Every input is validated before any work."""
-    import torch
-    from stable_baselines3 import PPO, SAC, TD3
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
-    from stable_baselines3.common.noise import NormalActionNoise
-    from stable_baselines3.common.vec_env import VecNormalize
-
+    """Train one agent; return the output folder. Every input is validated before any work
+    (and before torch is imported, so a typo fails in a fraction of a second)."""
     if mode not in ("residual", "pure"):
         raise ValueError(f"mode must be 'residual' or 'pure', got {mode!r}")
     if not (isinstance(timesteps, int) and timesteps > 0):
@@ -141,6 +142,17 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
     latest = _latest_checkpoint(ckpt_dir) if resume else None
     if resume and latest is None:
         raise ValueError(f"--resume: no checkpoint in {ckpt_dir}")
+    if not resume and (out / "model.zip").exists():
+        raise ValueError(f"{out} already holds a trained model; choose another --out or pass --resume")
+    # Build one env now: the env and wrapper options are validated before any training.
+    make_env(scenario, mode, hp.get("wrapper", {}), hp.get("env", {})).close()
+
+    import torch
+    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.vec_env import VecNormalize
+
     torch.set_num_threads(1)  # small nets: threads cost more than they give; 2 runs share 2 cores
     config = {"mode": mode, "algo": algo, "timesteps": timesteps, "seed": seed,
               "scenario": scenario, "hyperparams": hp}

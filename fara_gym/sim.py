@@ -58,8 +58,7 @@ class BulletArm:
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.client < 0:
             raise RuntimeError("could not connect to PyBullet")
-        c = self.client
-        pb.resetSimulation(physicsClientId=c)
+        c = self.client  # a new client starts with an empty world
         pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
         pb.setTimeStep(self.dt, physicsClientId=c)
         path = str(URDF_PATH)

@@ -1,0 +1,161 @@
+"""Every public entry point rejects bad input with a clear error, before any work starts.
+
+One table: (case id, call, expected message fragment). Library calls must raise
+``ValueError``; CLI calls must exit non-zero with the message on stderr and no traceback.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import controllers as C
+from fara_gym.cli import main
+from fara_gym.env import FaraAT2Env
+from fara_gym.model import ArmParameters, RobotModel
+
+LIBRARY_CASES = [
+    # environment options
+    ("env reference", lambda: FaraAT2Env(reference="spiral"), "reference"),
+    ("env derivatives", lambda: FaraAT2Env(reference_derivatives="spline"), "reference_derivatives"),
+    ("env initial nan", lambda: FaraAT2Env(initial_position=[np.nan, 0, 0]), "initial_position"),
+    ("env initial shape", lambda: FaraAT2Env(initial_position=[0, 0]), "initial_position"),
+    ("env noise negative", lambda: FaraAT2Env(initial_position_noise=-0.1), "initial_position_noise"),
+    ("env disturbance scale", lambda: FaraAT2Env(disturbance_scale=-1), "disturbance_scale"),
+    ("env mismatch 1", lambda: FaraAT2Env(mismatch=1.0), "mismatch"),
+    ("env mismatch negative", lambda: FaraAT2Env(mismatch=-0.1), "mismatch"),
+    ("env mismatch string", lambda: FaraAT2Env(mismatch="lots"), "mismatch"),
+    ("env payload negative", lambda: FaraAT2Env(payload_mass=-1), "payload_mass"),
+    ("env torque zero", lambda: FaraAT2Env(torque_limit=0), "torque_limit"),
+    ("env torque inf", lambda: FaraAT2Env(torque_limit=np.inf), "torque_limit"),
+    ("env episode zero", lambda: FaraAT2Env(episode_length_s=0), "episode_length_s"),
+    ("env weight negative", lambda: FaraAT2Env(w_pos=-1), "w_pos"),
+    ("env max velocity", lambda: FaraAT2Env(max_velocity=0), "max_velocity"),
+    ("env render mode", lambda: FaraAT2Env(render_mode="vr"), "render_mode"),
+    # model
+    ("model scale zero", lambda: RobotModel(scale=0.0), "scale"),
+    ("model scaled nan", lambda: RobotModel().scaled(np.nan), "factor"),
+    ("params mass", lambda: replace(ArmParameters.from_urdf(), mass=np.array([1.0, -1.0, 1.0])), "mass"),
+    ("params payload", lambda: ArmParameters.from_urdf().with_payload(-2.0), "payload"),
+    # controller configs
+    ("A1 omega 1", lambda: C.FTSMCConfig(omega1=1.0), "omega1"),
+    ("A1 gain negative", lambda: C.FTSMCConfig(kappa1=-18), "kappa1"),
+    ("A2 j even", lambda: C.NTSMCConfig(j=4), "j"),
+    ("A2 ratio", lambda: C.NTSMCConfig(j=7, l=3), "j/l"),
+    ("A3 w_bar zero", lambda: C.ATDCConfig(w_bar=0), "w_bar"),
+    ("A3 decay reading", lambda: C.ATDCConfig(decay="linear"), "decay"),
+    ("A4 rho1 half", lambda: C.AFxTSMCConfig(rho1=0.5), "rho1"),
+    ("A4 mu1 one", lambda: C.AFxTSMCConfig(mu1=1.0), "mu1"),
+    ("A4 gamma reading", lambda: C.AFxTSMCConfig(gamma_reading="psi2"), "gamma_reading"),
+    ("A4 floor nan", lambda: C.AFxTSMCConfig(upsilon_floor=np.nan), "upsilon_floor"),
+    ("A4 theta0 zero", lambda: C.AFxTSMCConfig(theta0=0.0), "theta0"),
+    ("TOSMO bound", lambda: C.TOSMOGains.from_bound(-20), "bound"),
+    ("FxTDO gain", lambda: C.FxTDOGains(xi1=0), "xi1"),
+    ("observer kind", lambda: C.make_observer("observer4", 0.001), "observer kind"),
+    ("controller dt", lambda: C.AFxTSMC(RobotModel(), dt=0.0, torque_limit=np.ones(3)), "dt"),
+    ("controller obs shape", lambda: C.AFxTSMC.from_env(FaraAT2Env()).predict(np.zeros(18)), "observation"),
+    ("controller obs nan", lambda: C.FTSMC.from_env(FaraAT2Env()).predict(np.full(19, np.nan)), "NaN"),
+]
+
+
+@pytest.mark.parametrize("case, call, match", LIBRARY_CASES, ids=[c[0] for c in LIBRARY_CASES])
+def test_library_rejects(case, call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
+
+
+def _actions():
+    env = FaraAT2Env()
+    env.reset(seed=0)
+    return env
+
+
+ACTION_CASES = [
+    ("action nan", [np.nan, 0, 0], "finite"),
+    ("action inf", [0, np.inf, 0], "finite"),
+    ("action short", [0, 0], "shape"),
+    ("action column", [[0], [0], [0]], "shape"),
+    ("action text", "abc", "action"),
+    ("action object", [object(), 0, 0], "action"),
+]
+
+
+@pytest.mark.parametrize("case, action, match", ACTION_CASES, ids=[c[0] for c in ACTION_CASES])
+def test_env_rejects_action_and_state_is_untouched(case, action, match):
+    env, ref = _actions(), _actions()
+    a = np.array([0.01, -0.02, 0.005])
+    env.step(a), ref.step(a)
+    with pytest.raises(ValueError, match=match):
+        env.step(action)
+    # After the rejected step both envs continue identically, bit for bit.
+    for _ in range(20):
+        o1 = env.step(a)[0]
+        o2 = ref.step(a)[0]
+    np.testing.assert_array_equal(o1, o2)
+
+
+CLI_CASES = [
+    ("reproduce duration", ["reproduce", "--duration", "-1"], "duration"),
+    ("reproduce experiments", ["reproduce", "--experiments", "example9"], "unknown experiment"),
+    ("reproduce jobs", ["reproduce", "--jobs", "0"], "--jobs"),
+    ("train timesteps", ["train", "--out", "X", "--timesteps", "0"], "timesteps"),
+    ("train algo", ["train", "--out", "X", "--algo", "dqn"], "algo"),
+    ("train mode", ["train", "--out", "X", "--mode", "hybrid"], "mode"),
+    ("train scenario", ["train", "--out", "X", "--scenario", "moon"], "unknown scenario"),
+    ("train hyperparams missing", ["train", "--out", "X", "--hyperparams", "/nonexistent.yml"], "cannot read"),
+    ("train set syntax", ["train", "--out", "X", "--set", "batch_size"], "key=value"),
+    ("train env option", ["train", "--out", "X", "--set", "env.gravity=3"], "unknown env option"),
+    ("train env value", ["train", "--out", "X", "--set", "env.mismatch=2"], "mismatch"),
+    ("train wrapper option", ["train", "--out", "X", "--set", "wrapper.colour=red"], "unknown wrapper"),
+    ("train wrapper value", ["train", "--out", "X", "--set", "wrapper.action_repeat=0"], "action_repeat"),
+    ("train resume empty", ["train", "--out", "{tmp}/none", "--resume"], "no checkpoint"),
+    ("evaluate controller", ["evaluate", "--controllers", "A9"], "unknown controller"),
+    ("evaluate scenario", ["evaluate", "--scenario", "moon", "--controllers", "A4"], "unknown scenario"),
+    ("evaluate agent path", ["evaluate", "--agent", "{tmp}/missing"], "config.json"),
+    ("evaluate nothing", ["evaluate"], "nothing to evaluate"),
+    ("evaluate episodes", ["evaluate", "--controllers", "A4", "--episodes", "0"], "episodes"),
+    ("evaluate duration", ["evaluate", "--controllers", "A4", "--duration", "nan"], "duration"),
+]
+
+
+@pytest.mark.parametrize("case, argv, match", CLI_CASES, ids=[c[0] for c in CLI_CASES])
+def test_cli_rejects(case, argv, match, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    with pytest.raises(SystemExit) if _argparse_level(argv) else _nothing():
+        code = main(argv)
+        assert code != 0
+    err = capsys.readouterr().err
+    assert match in err and "Traceback" not in err, err
+    assert not (tmp_path / "X").exists(), "work started before the input was checked"
+
+
+def _argparse_level(argv):
+    # argparse rejects types and choices itself (exit 2 via SystemExit)
+    text = " ".join(argv)
+    return any(k in text for k in ("--duration -1", "example9", "--algo dqn", "--mode hybrid",
+                                   "--timesteps 0", "--episodes 0", "--duration nan"))
+
+
+class _nothing:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_cli_error_as_a_process_has_no_traceback():
+    proc = subprocess.run([sys.executable, "-m", "fara_gym", "evaluate", "--controllers", "A9"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "unknown controller" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_the_table_is_large_enough():
+    # The reliability issue asks for at least 40 distinct cases.
+    assert len(LIBRARY_CASES) + len(ACTION_CASES) + len(CLI_CASES) >= 40
