@@ -59,12 +59,16 @@ class ControllerActionWrapper(gym.Wrapper):
             is not traded away (see docs/rl_results.md); None applies it everywhere.
         action_penalty: reward term −w Σ a² per physics step (≥ 0), so that a residual
             that does not help costs something even where the tracking reward is flat.
+        log_error_weight: reward term −w Σ_i log10(1 + |e1_i|/1e-7) per physics step
+            (≥ 0). The env's −w_pos Σ e² cannot tell 1e-7 rad from 1e-4 (both ≈ 0);
+            the log term charges every decade alike, so an agent that spoils a precise
+            joint pays for it.
     """
 
     def __init__(self, env: gym.Env, mode: str = "residual",
                  base_factory: Callable[[gym.Env], Any] | None = None, action_repeat: int = 10,
                  scale: ArrayLike = 20.0, gate_error: float | None = None,
-                 action_penalty: float = 0.0) -> None:
+                 action_penalty: float = 0.0, log_error_weight: float = 0.0) -> None:
         super().__init__(env)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -77,6 +81,8 @@ class ControllerActionWrapper(gym.Wrapper):
             raise ValueError(f"gate_error must be None or > 0 rad, got {gate_error!r}")
         if not (np.isfinite(action_penalty) and action_penalty >= 0):
             raise ValueError(f"action_penalty must be >= 0, got {action_penalty!r}")
+        if not (np.isfinite(log_error_weight) and log_error_weight >= 0):
+            raise ValueError(f"log_error_weight must be >= 0, got {log_error_weight!r}")
         if mode == "residual" and base_factory is None:
             raise ValueError("mode='residual' needs a base_factory (e.g. AFxTSMC.from_env)")
         self.mode = mode
@@ -84,6 +90,7 @@ class ControllerActionWrapper(gym.Wrapper):
         self.scale = scale
         self.gate_error = gate_error
         self.action_penalty = float(action_penalty)
+        self.log_error_weight = float(log_error_weight)
         self.base = base_factory(env) if mode == "residual" else None
         self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
@@ -117,6 +124,9 @@ class ControllerActionWrapper(gym.Wrapper):
             tau = self._base_tau + self._residual(obs, a) if self.mode == "residual" else self.scale * a
             obs, reward, terminated, truncated, info = self.env.step(torque_to_action(tau, self.torque_limit))
             total += reward - self.action_penalty * float(a @ a)
+            if self.log_error_weight:
+                total -= self.log_error_weight * float(
+                    np.sum(np.log10(1.0 + np.abs(info["tracking_error"]) / LOG_ERROR_FLOOR)))
             errors.append(info["tracking_error"])
             torques.append(info["applied_torque"])
             if terminated or truncated:
