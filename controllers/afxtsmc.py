@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from controllers._math import floored_abs, spow
+from fara_gym import kernels
 from controllers.base import ControllerPolicy, StepModel
 from controllers.config import NON_NEGATIVE, POSITIVE, check_fields
 from controllers.observers import TOSMO, TOSMOGains
@@ -103,10 +104,35 @@ class AFxTSMCConfig:
 
 
 class AFxTSMC(ControllerPolicy):
+    """A4. With numba installed (``fara_gym.kernels.backend() == "numba"``) each call runs
+    as one compiled kernel (``controllers._kernels.afxtsmc_step``), which mirrors the numpy
+    code below operation for operation; ``FARA_GYM_BACKEND=numpy`` forces the reference."""
+
     def __init__(self, nominal_model, dt, torque_limit, config: AFxTSMCConfig | None = None):
         super().__init__(nominal_model, dt, torque_limit)
         self.config = config or AFxTSMCConfig()
         self.observer = TOSMO(self.dt, self.config.observer)
+        self._use_kernel = kernels.backend() == "numba" and hasattr(nominal_model, "_cw")
+        c, g = self.config, self.config.observer
+        self._kernel_params = np.array([
+            c.psi1, c.kappa1, c.mu1, c.rho1, c.kappa2, c.rho2, c.c_gamma,
+            c.kappa3_sign * c.kappa3, c.rho3, c.lam, c.beta, c.rho_res, c.theta_bar, c.theta0,
+            c.upsilon_floor, float(c.decay_reading == "product"), g.pi1, g.pi2, g.pi3, g.rho,
+            self.dt])
+
+    def compute_torque(self, obs, reset):
+        if not self._use_kernel:
+            return super().compute_torque(obs, reset)
+        from controllers._kernels import afxtsmc_step
+
+        n, o, model = obs.shape[0], self.observer, self.nominal_model
+        tau, s, ups, gain, d_hat, u_eq, u_r = (np.empty((n, 3)) for _ in range(7))
+        afxtsmc_step(np.ascontiguousarray(obs), np.ascontiguousarray(reset, dtype=np.bool_),
+                     model._cw, model._cg, model.scale, self._kernel_params, o.v1, o.v2, o.d_hat,
+                     o._q, o._qd, o._w, o._h, self.theta, tau, s, ups, gain, d_hat, u_eq, u_r)
+        self.internals = {"s": s, "upsilon": ups, "gain": gain, "d_hat": d_hat, "u_eq": u_eq,
+                          "u_r": u_r, "torque": tau}
+        return tau
 
     def _allocate(self, n):
         self.theta = np.full((n, 3), self.config.theta0)

@@ -97,7 +97,9 @@ class _Observer:
             self.v1 = np.where(r, m.q, self.v1)
             self.v2 = np.where(r, m.qd, self.v2)
             self.d_hat = np.where(r, 0.0, self.d_hat)
-        self._q, self._qd, self._w, self._h = m.q, m.qd, m.w, m.h
+        # Copies: m.q and m.qd are views of the caller's observation array, which a caller
+        # may reuse for the next step.
+        self._q, self._qd, self._w, self._h = m.q.copy(), m.qd.copy(), m.w, m.h
         return self.d_hat
 
     def _advance(self, nominal: NDArray) -> None:

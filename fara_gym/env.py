@@ -8,9 +8,11 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from fara_gym import kernels
 from fara_gym.disturbances import COULOMB, VISCOUS, friction_torque, paper_disturbance
 from fara_gym.model import ArmParameters, RobotModel
-from fara_gym.references import DERIVATIVE_MODES, paper_reference, random_reference
+from fara_gym.references import (DERIVATIVE_MODES, ReferenceTable, paper_reference,
+                                  random_reference)
 from fara_gym.sim import BulletArm
 from fara_gym.spaces import OBS, OBS_DIM
 
@@ -167,6 +169,7 @@ class FaraAT2Env(gym.Env):
         self._sim = BulletArm(self.dt, gui=render_mode == "human",
                               params=self.model.params if self.payload_mass > 0 else None)
         self._reference = paper_reference()
+        self._table = ReferenceTable(self._reference, self.dt, self.reference_derivatives)
         self._step_count = 0
         self._q = np.zeros(3)
         self._qd = np.zeros(3)
@@ -178,6 +181,7 @@ class FaraAT2Env(gym.Env):
         super().reset(seed=seed)
         if self.reference_kind == "random":
             self._reference = random_reference(self.np_random)
+        self._table = ReferenceTable(self._reference, self.dt, self.reference_derivatives)
         q0 = self.initial_position.copy()
         if self.initial_position_noise > 0:
             q0 += self.np_random.uniform(-self.initial_position_noise,
@@ -274,7 +278,7 @@ class FaraAT2Env(gym.Env):
         return low, high
 
     def _observation(self, prev_tau: NDArray | None = None) -> NDArray:
-        pos, vel, acc = self._reference.derivatives(self.time, self.dt, self.reference_derivatives)
+        pos, vel, acc = self._table.at(self._step_count)
         tau = np.zeros(3) if prev_tau is None else prev_tau
         return np.concatenate((self._q, self._qd, pos, vel, acc, tau, [self.time]))
 
@@ -288,13 +292,22 @@ class FaraAT2Env(gym.Env):
         if self.nominal_model.params is self.model.params:
             # Ŵ = s W, ĥ = s h: D = W⁻¹(τ − h − f_r − τ_d) − W⁻¹(τ/s − h), one solve, no h.
             s = self.nominal_model.scale / self.model.scale
-            return np.linalg.solve(self.model.mass_matrix(q), tau * (1.0 - 1.0 / s) - resist)
+            rhs = tau * (1.0 - 1.0 / s) - resist
+            if self.model._numba:
+                out = np.empty((1, 3))
+                kernels.mass_solve_kernel(q[None], rhs[None], self.model._cw, self.model.scale, out)
+                return out[0]
+            return np.linalg.solve(self.model.mass_matrix(q), rhs)
         w, h = self.model.dynamics(q, qd)
         qdd = np.linalg.solve(w, tau - h - resist)
         w_n, h_n = self.nominal_model.dynamics(q, qd)
         return qdd - np.linalg.solve(w_n, tau - h_n)
 
     def _check_action(self, action: ArrayLike) -> NDArray:
+        if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == (3,):
+            if np.isfinite(action).all():  # the common case, checked cheaply
+                return action
+            raise ValueError(f"action must be finite (no NaN or inf), got {action}")
         try:
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError):

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from fara_gym import kernels
 from fara_gym.assets import URDF_PATH
 
 N_JOINTS = 3
@@ -181,6 +182,7 @@ class RobotModel:
         self._inertia = p.inertia
         self._origins = p.joint_origins
         self._fit_basis()
+        self._numba = kernels.backend() == "numba"
 
     def scaled(self, factor: float) -> RobotModel:
         """The same arm with W, Q, g multiplied by ``factor`` (on top of this scale)."""
@@ -290,6 +292,11 @@ class RobotModel:
     def mass_matrix(self, q: ArrayLike) -> NDArray:
         """Inertia matrix W(q): (..., 3, 3) [kg·m²], symmetric positive definite."""
         q = np.asarray(q, dtype=np.float64)
+        if self._numba:
+            flat = np.ascontiguousarray(q.reshape(-1, 3))
+            w = np.empty((flat.shape[0], 3, 3))
+            kernels.mass_kernel(flat, self._cw, self.scale, w)
+            return w.reshape(q.shape[:-1] + (3, 3))
         theta = q @ _THETA
         phi = np.concatenate((np.ones(theta.shape[:-1] + (1,)), np.cos(theta), np.sin(theta)), axis=-1)
         return (self.scale * (phi @ self._cw)).reshape(q.shape[:-1] + (3, 3))
@@ -318,6 +325,18 @@ class RobotModel:
     def dynamics(self, q: ArrayLike, qd: ArrayLike) -> tuple[NDArray, NDArray]:
         """W (..., 3, 3) and the bias h = Q q̇ + g (..., 3) [N·m], from one basis evaluation."""
         q, qd = np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64)
+        if self._numba:
+            shape = np.broadcast_shapes(q.shape, qd.shape)
+            fq = np.ascontiguousarray(np.broadcast_to(q, shape).reshape(-1, 3))
+            fqd = np.ascontiguousarray(np.broadcast_to(qd, shape).reshape(-1, 3))
+            w = np.empty((fq.shape[0], 3, 3))
+            h = np.empty((fq.shape[0], 3))
+            kernels.dynamics_kernel(fq, fqd, self._cw, self._cg, self.scale, w, h)
+            return w.reshape(shape[:-1] + (3, 3)), h.reshape(shape)
+        return self._dynamics_numpy(q, qd)
+
+    def _dynamics_numpy(self, q: NDArray, qd: NDArray) -> tuple[NDArray, NDArray]:
+        """The reference implementation of ``dynamics`` (what the numba kernel must match)."""
         w, g, dw2, dw3 = self._fast_terms(q)
         # (Q q̇)_a = Σ_c (∂W/∂q_c q̇)_a q̇_c − ½ q̇ᵀ (∂W/∂q_a) q̇, with ∂W/∂q1 = 0.
         v2 = (dw2 @ qd[..., None])[..., 0]

@@ -66,6 +66,40 @@ class SinusoidReference:
         return now, (now - prev) / dt, (nxt - 2.0 * now + prev) / dt**2
 
 
+class ReferenceTable:
+    """p_d, ṗ_d, p̈_d on the step grid t_k = k·dt, evaluated ``chunk`` steps at a time.
+
+    The env needs the reference at every step; one vectorised evaluation per 1000 steps
+    costs what ~3 per-step calls did. The grid definition is that of ``derivatives``
+    (with positions sampled at j·dt, j integer).
+    """
+
+    def __init__(self, reference: SinusoidReference, dt: float, mode: DerivativeMode,
+                 chunk: int = 1000) -> None:
+        self.reference, self.dt, self.mode, self.chunk = reference, dt, mode, chunk
+        self._start = None
+        self._pos = self._vel = self._acc = None
+
+    def _fill(self, k0: int) -> None:
+        j = np.arange(k0 - 1, k0 + self.chunk + 1)
+        t = j * self.dt
+        if self.mode == "analytic":
+            pos, vel, acc = self.reference.analytic(t[1:-1])
+        else:
+            p = self.reference.position(t)
+            pos = p[1:-1]
+            vel = (p[1:-1] - p[:-2]) / self.dt
+            acc = (p[2:] - 2.0 * p[1:-1] + p[:-2]) / self.dt**2
+        self._start, self._pos, self._vel, self._acc = k0, pos, vel, acc
+
+    def at(self, k: int) -> tuple[NDArray, NDArray, NDArray]:
+        """p_d, ṗ_d, p̈_d (3,) each at step ``k`` ≥ 0."""
+        if self._start is None or not self._start <= k < self._start + self.chunk:
+            self._fill(k)
+        i = k - self._start
+        return self._pos[i], self._vel[i], self._acc[i]
+
+
 def paper_reference() -> SinusoidReference:
     """p1d = 0.5 cos(t/2) − 0.5, p2d = 0.3 cos t − 0.3, p3d = 0.2 cos t − 0.2 [rad]."""
     return SinusoidReference(amplitude=[[0.5], [0.3], [0.2]], frequency=[[0.5], [1.0], [1.0]],
