@@ -193,3 +193,50 @@ def test_fast_path_equals_reference_path(q, qd):
     # Two exact formulas in float64; measured agreement ~2e-14 on W and ~5e-13 on h.
     np.testing.assert_allclose(w, w_ref, rtol=0, atol=1e-11)
     np.testing.assert_allclose(h, h_ref, rtol=0, atol=1e-9)
+
+
+# ---------------------------------------------------------------- divergence
+def _unstable(env):
+    from controllers import ControllerPolicy
+
+    class AntiDamping(ControllerPolicy):
+        # Deliberately destabilising: negative damping of 50 1/s on the velocity error, so
+        # q̇ grows like e^(50 t) until the env's max_velocity ends the episode.
+        def _control(self, m, reset):
+            return m.torque(m.qdd_ref + 50.0 * m.e2 + 50.0 * m.e1)
+
+    return AntiDamping.from_env(env)
+
+
+def test_destabilising_controller_ends_the_episode_with_a_reason():
+    env = FaraAT2Env()
+    policy = _unstable(env)
+    obs, _ = env.reset(seed=0)
+    for k in range(5000):
+        action, _ = policy.predict(obs)
+        obs, _, terminated, _, info = env.step(np.clip(action, -1, 1))
+        assert np.all(np.isfinite(obs))
+        if terminated:
+            break
+    assert terminated and info["termination_reason"], "the runaway was not caught"
+    env.close()
+
+
+def test_evaluate_reports_divergence_instead_of_crashing(tmp_path, monkeypatch):
+    pytest.importorskip("yaml")
+    import controllers
+
+    from agents.evaluate import evaluate
+
+    class Unstable(controllers.ComputedTorque):
+        @classmethod
+        def from_env(cls, env, **kw):
+            return _unstable(env)
+
+    monkeypatch.setitem(controllers.METHODS, "UNSTABLE", Unstable)
+    res = evaluate("paper", ["UNSTABLE", "A4"], [], episodes=1, out=tmp_path, duration_s=2.0,
+                   progress=False)
+    bad = res["candidates"]["UNSTABLE"]
+    assert bad["terminated"] == 1 and bad["termination_reasons"]
+    assert res["candidates"]["A4"]["terminated"] == 0
+    assert "| UNSTABLE |" in (tmp_path / "evaluation.md").read_text()
