@@ -185,8 +185,9 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
         if mode == "residual":
             zero_last_layer(model, algo)
     callbacks = CallbackList([
-        CheckpointCallback(max(checkpoint_freq // n_envs, 1), str(ckpt_dir),
-                           save_replay_buffer=algo != "ppo", save_vecnormalize=normalize),
+        _pruning_checkpoints(CheckpointCallback)(
+            max(checkpoint_freq // n_envs, 1), str(ckpt_dir),
+            save_replay_buffer=algo != "ppo", save_vecnormalize=normalize),
         EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
                      log_path=str(out / "eval"), deterministic=True, verbose=0),
     ])
@@ -198,6 +199,25 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
     venv.close()
     eval_env.close()
     return out
+
+
+def _pruning_checkpoints(base: type) -> type:
+    """SB3's CheckpointCallback that keeps only the newest two checkpoints: a replay
+    buffer is ~18 MB, and --resume needs only the latest."""
+
+    class PruningCheckpointCallback(base):
+        def _on_step(self) -> bool:
+            result = super()._on_step()
+            if self.n_calls % self.save_freq == 0:
+                steps = sorted({int(p.stem.split("_")[-2]) for p in Path(self.save_path).glob("rl_model_*_steps.*")
+                                if p.stem.split("_")[-2].isdigit()})
+                for old in steps[:-2]:
+                    for name in (f"rl_model_{old}_steps.zip", f"rl_model_replay_buffer_{old}_steps.pkl",
+                                 f"rl_model_vecnormalize_{old}_steps.pkl"):
+                        (Path(self.save_path) / name).unlink(missing_ok=True)
+            return result
+
+    return PruningCheckpointCallback
 
 
 def _save_atomically(model: Any, venv: Any, out: Path) -> None:
