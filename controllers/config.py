@@ -8,6 +8,8 @@ import math
 def check_range(name: str, value: float, low: float = -math.inf, high: float = math.inf,
                 low_open: bool = False, high_open: bool = False) -> float:
     """Return ``value`` as float if it lies in the range, else raise ``ValueError`` naming it."""
+    if isinstance(value, (str, bytes, bool)):  # float("2") and float(True) would pass
+        raise ValueError(f"{name} must be a number, got {value!r}")
     try:
         x = float(value)
     except (TypeError, ValueError):
