@@ -73,40 +73,19 @@ def dynamics_kernel(q, qd, cw, cg, scale, w_out, h_out):  # pragma: no cover - c
     phi = np.empty(13)
     d2 = np.empty(13)
     d3 = np.empty(13)
-    w = np.empty(9)
-    dw2 = np.empty(9)
-    dw3 = np.empty(9)
-    g = np.empty(3)
-    v2 = np.empty(3)
-    v3 = np.empty(3)
     for b in range(q.shape[0]):
-        trig_basis_into(q[b, 1], q[b, 2], phi, d2, d3)
-        for i in range(9):
-            acc = 0.0
-            acc2 = 0.0
-            acc3 = 0.0
-            for m in range(13):
-                acc += phi[m] * cw[m, i]
-                acc2 += d2[m] * cw[m, i]
-                acc3 += d3[m] * cw[m, i]
-            w[i] = acc
-            dw2[i] = acc2
-            dw3[i] = acc3
-        for j in range(3):
-            acc = 0.0
-            for m in range(13):
-                acc += phi[m] * cg[m, j]
-            g[j] = acc
-        for i in range(3):
-            v2[i] = dw2[3 * i] * qd[b, 0] + dw2[3 * i + 1] * qd[b, 1] + dw2[3 * i + 2] * qd[b, 2]
-            v3[i] = dw3[3 * i] * qd[b, 0] + dw3[3 * i + 1] * qd[b, 1] + dw3[3 * i + 2] * qd[b, 2]
-        quad2 = qd[b, 0] * v2[0] + qd[b, 1] * v2[1] + qd[b, 2] * v2[2]
-        quad3 = qd[b, 0] * v3[0] + qd[b, 1] * v3[1] + qd[b, 2] * v3[2]
-        for i in range(3):
-            half = 0.0 if i == 0 else (0.5 * quad2 if i == 1 else 0.5 * quad3)
-            h_out[b, i] = scale * (v2[i] * qd[b, 1] + v3[i] * qd[b, 2] - half + g[i])
-            for j in range(3):
-                w_out[b, i, j] = scale * w[3 * i + j]
+        dynamics_one(q[b], qd[b], cw, cg, scale, phi, d2, d3, w_out[b], h_out[b])
+
+
+@njit
+def mass_one(q, cw, scale, phi, d2, d3, w_out):  # pragma: no cover - compiled
+    """W (3, 3) into ``w_out`` for one state q (3,)."""
+    trig_basis_into(q[1], q[2], phi, d2, d3)
+    for i in range(9):
+        acc = 0.0
+        for m in range(13):
+            acc += phi[m] * cw[m, i]
+        w_out[i // 3, i % 3] = scale * acc
 
 
 @njit
@@ -116,30 +95,14 @@ def mass_kernel(q, cw, scale, w_out):  # pragma: no cover - compiled
     d2 = np.empty(13)
     d3 = np.empty(13)
     for b in range(q.shape[0]):
-        trig_basis_into(q[b, 1], q[b, 2], phi, d2, d3)
-        for i in range(9):
-            acc = 0.0
-            for m in range(13):
-                acc += phi[m] * cw[m, i]
-            w_out[b, i // 3, i % 3] = scale * acc
+        mass_one(q[b], cw, scale, phi, d2, d3, w_out[b])
 
 
 @njit
 def solve3_kernel(w, rhs, out):  # pragma: no cover - compiled
     """x = W⁻¹ rhs for (n, 3, 3) W and (n, 3) rhs, by cofactors (W is SPD, cond ≲ 15 here)."""
     for b in range(w.shape[0]):
-        a00, a01, a02 = w[b, 0, 0], w[b, 0, 1], w[b, 0, 2]
-        a10, a11, a12 = w[b, 1, 0], w[b, 1, 1], w[b, 1, 2]
-        a20, a21, a22 = w[b, 2, 0], w[b, 2, 1], w[b, 2, 2]
-        c00 = a11 * a22 - a12 * a21
-        c01 = a12 * a20 - a10 * a22
-        c02 = a10 * a21 - a11 * a20
-        det = a00 * c00 + a01 * c01 + a02 * c02
-        inv = 1.0 / det
-        r0, r1, r2 = rhs[b, 0], rhs[b, 1], rhs[b, 2]
-        out[b, 0] = (c00 * r0 + (a02 * a21 - a01 * a22) * r1 + (a01 * a12 - a02 * a11) * r2) * inv
-        out[b, 1] = (c01 * r0 + (a00 * a22 - a02 * a20) * r1 + (a02 * a10 - a00 * a12) * r2) * inv
-        out[b, 2] = (c02 * r0 + (a01 * a20 - a00 * a21) * r1 + (a00 * a11 - a01 * a10) * r2) * inv
+        solve3_one(w[b], rhs[b, 0], rhs[b, 1], rhs[b, 2], out[b])
 
 
 @njit
@@ -194,10 +157,5 @@ def mass_solve_kernel(q, rhs, cw, scale, out):  # pragma: no cover - compiled
     d3 = np.empty(13)
     w = np.empty((3, 3))
     for b in range(q.shape[0]):
-        trig_basis_into(q[b, 1], q[b, 2], phi, d2, d3)
-        for i in range(9):
-            acc = 0.0
-            for m in range(13):
-                acc += phi[m] * cw[m, i]
-            w[i // 3, i % 3] = scale * acc
+        mass_one(q[b], cw, scale, phi, d2, d3, w)
         solve3_one(w, rhs[b, 0], rhs[b, 1], rhs[b, 2], out[b])

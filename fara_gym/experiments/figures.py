@@ -22,6 +22,12 @@ def _load(out: Path, name: str) -> dict | None:
     return dict(np.load(path)) if path.is_file() else None
 
 
+def _load_all(out: Path, names: list[str], needs: str | None = None) -> dict[str, dict]:
+    """The saved traces of ``names`` that exist (and hold ``needs``, if given)."""
+    traces = {n: _load(out, n) for n in names}
+    return {n: t for n, t in traces.items() if t is not None and (needs is None or needs in t)}
+
+
 def _save(fig, path: Path) -> str:
     fig.tight_layout()
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
@@ -53,8 +59,7 @@ def fig_observers(out: Path) -> str | None:
 
 
 def fig_tracking(out: Path, methods: list[str]) -> str | None:
-    traces = {m: _load(out, m) for m in methods}
-    traces = {m: v for m, v in traces.items() if v is not None}
+    traces = _load_all(out, methods)
     if not traces:
         return None
     fig, ax = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
@@ -75,8 +80,7 @@ def fig_tracking(out: Path, methods: list[str]) -> str | None:
 
 
 def fig_sliding(out: Path, methods: list[str]) -> str | None:
-    traces = {m: _load(out, m) for m in methods}
-    traces = {m: v for m, v in traces.items() if v is not None and "s" in v}
+    traces = _load_all(out, methods, needs="s")
     if not traces:
         return None
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
@@ -92,8 +96,7 @@ def fig_sliding(out: Path, methods: list[str]) -> str | None:
 
 
 def fig_errors(out: Path, methods: list[str]) -> str | None:
-    traces = {m: _load(out, m) for m in methods}
-    traces = {m: v for m, v in traces.items() if v is not None}
+    traces = _load_all(out, methods)
     if not traces:
         return None
     fig, ax = plt.subplots(2, 3, figsize=(13, 6.5))
@@ -115,8 +118,7 @@ def fig_errors(out: Path, methods: list[str]) -> str | None:
 
 
 def fig_gains_torques(out: Path, methods: list[str]) -> str | None:
-    traces = {m: _load(out, m) for m in methods}
-    traces = {m: v for m, v in traces.items() if v is not None}
+    traces = _load_all(out, methods)
     if not traces:
         return None
     fig, ax = plt.subplots(2, 3, figsize=(13, 6.5))
