@@ -108,9 +108,10 @@ class AFxTSMC(ControllerPolicy):
     as one compiled kernel (``controllers._kernels.afxtsmc_step``), which mirrors the numpy
     code below operation for operation; ``FARA_GYM_BACKEND=numpy`` forces the reference."""
 
+    config_class = AFxTSMCConfig
+
     def __init__(self, nominal_model, dt, torque_limit, config: AFxTSMCConfig | None = None):
-        super().__init__(nominal_model, dt, torque_limit)
-        self.config = config or AFxTSMCConfig()
+        super().__init__(nominal_model, dt, torque_limit, config)
         self.observer = TOSMO(self.dt, self.config.observer)
         self._use_kernel = kernels.backend() == "numba" and hasattr(nominal_model, "_cw")
         c, g = self.config, self.config.observer

@@ -60,9 +60,7 @@ class ATDCConfig:
 
 
 class ATDC(ControllerPolicy):
-    def __init__(self, nominal_model, dt, torque_limit, config: ATDCConfig | None = None):
-        super().__init__(nominal_model, dt, torque_limit)
-        self.config = config or ATDCConfig()
+    config_class = ATDCConfig
 
     def _allocate(self, n):
         self.integral = np.zeros((n, 3))  # ∫e dt [rad·s]

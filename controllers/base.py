@@ -63,9 +63,13 @@ class ControllerPolicy:
         nominal_model: the controller's model of the arm (Ŵ, Q̂, ĝ).
         dt: control period [s] (the env's physics step).
         torque_limit: (3,) [N·m], the env's action scale.
+        config: an instance of the subclass's ``config_class`` (its defaults if None).
     """
 
-    def __init__(self, nominal_model: RobotModel, dt: float, torque_limit: NDArray) -> None:
+    config_class: type | None = None  # the subclass's frozen config dataclass
+
+    def __init__(self, nominal_model: RobotModel, dt: float, torque_limit: NDArray,
+                 config: Any = None) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a finite number > 0 s, got {dt}")
         limit = np.broadcast_to(np.asarray(torque_limit, dtype=np.float64), (3,))
@@ -76,6 +80,11 @@ class ControllerPolicy:
         self.torque_limit = limit.copy()
         self.n_envs = 0
         self.internals: dict[str, NDArray] = {}
+        if self.config_class is not None:
+            if config is not None and not isinstance(config, self.config_class):
+                raise ValueError(f"config must be a {self.config_class.__name__}, "
+                                 f"got {type(config).__name__}")
+            self.config = config if config is not None else self.config_class()
 
     @classmethod
     def from_env(cls, env: Any, **kwargs: Any) -> ControllerPolicy:

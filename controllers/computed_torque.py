@@ -21,9 +21,7 @@ class ComputedTorqueConfig:
 
 
 class ComputedTorque(ControllerPolicy):
-    def __init__(self, nominal_model, dt, torque_limit, config: ComputedTorqueConfig | None = None):
-        super().__init__(nominal_model, dt, torque_limit)
-        self.config = config or ComputedTorqueConfig()
+    config_class = ComputedTorqueConfig
 
     def _control(self, m: StepModel, reset):
         c = self.config

@@ -39,9 +39,7 @@ class FTSMCConfig:
 
 
 class FTSMC(ControllerPolicy):
-    def __init__(self, nominal_model, dt, torque_limit, config: FTSMCConfig | None = None):
-        super().__init__(nominal_model, dt, torque_limit)
-        self.config = config or FTSMCConfig()
+    config_class = FTSMCConfig
 
     def _control(self, m: StepModel, reset):
         c = self.config

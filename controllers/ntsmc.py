@@ -44,9 +44,7 @@ class NTSMCConfig:
 
 
 class NTSMC(ControllerPolicy):
-    def __init__(self, nominal_model, dt, torque_limit, config: NTSMCConfig | None = None):
-        super().__init__(nominal_model, dt, torque_limit)
-        self.config = config or NTSMCConfig()
+    config_class = NTSMCConfig
 
     def _control(self, m: StepModel, reset):
         c = self.config

@@ -39,10 +39,11 @@ class SMCConfig:
 class ConventionalSMC(ControllerPolicy):
     """Conventional SMC; ``observers`` names the observers run beside it (Example 1)."""
 
+    config_class = SMCConfig
+
     def __init__(self, nominal_model, dt, torque_limit, config: SMCConfig | None = None,
                  observers: tuple[str, ...] = ("observer1", "observer2", "observer3")):
-        super().__init__(nominal_model, dt, torque_limit)
-        self.config = config or SMCConfig()
+        super().__init__(nominal_model, dt, torque_limit, config)
         self.observers = {name: make_observer(name, self.dt) for name in observers}
 
     def _control(self, m: StepModel, reset):
