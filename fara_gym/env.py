@@ -196,7 +196,7 @@ class FaraAT2Env(gym.Env):
     def step(self, action: ArrayLike):
         a = self._check_action(action)
         clipped = np.abs(a) > 1.0
-        tau = np.clip(a, -1.0, 1.0) * self.torque_limit
+        tau = (np.clip(a, -1.0, 1.0) if clipped.any() else a) * self.torque_limit
         t = self.time
         q, qd = self._q, self._qd
         tau_d = self.disturbance_scale * paper_disturbance(t) if self.disturbance else np.zeros(3)

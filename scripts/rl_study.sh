@@ -22,3 +22,4 @@ for scenario in payload paper; do
   fara-gym evaluate --scenario "$scenario" --controllers A4 "${agents[@]}" --episodes 1 \
     --out "$OUT/eval_$scenario"
 done
+
