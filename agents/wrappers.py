@@ -59,6 +59,12 @@ class ControllerActionWrapper(gym.Wrapper):
             is not traded away (see docs/rl_results.md); None applies it everywhere.
         action_penalty: reward term −w Σ a² per physics step (≥ 0), so that a residual
             that does not help costs something even where the tracking reward is flat.
+        hide_residual: the base controller is told that its own torque τ_base was applied
+            (the observation's torque field is replaced), so its disturbance observer counts
+            the residual as part of the lumped disturbance D and cancels whatever of it is
+            slow. A residual then acts only where it changes faster than the observer
+            follows, and a constant offset can no longer spoil the base controller's steady
+            state. False: the base controller sees the applied torque, residual included.
         log_error_weight: reward term −w Σ_i log10(1 + |e1_i|/1e-7) per physics step
             (≥ 0). The env's −w_pos Σ e² cannot tell 1e-7 rad from 1e-4 (both ≈ 0);
             the log term charges every decade alike, so an agent that spoils a precise
@@ -68,7 +74,8 @@ class ControllerActionWrapper(gym.Wrapper):
     def __init__(self, env: gym.Env, mode: str = "residual",
                  base_factory: Callable[[gym.Env], Any] | None = None, action_repeat: int = 10,
                  scale: ArrayLike = 20.0, gate_error: float | None = None,
-                 action_penalty: float = 0.0, log_error_weight: float = 0.0) -> None:
+                 action_penalty: float = 0.0, log_error_weight: float = 0.0,
+                 hide_residual: bool = False) -> None:
         super().__init__(env)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -91,6 +98,7 @@ class ControllerActionWrapper(gym.Wrapper):
         self.gate_error = gate_error
         self.action_penalty = float(action_penalty)
         self.log_error_weight = float(log_error_weight)
+        self.hide_residual = bool(hide_residual)
         self.base = base_factory(env) if mode == "residual" else None
         self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
@@ -98,11 +106,17 @@ class ControllerActionWrapper(gym.Wrapper):
                                                 dtype=np.float32)
         self._obs = None
         self._base_tau = np.zeros(3)
+        self._last_residual = np.zeros(3)
         self._start = True
 
     def _base_torque(self, obs: NDArray) -> NDArray:
         if self.base is None:
             return np.zeros(3)
+        if self.hide_residual and not self._start:
+            # The applied torque less the residual added to it: the base controller's own
+            # command (bit for bit when the residual is zero).
+            obs = obs.copy()
+            obs[OBS.torque] -= self._last_residual
         action, _ = self.base.predict(obs[None], episode_start=np.array([self._start]))
         self._start = False
         return action[0] * self.torque_limit
@@ -110,6 +124,7 @@ class ControllerActionWrapper(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self._obs, self._start = obs, True
+        self._last_residual = np.zeros(3)
         self._base_tau = self._base_torque(obs)
         return agent_features(obs, self._base_tau, self.scale), info
 
@@ -121,7 +136,11 @@ class ControllerActionWrapper(gym.Wrapper):
         total, errors, torques = 0.0, [], []
         obs, terminated, truncated, info = self._obs, False, False, {}
         for _ in range(self.action_repeat):
-            tau = self._base_tau + self._residual(obs, a) if self.mode == "residual" else self.scale * a
+            if self.mode == "residual":
+                self._last_residual = self._residual(obs, a)
+                tau = self._base_tau + self._last_residual
+            else:
+                tau = self.scale * a
             obs, reward, terminated, truncated, info = self.env.step(torque_to_action(tau, self.torque_limit))
             total += reward - self.action_penalty * float(a @ a)
             if self.log_error_weight:

@@ -19,11 +19,13 @@ from fara_gym.env import FaraAT2Env  # noqa: E402
 from fara_gym.experiments.rollout import rollout  # noqa: E402
 
 
-def test_zero_residual_reproduces_afxtsmc_exactly():
+@pytest.mark.parametrize("hide", [False, True])
+def test_zero_residual_reproduces_afxtsmc_exactly(hide):
     env = FaraAT2Env()
     ref = rollout(env, AFxTSMC.from_env(env), 0.5)
     env.close()
-    wrapped = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, action_repeat=10)
+    wrapped = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, action_repeat=10,
+                                      hide_residual=hide)
     obs, _ = wrapped.reset(seed=0)
     assert obs.shape == (OBS_DIM_AGENT,) and obs.dtype == np.float32
     errors, torques = [], []
@@ -35,6 +37,25 @@ def test_zero_residual_reproduces_afxtsmc_exactly():
     # Bit for bit: the wrapper adds an exact 0 to the same torques, in the same order.
     np.testing.assert_array_equal(np.concatenate(errors), ref["e"][1:])
     np.testing.assert_array_equal(np.concatenate(torques), ref["u"])
+
+
+def test_hidden_residual_is_absorbed_by_the_observer():
+    # A slowly varying 5 N·m residual: seen by A4 it is an uncompensated disturbance
+    # (measured steady RMSE 1e-2..1e-1 rad over 10 s); hidden, Observer 3 counts it in D
+    # and A4 keeps its precision (measured 4e-7, 3e-7, 3e-6 rad).
+    rmse = {}
+    for hide in (False, True):
+        w = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, action_repeat=10,
+                                    hide_residual=hide)
+        w.reset(seed=0)
+        errors = []
+        for k in range(400):  # 4 s
+            a = np.array([0.25, -0.25, 0.25]) * (1.0 + 0.5 * np.sin(2 * np.pi * 0.2 * k * 0.01))
+            errors.append(w.step(a)[4]["substeps"]["tracking_error"])
+        e = np.concatenate(errors)[1500:]
+        rmse[hide] = np.sqrt(np.mean(e**2, axis=0))
+        w.close()
+    assert np.all(rmse[True] < 1e-5) and np.all(rmse[False] > 1e-3), rmse
 
 
 def test_rewards_are_summed_over_repeated_steps():
