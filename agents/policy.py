@@ -60,7 +60,8 @@ class AgentPolicy:
     def make_training_like_env(self):
         """An env exactly as the agent was trained on (scenario and env options)."""
         hp = self.config["hyperparams"]
-        return make_env(self.config["scenario"], self.config["mode"], hp.get("wrapper", {}), hp.get("env", {}))
+        first = self.config["scenario"].split("+")[0]
+        return make_env(first, self.config["mode"], hp.get("wrapper", {}), hp.get("env", {}))
 
     def predict(self, observation: NDArray, state: Any = None, episode_start: NDArray | None = None,
                 deterministic: bool = True):

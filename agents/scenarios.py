@@ -1,6 +1,8 @@
 """Named scenarios: the paper's setup and harder ones in which a residual has something to learn.
 
 A scenario is a set of ``FaraAT2-v0`` options; training and evaluation select it by name.
+Training also takes a mix, ``paper+payload``: the vector env's slots cycle through the
+named scenarios, so an agent sees the arm with and without the payload.
 
 | name | what changes | why it is harder for AFxTSMC |
 |---|---|---|
@@ -18,6 +20,15 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     "payload": {"payload_mass": 10.0},
     "heavy_mismatch": {"mismatch": 0.4, "disturbance_scale": 2.0},
 }
+
+
+def scenario_names(spec: str) -> list[str]:
+    """``"paper+payload"`` → ["paper", "payload"]: a training mix, one scenario per vector-env
+    slot in turn; ``ValueError`` names an unknown one."""
+    names = [n.strip() for n in str(spec).split("+")]
+    for n in names:
+        scenario_kwargs(n)
+    return names
 
 
 def scenario_kwargs(name: str) -> dict[str, Any]:

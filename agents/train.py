@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from agents.scenarios import scenario_kwargs
+from agents.scenarios import scenario_kwargs, scenario_names
 from agents.wrappers import ControllerActionWrapper
 from fara_gym.experiments.io import write_json
 
@@ -85,10 +85,13 @@ def _vec_env(scenario, mode, hp, seed, n_envs):
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    def thunk(i):
-        return lambda: Monitor(make_env(scenario, mode, hp.get("wrapper", {}), hp.get("env", {})))
+    names = scenario_names(scenario)
 
-    cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
+    def thunk(i):
+        return lambda: Monitor(make_env(names[i % len(names)], mode, hp.get("wrapper", {}), hp.get("env", {})))
+
+    # Off-policy updates dominate the cost; subprocesses only pay for themselves from 4 envs.
+    cls = SubprocVecEnv if n_envs >= 4 else DummyVecEnv
     venv = cls([thunk(i) for i in range(n_envs)])
     venv.seed(seed)
     return venv
@@ -136,7 +139,7 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
         raise ValueError(f"mode must be 'residual' or 'pure', got {mode!r}")
     if not (isinstance(timesteps, int) and timesteps > 0):
         raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
-    scenario_kwargs(scenario)
+    names = scenario_names(scenario)
     hp = load_hyperparams(algo, mode, hyperparams, overrides)
     out = Path(out)
     ckpt_dir = out / "checkpoints"
@@ -146,7 +149,8 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
     if not resume and (out / "model.zip").exists():
         raise ValueError(f"{out} already holds a trained model; choose another --out or pass --resume")
     # Build one env now: the env and wrapper options are validated before any training.
-    make_env(scenario, mode, hp.get("wrapper", {}), hp.get("env", {})).close()
+    for name in names:
+        make_env(name, mode, hp.get("wrapper", {}), hp.get("env", {})).close()
 
     import torch
     from stable_baselines3 import PPO, SAC, TD3
@@ -166,7 +170,7 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
     hp.pop("wrapper", None), hp.pop("env", None)
     noise_std = hp.pop("action_noise_std", None)
     venv = _vec_env(scenario, mode, config["hyperparams"], seed, n_envs)
-    eval_env = _vec_env(scenario, mode, config["hyperparams"], seed + 1000, 1)
+    eval_env = _vec_env(names[-1], mode, config["hyperparams"], seed + 1000, 1)
     if normalize:
         if latest is not None:
             venv = VecNormalize.load(str(ckpt_dir / f"rl_model_vecnormalize_{latest[1]}_steps.pkl"), venv)

@@ -195,3 +195,16 @@ def test_agent_policy_rejects_bad_folders(tmp_path):
     (tmp_path / "model.zip").write_bytes(b"torn")
     with pytest.raises(ValueError, match="cannot load"):
         AgentPolicy(tmp_path)
+
+
+def test_scenario_mix_cycles_through_the_vector_env_slots():
+    from agents.scenarios import scenario_names
+    from agents.train import _vec_env
+
+    assert scenario_names("paper+payload") == ["paper", "payload"]
+    with pytest.raises(ValueError, match="unknown scenario"):
+        scenario_names("paper+moon")
+    venv = _vec_env("paper+payload", "residual", {"wrapper": {}}, seed=0, n_envs=2)
+    masses = [e.unwrapped.payload_mass for e in venv.envs]
+    venv.close()
+    assert masses == [0.0, 10.0]
