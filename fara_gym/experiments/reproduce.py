@@ -40,9 +40,11 @@ EXPERIMENTS = {
     "example2": METHOD_NAMES,
     "variants": ("A3_paper", "A4_fast_observer"),
 }
-# Relative wall time of a run (measured): the observer run and A4 are the slowest,
-# A3_paper diverges after 7 s of 30.
-COST = {"example1": 1.2, "A4": 1.3, "A4_fast_observer": 1.3, "A3_paper": 0.3}
+# Relative wall time of a run (measured with the numba backend): Example 1 runs three numpy
+# observers, A1–A3 are numpy controllers, A4 is one compiled kernel, A3_paper diverges
+# after 7 s of 30. Longest first lets two workers finish together.
+COST = {"example1": 2.4, "A3": 1.5, "A1": 1.35, "A2": 1.3, "A4": 1.0, "A4_fast_observer": 0.85,
+        "A3_paper": 0.5}
 SETTLING_BAND = 0.5  # rad/s²: |D̂ − D| band for the observers' settling time (see docs)
 PLOT_EVERY = 10  # keep every 10th sample (10 ms) in the saved traces
 SCHEMA = 1
