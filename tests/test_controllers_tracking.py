@@ -132,7 +132,7 @@ def test_a4_adaptive_gain_stays_positive_over_a_full_episode():
 
 def test_atdc_with_the_paper_w_bar_diverges():
     """ATDCConfig.paper() (W̄ = 4 > 2 λ_min(W), violating the TDE condition) loses the
-    arm: with the default bounds the env terminates at 7.17 s (|q| > 2π); with
+    arm: with the default bounds the env terminates at ~7.1 s (|q| > 2π); with
     max_velocity = 5 rad/s it terminates at 0.222 s (measured). The default W̄ = 1 peaks at
     0.47 rad/s over 8 s (measured), 10x below that bound, and does not terminate."""
     paper = _rollout(ATDC, ATDCConfig.paper(), duration=2.0, max_velocity=5.0)
