@@ -208,3 +208,15 @@ def test_scenario_mix_cycles_through_the_vector_env_slots():
     masses = [e.unwrapped.payload_mass for e in venv.envs]
     venv.close()
     assert masses == [0.0, 10.0]
+
+
+def test_pretrained_agent_loads_and_evaluates(tmp_path):
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parent.parent / "agents" / "pretrained" / "residual_sac_mixed"
+    agent = AgentPolicy(folder)
+    assert agent.config["mode"] == "residual" and agent.config["algo"] == "sac"
+    res = evaluate("payload", ["A4"], [str(folder)], episodes=1, out=tmp_path, duration_s=0.5,
+                   progress=False)
+    entry = res["candidates"]["residual_sac_mixed"]
+    assert entry["terminated"] == 0 and all(np.isfinite(entry["rmse_transient"]["mean"]))
