@@ -140,17 +140,19 @@ def _plot(results: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     labels = list(results["candidates"])
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4))
+    fig, ax = plt.subplots(1, 2, figsize=(13, 4.2))
     width = 0.8 / max(len(labels), 1)
+    colors = plt.cm.tab20(np.linspace(0, 1, 20))
     for k, (key, title) in enumerate((("rmse_transient", "RMSE 0–1.5 s"), ("rmse_steady", "RMSE 1.5 s–end"))):
         for i, label in enumerate(labels):
             c = results["candidates"][label][key]
-            ax[k].bar(np.arange(3) + i * width, c["mean"], width, yerr=c["std"], label=label)
+            ax[k].bar(np.arange(3) + i * width, c["mean"], width, yerr=c["std"], label=label,
+                      color=colors[i % 20])
         ax[k].set_yscale("log")
         ax[k].set_xticks(np.arange(3) + width * (len(labels) - 1) / 2, ["joint 1", "joint 2", "joint 3"])
         ax[k].set_ylabel("RMSE of e1 [rad]")
         ax[k].set_title(f"{title} ({results['scenario']})")
-    ax[0].legend(fontsize=8)
+    ax[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), ncol=1 + len(labels) // 16)
     fig.tight_layout()
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
     plt.close(fig)
