@@ -130,10 +130,11 @@ def test_killed_training_resumes_from_its_latest_checkpoint(tmp_path):
     assert SAC.load(str(out / "model.zip")).num_timesteps == 400
 
 
-def test_subprocess_and_in_process_vector_envs_give_identical_trajectories():
+@pytest.mark.parametrize("method", ["A1", "A2", "A3", "A4", "CT"])
+def test_subprocess_and_in_process_vector_envs_give_identical_trajectories(method):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    from controllers import AFxTSMC
+    from controllers import METHODS
 
     def make(i):
         return lambda: FaraAT2Env(reference="random", initial_position_noise=0.05)
@@ -142,7 +143,7 @@ def test_subprocess_and_in_process_vector_envs_give_identical_trajectories():
     for cls in (DummyVecEnv, SubprocVecEnv):
         venv = cls([make(i) for i in range(3)])
         venv.seed(7)
-        policy = AFxTSMC.from_env(venv)
+        policy = METHODS[method].from_env(venv)
         obs = venv.reset()
         start = np.ones(3, dtype=bool)
         traj = [obs]
