@@ -9,6 +9,10 @@ named scenarios, so an agent sees the arm with and without the payload.
 | ``paper`` | nothing: the paper's section 4.1 | (the reference case) |
 | ``payload`` | a 10 kg tool on link 3 that the nominal model does not know | the lumped disturbance grows by ~W⁻¹·(payload gravity and inertia), far above what Observer 3 (L = 20) follows on joint 3 |
 | ``heavy_mismatch`` | nominal model 0.6 × the true one (mismatch 0.4) and disturbance torques ×2 | D is ~3× larger and changes faster; the observer lags more |
+
+Measured, one 30 s episode, steady-state RMSE after 1.5 s (J1, J2, J3) [rad]: A4 on
+``paper`` 4.9e-7, 2.5e-6, 8.4e-4; on ``payload`` 5.7e-7, 3.5e-6, 0.12; on
+``heavy_mismatch`` 1.9e-6, 3.2e-2, 0.27 (A1 there: 1.9e-4, 4.2e-2, 0.52).
 """
 
 from __future__ import annotations
