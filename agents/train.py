@@ -28,7 +28,7 @@ from fara_gym.experiments.io import write_json
 ALGOS = ("sac", "td3", "ppo")
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 WRAPPER_KEYS = {"action_repeat", "scale", "gate_error", "action_penalty", "log_error_weight",
-                "hide_residual"}
+                "hide_residual", "residual_space"}
 
 
 def load_hyperparams(algo: str, mode: str, path: str | Path | None = None,

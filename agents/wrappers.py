@@ -65,6 +65,12 @@ class ControllerActionWrapper(gym.Wrapper):
             slow. A residual then acts only where it changes faster than the observer
             follows, and a constant offset can no longer spoil the base controller's steady
             state. False: the base controller sees the applied torque, residual included.
+        residual_space: ``"torque"``: the residual is scale · a [N·m]; ``"acceleration"``:
+            it is Ŵ(q) · (scale · a), scale in rad/s², with Ŵ the nominal inertia. The arm's
+            shoulder and elbow are strongly coupled (W_23 ≈ 2.8 kg·m² against W_33 ≈ 1.8),
+            so a torque residual meant for one joint also accelerates the other; through
+            Ŵ a residual asks for an acceleration of one joint and leaves the others alone
+            (as far as Ŵ ≈ W).
         log_error_weight: reward term −w Σ_i log10(1 + |e1_i|/1e-7) per physics step
             (≥ 0). The env's −w_pos Σ e² cannot tell 1e-7 rad from 1e-4 (both ≈ 0);
             the log term charges every decade alike, so an agent that spoils a precise
@@ -75,7 +81,7 @@ class ControllerActionWrapper(gym.Wrapper):
                  base_factory: Callable[[gym.Env], Any] | None = None, action_repeat: int = 10,
                  scale: ArrayLike = 20.0, gate_error: float | None = None,
                  action_penalty: float = 0.0, log_error_weight: float = 0.0,
-                 hide_residual: bool = False) -> None:
+                 hide_residual: bool = False, residual_space: str = "torque") -> None:
         super().__init__(env)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -90,6 +96,8 @@ class ControllerActionWrapper(gym.Wrapper):
             raise ValueError(f"action_penalty must be >= 0, got {action_penalty!r}")
         if not (np.isfinite(log_error_weight) and log_error_weight >= 0):
             raise ValueError(f"log_error_weight must be >= 0, got {log_error_weight!r}")
+        if residual_space not in ("torque", "acceleration"):
+            raise ValueError(f"residual_space must be 'torque' or 'acceleration', got {residual_space!r}")
         if mode == "residual" and base_factory is None:
             raise ValueError("mode='residual' needs a base_factory (e.g. AFxTSMC.from_env)")
         self.mode = mode
@@ -99,6 +107,8 @@ class ControllerActionWrapper(gym.Wrapper):
         self.action_penalty = float(action_penalty)
         self.log_error_weight = float(log_error_weight)
         self.hide_residual = bool(hide_residual)
+        self.residual_space = residual_space
+        self._nominal = env.unwrapped.nominal_model
         self.base = base_factory(env) if mode == "residual" else None
         self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
@@ -161,4 +171,6 @@ class ControllerActionWrapper(gym.Wrapper):
         if self.gate_error is not None:
             e = np.abs(obs[OBS.q] - obs[OBS.q_ref])
             res = res * np.minimum(1.0, e / self.gate_error)
+        if self.residual_space == "acceleration":
+            res = self._nominal.mass_matrix(obs[OBS.q]) @ res
         return res

@@ -220,3 +220,22 @@ def test_pretrained_agent_loads_and_evaluates(tmp_path):
                    progress=False)
     entry = res["candidates"]["residual_sac_mixed"]
     assert entry["terminated"] == 0 and all(np.isfinite(entry["rmse_transient"]["mean"]))
+
+
+def test_acceleration_space_residual_goes_through_the_nominal_inertia():
+    a = np.array([0.0, 0.0, 1.0])
+    torques = []
+    for action in (np.zeros(3), a):
+        env = FaraAT2Env()
+        w = ControllerActionWrapper(env, base_factory=AFxTSMC.from_env, action_repeat=1, scale=5.0,
+                                    residual_space="acceleration", hide_residual=True)
+        w.reset(seed=0)
+        torques.append(w.step(action)[4]["applied_torque"])
+        q0 = np.array(env.initial_position)
+        w.close()
+    w_nom = FaraAT2Env().nominal_model.mass_matrix(q0)
+    # The first step's base torque is the same in both runs; the residual is Ŵ(q0)·(5·a)
+    # (the gate is open: |e| ≥ 0.1 rad at the start). Equal up to the rounding of τ/τ_max·τ_max.
+    np.testing.assert_allclose(torques[1] - torques[0], w_nom @ (5.0 * a), rtol=1e-12, atol=1e-10)
+    with pytest.raises(ValueError, match="residual_space"):
+        ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, residual_space="jerk")
