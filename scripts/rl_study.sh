@@ -7,6 +7,7 @@
 #             <- the default
 #   mixed20   the same with a residual scale of 20 N·m
 #   penalty   the default with a 10x larger action penalty (0.1)
+#   accel     the default with the residual in acceleration space (Ŵ(q)·5 rad/s²·a)
 #   hidden    the same without the gate, trained on payload only
 #   gated     residual seen by the observer, gate at 1e-3 rad, action penalty, payload only
 #   logreward gated + the log-error reward, payload only
@@ -24,6 +25,7 @@ for seed in 0 1 2; do
   jobs+=("--mode residual --seed $seed --out $OUT/mixed_$seed --scenario paper+payload --set n_envs=2")
   jobs+=("--mode residual --seed $seed --out $OUT/mixed20_$seed --scenario paper+payload --set n_envs=2 --set wrapper.scale=20.0")
   jobs+=("--mode residual --seed $seed --out $OUT/penalty_$seed --scenario paper+payload --set n_envs=2 --set wrapper.action_penalty=0.1")
+  jobs+=("--mode residual --seed $seed --out $OUT/accel_$seed --scenario paper+payload --set n_envs=2 --set wrapper.residual_space=acceleration --set wrapper.scale=5.0")
   jobs+=("--mode residual --seed $seed --out $OUT/hidden_$seed --set wrapper.gate_error=null --set wrapper.scale=20.0")
   jobs+=("--mode residual --seed $seed --out $OUT/gated_$seed $SEEN --set wrapper.scale=20.0")
   jobs+=("--mode residual --seed $seed --out $OUT/logreward_$seed $SEEN --set wrapper.log_error_weight=0.1 --set wrapper.scale=20.0")
@@ -34,7 +36,7 @@ done
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} sh -c \
   "fara-gym train --algo sac --scenario payload --timesteps $STEPS --no-progress {} > /dev/null 2>&1 && echo done: {}"
 agents=()
-for design in mixed mixed20 penalty hidden gated logreward naive pure; do
+for design in mixed mixed20 penalty accel hidden gated logreward naive pure; do
   for d in "$OUT"/${design}_*; do agents+=(--agent "$d"); done
 done
 for scenario in payload paper; do
