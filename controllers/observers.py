@@ -85,14 +85,16 @@ class _Observer:
         self._w = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
         self._h = np.zeros((n, 3))
 
-    def step(self, m: StepModel, reset: NDArray) -> NDArray:
+    def step(self, m: StepModel, reset: NDArray, nominal: NDArray | None = None) -> NDArray:
         """Advance every slot from the previous step to this one, re-initialise the slots
-        in ``reset`` (v̂1 = q, v̂2 = q̇, D̂ = 0), remember this step; return D̂ (n, 3)."""
+        in ``reset`` (v̂1 = q, v̂2 = q̇, D̂ = 0), remember this step; return D̂ (n, 3).
+        ``nominal``: this observer's ``nominal_acceleration(m)`` if already computed."""
         if m.q.shape[0] != self.n:
             self.allocate(m.q.shape[0])
             reset = np.ones(self.n, dtype=bool)
-        # Z u + B of the previous step: Ŵ⁻¹(u_{k−1} − ĥ_{k−1}) [rad/s²].
-        nominal = np.linalg.solve(self._w, (m.tau_prev - self._h)[..., None])[..., 0]
+            nominal = None
+        if nominal is None:
+            nominal = self.nominal_acceleration(m)
         self._advance(nominal)
         if np.any(reset):
             r = reset[:, None]
@@ -103,6 +105,11 @@ class _Observer:
         # may reuse for the next step.
         self._q, self._qd, self._w, self._h = m.q.copy(), m.qd.copy(), m.w, m.h
         return self.d_hat
+
+    def nominal_acceleration(self, m: StepModel) -> NDArray:
+        """Z u + B of the previous step, Ŵ⁻¹(u_{k−1} − ĥ_{k−1}) (n, 3) [rad/s²]: the same
+        for every observer watching the same loop, so they can share one solve."""
+        return np.linalg.solve(self._w, (m.tau_prev - self._h)[..., None])[..., 0]
 
     def _advance(self, nominal: NDArray) -> None:
         raise NotImplementedError

@@ -46,10 +46,17 @@ class ConventionalSMC(ControllerPolicy):
         super().__init__(nominal_model, dt, torque_limit, config)
         self.observers = {name: make_observer(name, self.dt) for name in observers}
 
+    def _allocate(self, n):
+        for obs in self.observers.values():
+            obs.allocate(n)
+
     def _control(self, m: StepModel, reset):
         c = self.config
+        # Every observer sees the same loop: one solve for Ŵ⁻¹(u − ĥ) of the previous step.
+        first = next(iter(self.observers.values()), None)
+        nominal = first.nominal_acceleration(m) if first is not None else None
         for name, obs in self.observers.items():
-            self.internals[f"d_hat_{name}"] = obs.step(m, reset).copy()
+            self.internals[f"d_hat_{name}"] = obs.step(m, reset, nominal).copy()
         s = m.e2 + c.c * m.e1
         tau = m.torque(m.qdd_ref - c.c * m.e2 - c.k * np.clip(s / c.boundary_layer, -1.0, 1.0))
         self.internals.update(s=s, torque=tau)
