@@ -5,6 +5,7 @@
 #   mixed     residual hidden from AFxTSMC's observer + gate at 1e-3 rad + log-error reward
 #             + action penalty, residual scale 10 N·m, trained on paper+payload (2 envs)
 #             <- the default
+#   long      the default with twice the budget (60k steps; --timesteps given last wins)
 #   mixed20   the same with a residual scale of 20 N·m
 #   penalty   the default with a 10x larger action penalty (0.1)
 #   accel     the default with the residual in acceleration space (Ŵ(q)·5 rad/s²·a)
@@ -23,6 +24,7 @@ SEEN="--set wrapper.hide_residual=false --set wrapper.log_error_weight=0.0"
 jobs=()
 for seed in 0 1 2; do
   jobs+=("--mode residual --seed $seed --out $OUT/mixed_$seed --scenario paper+payload --set n_envs=2")
+  jobs+=("--mode residual --seed $seed --out $OUT/long_$seed --scenario paper+payload --set n_envs=2 --timesteps 60000")
   jobs+=("--mode residual --seed $seed --out $OUT/mixed20_$seed --scenario paper+payload --set n_envs=2 --set wrapper.scale=20.0")
   jobs+=("--mode residual --seed $seed --out $OUT/penalty_$seed --scenario paper+payload --set n_envs=2 --set wrapper.action_penalty=0.1")
   jobs+=("--mode residual --seed $seed --out $OUT/accel_$seed --scenario paper+payload --set n_envs=2 --set wrapper.residual_space=acceleration --set wrapper.scale=5.0")
@@ -36,7 +38,7 @@ done
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} sh -c \
   "fara-gym train --algo sac --scenario payload --timesteps $STEPS --no-progress {} > /dev/null 2>&1 && echo done: {}"
 agents=()
-for design in mixed mixed20 penalty accel hidden gated logreward naive pure; do
+for design in mixed long mixed20 penalty accel hidden gated logreward naive pure; do
   for d in "$OUT"/${design}_*; do agents+=(--agent "$d"); done
 done
 for scenario in payload paper; do
