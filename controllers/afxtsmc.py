@@ -143,7 +143,7 @@ class AFxTSMC(ControllerPolicy):
         self.theta[mask] = self.config.theta0
 
     def _control(self, m: StepModel, reset):
-        c, dt = self.config, self.dt
+        c = self.config
         d_hat = self.observer.step(m, reset)
         e1, e2 = m.e1, m.e2
         k = (1.0 / c.kappa1) ** (1.0 / c.rho1)

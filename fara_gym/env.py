@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fara_gym import kernels
-from fara_gym.disturbances import COULOMB, VISCOUS, friction_torque, paper_disturbance
+from fara_gym.disturbances import friction_torque, paper_disturbance
 from fara_gym.model import ArmParameters, RobotModel
 from fara_gym.references import (DERIVATIVE_MODES, ReferenceTable, paper_reference,
                                   random_reference)

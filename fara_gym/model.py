@@ -139,6 +139,14 @@ class ArmParameters:
                        inertia=np.vstack([self.inertia[:2], i3]))
 
 
+def _christoffel(dw: NDArray, qd: NDArray) -> NDArray:
+    """Q_ab = Σ_c ½ (∂W_ab/∂q_c + ∂W_ac/∂q_b − ∂W_bc/∂q_a) q̇_c from ∂W/∂q (..., c, a, b)."""
+    t1 = np.einsum("...cab,...c->...ab", dw, qd)
+    t2 = np.einsum("...bac,...c->...ab", dw, qd)
+    t3 = np.einsum("...abc,...c->...ab", dw, qd)
+    return 0.5 * (t1 + t2 - t3)
+
+
 def _trig_basis(q: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     """The 13 functions spanning W(q) and g(q), and their derivatives in q2 and q3.
 
@@ -315,12 +323,7 @@ class RobotModel:
 
         Q_ab = Σ_c ½ (∂W_ab/∂q_c + ∂W_ac/∂q_b − ∂W_bc/∂q_a) q̇_c, so Ẇ − 2Q is skew-symmetric.
         """
-        dw = self.mass_matrix_derivative(q)
-        qd = np.asarray(qd, dtype=np.float64)
-        t1 = np.einsum("...cab,...c->...ab", dw, qd)
-        t2 = np.einsum("...bac,...c->...ab", dw, qd)
-        t3 = np.einsum("...abc,...c->...ab", dw, qd)
-        return 0.5 * (t1 + t2 - t3)
+        return _christoffel(self.mass_matrix_derivative(q), np.asarray(qd, dtype=np.float64))
 
     def dynamics(self, q: ArrayLike, qd: ArrayLike) -> tuple[NDArray, NDArray]:
         """W (..., 3, 3) and the bias h = Q q̇ + g (..., 3) [N·m], from one basis evaluation."""
@@ -365,8 +368,5 @@ class RobotModel:
         """W, ∂W/∂q (..., 3, 3, 3) and h from the Jacobian computation, for cross-checks."""
         q, qd = np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64)
         w, g, dw = self._reference_terms(q, derivative=True)
-        t1 = np.einsum("...cab,...c->...ab", dw, qd)
-        t2 = np.einsum("...bac,...c->...ab", dw, qd)
-        t3 = np.einsum("...abc,...c->...ab", dw, qd)
-        cqd = np.einsum("...ab,...b->...a", 0.5 * (t1 + t2 - t3), qd)
+        cqd = np.einsum("...ab,...b->...a", _christoffel(dw, qd), qd)
         return self.scale * w, self.scale * dw, self.scale * (cqd + g)

@@ -117,10 +117,6 @@ class BulletArm:
                                             physicsClientId=self.client)
         return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3]
 
-    @property
-    def connected(self) -> bool:
-        return self.client >= 0 and pb.getConnectionInfo(self.client)["isConnected"] == 1
-
     def close(self) -> None:
         """Disconnect; safe to call more than once."""
         if self.client >= 0:

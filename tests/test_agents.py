@@ -117,8 +117,7 @@ def test_hyperparameter_overrides_and_errors(tmp_path):
     with pytest.raises(ValueError, match="not valid YAML"):
         load_hyperparams("sac", "residual", path=bad)
     with pytest.raises(ValueError, match="no mapping for mode"):
-        load_hyperparams("sac", "pure", path=tmp_path / "bad.yml") if False else \
-            load_hyperparams("sac", "pure", path=_write(tmp_path / "m.yml", "residual: {}\n"))
+        load_hyperparams("sac", "pure", path=_write(tmp_path / "m.yml", "residual: {}\n"))
     with pytest.raises(ValueError, match="cannot read"):
         load_hyperparams("sac", "residual", path=tmp_path / "missing.yml")
 

@@ -44,7 +44,7 @@ def tables_markdown(results: dict) -> str:
            f"wall time {results['wall_time_s']:.1f} s)", ""]
     if "example1" in results:
         band = results["config"]["settling_band_rad_s2"]
-        out += [f"## Example 1: observers beside a conventional SMC", "",
+        out += ["## Example 1: observers beside a conventional SMC", "",
                 f"Estimation error D̂ − D [rad/s²]; settling: first time after which "
                 f"|D̂ − D| ≤ {band:g} rad/s² for the rest of the episode (* never settled: "
                 f"the episode length is reported).", "",

@@ -200,7 +200,7 @@ def reproduce(out_dir: str | Path = "results", duration_s: float = 30.0,
         except ImportError as exc:
             print(f"figures skipped ({exc}); install the 'repro' extra for them")
         else:
-            results["figures"] = draw_all(out, [n for n in names])
+            results["figures"] = draw_all(out, names)
             write_json(out / "results.json", results)
     return results
 
