@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from fara_gym.spaces import OBS, torque_to_action
 
 MODES = ("residual", "pure")
+RESIDUAL_SPACES = ("torque", "acceleration", "decoupled")
 OBS_DIM_AGENT = 20
 LOG_ERROR_FLOOR = 1e-7  # rad: the log feature is linear below, logarithmic above
 
@@ -70,7 +71,13 @@ class ControllerActionWrapper(gym.Wrapper):
             shoulder and elbow are strongly coupled (W_23 ≈ 2.8 kg·m² against W_33 ≈ 1.8),
             so a torque residual meant for one joint also accelerates the other; through
             Ŵ a residual asks for an acceleration of one joint and leaves the others alone
-            (as far as Ŵ ≈ W).
+            (as far as Ŵ ≈ W). ``"decoupled"``: it is Ŵ(q) · diag(Ŵ(q)⁻¹) · r with
+            r = scale · a [N·m]: each joint is accelerated by (W⁻¹)_ii · r_i, exactly as the
+            torque r_i accelerates it in the coupled arm, and (through Ŵ ≈ W) the other joints
+            not at all. The diagonal of W⁻¹, not 1/W_ii, keeps the torque residual's
+            authority: along the paper's reference (W⁻¹)_ii · W_ii is 2.0–2.5 on joints 2–3. In torque space a joint-3
+            residual that speeds up joint 3's transient slows joint 2's through W_23
+            (measured in docs/rl_results.md).
         log_error_weight: reward term −w Σ_i log10(1 + |e1_i|/1e-7) per physics step
             (≥ 0). The env's −w_pos Σ e² cannot tell 1e-7 rad from 1e-4 (both ≈ 0);
             the log term charges every decade alike, so an agent that spoils a precise
@@ -96,8 +103,8 @@ class ControllerActionWrapper(gym.Wrapper):
             raise ValueError(f"action_penalty must be >= 0, got {action_penalty!r}")
         if not (np.isfinite(log_error_weight) and log_error_weight >= 0):
             raise ValueError(f"log_error_weight must be >= 0, got {log_error_weight!r}")
-        if residual_space not in ("torque", "acceleration"):
-            raise ValueError(f"residual_space must be 'torque' or 'acceleration', got {residual_space!r}")
+        if residual_space not in RESIDUAL_SPACES:
+            raise ValueError(f"residual_space must be one of {RESIDUAL_SPACES}, got {residual_space!r}")
         if mode == "residual" and base_factory is None:
             raise ValueError("mode='residual' needs a base_factory (e.g. AFxTSMC.from_env)")
         self.mode = mode
@@ -173,4 +180,7 @@ class ControllerActionWrapper(gym.Wrapper):
             res = res * np.minimum(1.0, e / self.gate_error)
         if self.residual_space == "acceleration":
             res = self._nominal.mass_matrix(obs[OBS.q]) @ res
+        elif self.residual_space == "decoupled":
+            w_nom = self._nominal.mass_matrix(obs[OBS.q])
+            res = w_nom @ (res * np.diag(np.linalg.inv(w_nom)))
         return res

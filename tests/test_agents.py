@@ -238,3 +238,31 @@ def test_acceleration_space_residual_goes_through_the_nominal_inertia():
     np.testing.assert_allclose(torques[1] - torques[0], w_nom @ (5.0 * a), rtol=1e-12, atol=1e-10)
     with pytest.raises(ValueError, match="residual_space"):
         ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, residual_space="jerk")
+
+
+def test_decoupled_residual_moves_only_its_own_joint():
+    """A joint-3 residual in "decoupled" space: Δτ = Ŵ·diag(Ŵ⁻¹)·(5 N·m·e3). On the paper's
+    plant Ŵ = 0.85·W exactly, so the true acceleration change W⁻¹Δτ is (W⁻¹)_33·5 on joint 3
+    (what 5 N·m does to joint 3 in the coupled arm) and zero on joints 1–2."""
+    a = np.array([0.0, 0.0, 1.0])
+    qd, torques = [], []
+    for action in (np.zeros(3), a):
+        env = FaraAT2Env()
+        w = ControllerActionWrapper(env, base_factory=AFxTSMC.from_env, action_repeat=1, scale=5.0,
+                                    residual_space="decoupled", hide_residual=True)
+        w.reset(seed=0)
+        info = w.step(action)[4]
+        torques.append(info["applied_torque"])
+        qd.append(w.unwrapped._sim.state()[1])
+        q0 = np.array(env.initial_position)
+        w_true = env.unwrapped.model.mass_matrix(q0)
+        w.close()
+    w_nom = FaraAT2Env().nominal_model.mass_matrix(q0)
+    np.testing.assert_allclose(torques[1] - torques[0], w_nom[:, 2] * 5.0 * np.linalg.inv(w_nom)[2, 2],
+                               rtol=1e-12, atol=1e-10)
+    # One 1 ms step from the same state: the velocity change is dt·W⁻¹Δτ. Joints 1–2 differ
+    # only by rounding (|q̇| ≲ 1 rad/s, the step ~2.5e-14 relative, tests/test_env.py).
+    dqd = qd[1] - qd[0]
+    np.testing.assert_allclose(dqd[:2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(dqd[2], 1e-3 * 5.0 * np.linalg.inv(w_true)[2, 2], rtol=1e-9)
+
