@@ -1,44 +1,56 @@
 #!/usr/bin/env bash
-# The documented RL study of docs/rl_results.md: SAC, 30k agent steps at 100 Hz per run
-# (the same budget for every design), 3 seeds each, two runs at a time on a 2-core machine.
-# Residual designs (agents/hyperparams/sac.yml holds the default, "mixed"):
-#   mixed     residual hidden from AFxTSMC's observer + gate at 1e-3 rad + log-error reward
-#             + action penalty, residual scale 10 N·m, trained on paper+payload (2 envs)
-#             <- the default
-#   long      the default with twice the budget (60k steps; --timesteps given last wins)
-#   mixed20   the same with a residual scale of 20 N·m
-#   penalty   the default with a 10x larger action penalty (0.1)
-#   accel     the default with the residual in acceleration space (Ŵ(q)·5 rad/s²·a)
-#   hidden    the same without the gate, trained on payload only
-#   gated     residual seen by the observer, gate at 1e-3 rad, action penalty, payload only
-#   logreward gated + the log-error reward, payload only
-#   naive     residual seen by the observer, no gate, no penalty, payload only
-#   pure      pure SAC (the agent outputs the whole torque), payload only
+# The documented RL study of docs/rl_results.md: SAC at 100 Hz, 3 seeds per design, two runs
+# at a time on a 2-core machine. The headline pair (the default residual and pure SAC) gets
+# 2×STEPS agent steps each, the same budget; the ablations get STEPS.
+# Residual designs (agents/hyperparams/sac.yml holds the default, "decoupled"):
+#   decoupled   residual hidden from AFxTSMC's observer + gate at 1e-3 rad + log-error reward
+#               + action penalty 0.01, 10 N·m per unit action in decoupled space
+#               (Ŵ·diag(Ŵ⁻¹)·r), trained on paper+payload (2 envs), 2×STEPS   <- the default
+#   decoupled30 the same with STEPS
+#   mixed       the default in torque space (the previous default), STEPS
+#   long        mixed with 2×STEPS
+#   mixed20     mixed with a residual scale of 20 N·m
+#   penalty     mixed with a 10x larger action penalty (0.1)
+#   accel       mixed with the residual in acceleration space (Ŵ(q)·5 rad/s²·a)
+#   hidden      torque space, no gate, trained on payload only, 20 N·m
+#   gated       residual seen by the observer, gate at 1e-3 rad, action penalty, payload only
+#   logreward   gated + the log-error reward, payload only
+#   naive       residual seen by the observer, no gate, no penalty, payload only
+#   pure        pure SAC (the agent outputs the whole torque), payload only, 2×STEPS
+#   pure30      pure SAC with STEPS
 # then AFxTSMC and every agent on a full 30 s episode of the payload and the paper setups,
-# and the summary over seeds. Usage: scripts/rl_study.sh [OUT] [TIMESTEPS]
+# and the summary over seeds. Usage: scripts/rl_study.sh [OUT] [STEPS]
 set -euo pipefail
 OUT=${1:-runs/rl}
 STEPS=${2:-30000}
+LONG=$((2 * STEPS))
 mkdir -p "$OUT"
-SEEN="--set wrapper.hide_residual=false --set wrapper.log_error_weight=0.0"
+MIX="--scenario paper+payload --set n_envs=2"
+TORQUE="--set wrapper.residual_space=torque"
+SEEN="$TORQUE --set wrapper.hide_residual=false --set wrapper.log_error_weight=0.0"
 jobs=()
 for seed in 0 1 2; do
-  jobs+=("--mode residual --seed $seed --out $OUT/mixed_$seed --scenario paper+payload --set n_envs=2")
-  jobs+=("--mode residual --seed $seed --out $OUT/long_$seed --scenario paper+payload --set n_envs=2 --timesteps 60000")
-  jobs+=("--mode residual --seed $seed --out $OUT/mixed20_$seed --scenario paper+payload --set n_envs=2 --set wrapper.scale=20.0")
-  jobs+=("--mode residual --seed $seed --out $OUT/penalty_$seed --scenario paper+payload --set n_envs=2 --set wrapper.action_penalty=0.1")
-  jobs+=("--mode residual --seed $seed --out $OUT/accel_$seed --scenario paper+payload --set n_envs=2 --set wrapper.residual_space=acceleration --set wrapper.scale=5.0")
-  jobs+=("--mode residual --seed $seed --out $OUT/hidden_$seed --set wrapper.gate_error=null --set wrapper.scale=20.0")
+  jobs+=("--mode residual --seed $seed --out $OUT/decoupled_$seed $MIX --timesteps $LONG")
+  jobs+=("--mode pure --seed $seed --out $OUT/pure_$seed --timesteps $LONG")
+  jobs+=("--mode residual --seed $seed --out $OUT/decoupled30_$seed $MIX")
+  jobs+=("--mode residual --seed $seed --out $OUT/mixed_$seed $MIX $TORQUE")
+  jobs+=("--mode residual --seed $seed --out $OUT/long_$seed $MIX $TORQUE --timesteps $LONG")
+  jobs+=("--mode residual --seed $seed --out $OUT/mixed20_$seed $MIX $TORQUE --set wrapper.scale=20.0")
+  jobs+=("--mode residual --seed $seed --out $OUT/penalty_$seed $MIX $TORQUE --set wrapper.action_penalty=0.1")
+  jobs+=("--mode residual --seed $seed --out $OUT/accel_$seed $MIX --set wrapper.residual_space=acceleration --set wrapper.scale=5.0")
+  jobs+=("--mode residual --seed $seed --out $OUT/hidden_$seed $TORQUE --set wrapper.gate_error=null --set wrapper.scale=20.0")
   jobs+=("--mode residual --seed $seed --out $OUT/gated_$seed $SEEN --set wrapper.scale=20.0")
   jobs+=("--mode residual --seed $seed --out $OUT/logreward_$seed $SEEN --set wrapper.log_error_weight=0.1 --set wrapper.scale=20.0")
   jobs+=("--mode residual --seed $seed --out $OUT/naive_$seed $SEEN --set wrapper.gate_error=null --set wrapper.action_penalty=0.0 --set wrapper.scale=20.0")
-  jobs+=("--mode pure --seed $seed --out $OUT/pure_$seed")
+  jobs+=("--mode pure --seed $seed --out $OUT/pure30_$seed")
 done
-# --scenario given last wins: the default is payload, mixed overrides it.
+# --scenario, --timesteps and --set given last win: the defaults here are payload and STEPS.
+# A finished run (model.zip present) is skipped, so an interrupted study resumes.
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} sh -c \
-  "fara-gym train --algo sac --scenario payload --timesteps $STEPS --no-progress {} > /dev/null 2>&1 && echo done: {}"
+  'set -- {}; dir=$6; [ -f "$dir/model.zip" ] && exit 0;
+   fara-gym train --algo sac --scenario payload --timesteps '"$STEPS"' --no-progress {} > "$dir.log" 2>&1 && echo done: {}' 
 agents=()
-for design in mixed long mixed20 penalty accel hidden gated logreward naive pure; do
+for design in decoupled decoupled30 mixed long mixed20 penalty accel hidden gated logreward naive pure pure30; do
   for d in "$OUT"/${design}_*; do agents+=(--agent "$d"); done
 done
 for scenario in payload paper; do

@@ -19,13 +19,14 @@ from fara_gym.env import FaraAT2Env  # noqa: E402
 from fara_gym.experiments.rollout import rollout  # noqa: E402
 
 
-@pytest.mark.parametrize("hide", [False, True])
-def test_zero_residual_reproduces_afxtsmc_exactly(hide):
+@pytest.mark.parametrize("hide, space", [(False, "torque"), (True, "torque"), (True, "acceleration"),
+                                         (True, "decoupled")])
+def test_zero_residual_reproduces_afxtsmc_exactly(hide, space):
     env = FaraAT2Env()
     ref = rollout(env, AFxTSMC.from_env(env), 0.5)
     env.close()
     wrapped = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, action_repeat=10,
-                                      hide_residual=hide)
+                                      hide_residual=hide, residual_space=space)
     obs, _ = wrapped.reset(seed=0)
     assert obs.shape == (OBS_DIM_AGENT,) and obs.dtype == np.float32
     errors, torques = [], []
@@ -212,13 +213,18 @@ def test_scenario_mix_cycles_through_the_vector_env_slots():
 def test_pretrained_agent_loads_and_evaluates(tmp_path):
     from pathlib import Path
 
-    folder = Path(__file__).resolve().parent.parent / "agents" / "pretrained" / "residual_sac_mixed"
+    folder = Path(__file__).resolve().parent.parent / "agents" / "pretrained" / "residual_sac"
     agent = AgentPolicy(folder)
     assert agent.config["mode"] == "residual" and agent.config["algo"] == "sac"
-    res = evaluate("payload", ["A4"], [str(folder)], episodes=1, out=tmp_path, duration_s=0.5,
+    res = evaluate("paper", ["A4"], [str(folder)], episodes=1, out=tmp_path, duration_s=2.0,
                    progress=False)
-    entry = res["candidates"]["residual_sac_mixed"]
-    assert entry["terminated"] == 0 and all(np.isfinite(entry["rmse_transient"]["mean"]))
+    entry = res["candidates"]["residual_sac"]
+    assert entry["terminated"] == 0
+    # The transient RMSE (0–1.5 s) its README reports from a 30 s run, printed to 4 decimal
+    # places: the simulation is deterministic, so only that rounding (±5e-5 rad) differs.
+    np.testing.assert_allclose(entry["rmse_transient"]["mean"], [0.0558, 0.0270, 0.0372], rtol=0, atol=5e-5)
+    np.testing.assert_allclose(res["candidates"]["A4"]["rmse_transient"]["mean"], [0.0572, 0.0279, 0.0462],
+                               rtol=0, atol=5e-5)
 
 
 def test_acceleration_space_residual_goes_through_the_nominal_inertia():

@@ -10,7 +10,7 @@ residual:
   action_noise_std: 0.1
   policy_kwargs: {net_arch: [64, 64]}
   normalize_obs: true
-  wrapper: {action_repeat: 10, scale: 10.0, gate_error: 0.001, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true}
+  wrapper: {action_repeat: 10, scale: 10.0, gate_error: 0.001, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled}
   env: {episode_length_s: 6.0}
 pure:
   n_envs: 1
