@@ -3,9 +3,10 @@
 ``ControllerActionWrapper`` is a Gymnasium wrapper (not an override of ``predict``), so every
 SB3 algorithm, its replay buffer and ``SubprocVecEnv`` see one consistent action:
 
-- ``mode="residual"``: τ = τ_base + g · scale · a, with τ_base from the base controller
-  (default AFxTSMC) recomputed at every physics step, a ∈ [-1, 1]³ held for
-  ``action_repeat`` steps, ``scale`` [N·m] per joint and an optional gate g (below).
+- ``mode="residual"``: τ = τ_base + M(q) · (g · scale · a), with τ_base from the base
+  controller (default AFxTSMC) recomputed at every physics step, a ∈ [-1, 1]³ held for
+  ``action_repeat`` steps, ``scale`` [N·m] per joint, an optional gate g and the
+  ``residual_space`` map M (identity in torque space; below).
 - ``mode="pure"``: τ = scale · a; no base controller.
 
 The base controller's state lives here, one slot (this env), and restarts with the episode.

@@ -51,7 +51,7 @@ printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} sh -c \
    fara-gym train --algo sac --scenario payload --timesteps '"$STEPS"' --no-progress {} > "$dir.log" 2>&1 && echo done: {}' 
 agents=()
 for design in decoupled decoupled30 mixed long mixed20 penalty accel hidden gated logreward naive pure pure30; do
-  for d in "$OUT"/${design}_*; do agents+=(--agent "$d"); done
+  for d in "$OUT"/${design}_*/; do agents+=(--agent "${d%/}"); done  # folders, not the .log files
 done
 for scenario in payload paper; do
   fara-gym evaluate --scenario "$scenario" --controllers A4 "${agents[@]}" --episodes 1 \
