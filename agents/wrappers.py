@@ -76,9 +76,9 @@ class ControllerActionWrapper(gym.Wrapper):
             r = scale · a [N·m]: each joint is accelerated by (W⁻¹)_ii · r_i, exactly as the
             torque r_i accelerates it in the coupled arm, and (through Ŵ ≈ W) the other joints
             not at all. The diagonal of W⁻¹, not 1/W_ii, keeps the torque residual's
-            authority: along the paper's reference (W⁻¹)_ii · W_ii is 2.0–2.5 on joints 2–3. In torque space a joint-3
-            residual that speeds up joint 3's transient slows joint 2's through W_23
-            (measured in docs/rl_results.md).
+            authority: (W⁻¹)_ii · W_ii is 2.0–2.5 on joints 2–3 along the paper's
+            reference. In torque space a joint-3 residual that speeds up joint 3's
+            transient slows joint 2's through W_23 (measured in docs/rl_results.md).
         log_error_weight: reward term −w Σ_i log10(1 + |e1_i|/1e-7) per physics step
             (≥ 0). The env's −w_pos Σ e² cannot tell 1e-7 rad from 1e-4 (both ≈ 0);
             the log term charges every decade alike, so an agent that spoils a precise
