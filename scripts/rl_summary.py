@@ -31,11 +31,10 @@ def _pct(x: float) -> str:
     return f"{x:+.3g}%" if x < 100.0 else f"×{1.0 + x / 100.0:.3g}"
 
 
-def relative(path: Path, baseline: str = "A4") -> str:
+def relative(data: dict, baseline: str = "A4") -> str:
     """Each design's RMSE relative to ``baseline`` on the same episode, (agent/baseline − 1)
     in %, mean [min–max] over seeds: the "within a few percent" bar needs more than the
     two digits of the absolute table."""
-    data = json.loads(path.read_text())
     if baseline not in data["candidates"]:
         return ""
     keys = KEYS[:2]
@@ -58,8 +57,7 @@ def relative(path: Path, baseline: str = "A4") -> str:
     return "\n".join(lines) + "\n"
 
 
-def summarise(path: Path) -> str:
-    data = json.loads(path.read_text())
+def summarise(data: dict) -> str:
     groups = _groups(data)
     lines = [f"Scenario `{data['scenario']}`, one {data['duration_s']:g} s episode per agent; "
              "mean [min–max] over training seeds; diverged = episodes ended by the divergence bounds.", "",
@@ -82,5 +80,6 @@ def summarise(path: Path) -> str:
 if __name__ == "__main__":
     study = Path(sys.argv[1] if len(sys.argv) > 1 else "runs/rl")
     for path in sorted(study.glob("eval_*/evaluation.json")):
-        print(summarise(path))
-        print(relative(path))
+        data = json.loads(path.read_text())
+        print(summarise(data))
+        print(relative(data))
