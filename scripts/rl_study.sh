@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The documented RL study of docs/rl_results.md: SAC at 100 Hz, 3 seeds per design, two runs
-# at a time on a 2-core machine. The headline pair (the default residual and pure SAC) gets
-# 2×STEPS agent steps each, the same budget; the ablations get STEPS.
+# The documented RL study of docs/rl_results.md: SAC at 100 Hz, two runs at a time on a
+# 2-core machine. The headline pair (the default residual and pure SAC) gets 5 seeds and
+# 2×STEPS agent steps each, the same budget; the ablations get 3 seeds and STEPS.
 # Residual designs (agents/hyperparams/sac.yml holds the default, "decoupled"):
 #   decoupled   residual hidden from AFxTSMC's observer + gate at 1e-3 rad + log-error reward
 #               + action penalty 0.01, 10 N·m per unit action in decoupled space
@@ -29,9 +29,11 @@ MIX="--scenario paper+payload --set n_envs=2"
 TORQUE="--set wrapper.residual_space=torque"
 SEEN="$TORQUE --set wrapper.hide_residual=false --set wrapper.log_error_weight=0.0"
 jobs=()
-for seed in 0 1 2; do
+for seed in 0 1 2 3 4; do  # the headline pair: 5 seeds
   jobs+=("--mode residual --seed $seed --out $OUT/decoupled_$seed $MIX --timesteps $LONG")
   jobs+=("--mode pure --seed $seed --out $OUT/pure_$seed --timesteps $LONG")
+done
+for seed in 0 1 2; do  # the ablations: 3 seeds
   jobs+=("--mode residual --seed $seed --out $OUT/decoupled30_$seed $MIX")
   jobs+=("--mode residual --seed $seed --out $OUT/mixed_$seed $MIX $TORQUE")
   jobs+=("--mode residual --seed $seed --out $OUT/long_$seed $MIX $TORQUE --timesteps $LONG")
