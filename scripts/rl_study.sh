@@ -47,7 +47,8 @@ for seed in 0 1 2; do  # the ablations: 3 seeds
   jobs+=("--mode pure --seed $seed --out $OUT/pure30_$seed")
 done
 # --scenario, --timesteps and --set given last win: the defaults here are payload and STEPS.
-# A finished run (model.zip present) is skipped, so an interrupted study resumes.
+# A finished run (model.zip present) is skipped, so an interrupted study resumes; every job
+# starts "--mode M --seed S --out DIR", so DIR is its 6th word.
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} sh -c \
   'set -- {}; dir=$6; [ -f "$dir/model.zip" ] && exit 0;
    fara-gym train --algo sac --scenario payload --timesteps '"$STEPS"' --no-progress {} > "$dir.log" 2>&1 && echo done: {}' 

@@ -237,8 +237,8 @@ def test_acceleration_space_residual_goes_through_the_nominal_inertia():
         w.reset(seed=0)
         torques.append(w.step(action)[4]["applied_torque"])
         q0 = np.array(env.initial_position)
+        w_nom = env.nominal_model.mass_matrix(q0)
         w.close()
-    w_nom = FaraAT2Env().nominal_model.mass_matrix(q0)
     # The first step's base torque is the same in both runs; the residual is Ŵ(q0)·(5·a)
     # (the gate is open: |e| ≥ 0.1 rad at the start). Equal up to the rounding of τ/τ_max·τ_max.
     np.testing.assert_allclose(torques[1] - torques[0], w_nom @ (5.0 * a), rtol=1e-12, atol=1e-10)
@@ -261,9 +261,8 @@ def test_decoupled_residual_moves_only_its_own_joint():
         torques.append(info["applied_torque"])
         qd.append(w.unwrapped._sim.state()[1])
         q0 = np.array(env.initial_position)
-        w_true = env.unwrapped.model.mass_matrix(q0)
+        w_true, w_nom = env.model.mass_matrix(q0), env.nominal_model.mass_matrix(q0)
         w.close()
-    w_nom = FaraAT2Env().nominal_model.mass_matrix(q0)
     np.testing.assert_allclose(torques[1] - torques[0], w_nom[:, 2] * 5.0 * np.linalg.inv(w_nom)[2, 2],
                                rtol=1e-12, atol=1e-10)
     # One 1 ms step from the same state: the velocity change is dt·W⁻¹Δτ. Joints 1–2 differ
