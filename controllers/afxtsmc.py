@@ -11,7 +11,6 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from controllers._math import floored_abs, spow
-from fara_gym import kernels
 from controllers.base import ControllerPolicy, StepModel
 from controllers.config import NON_NEGATIVE, POSITIVE, check_fields
 from controllers.observers import TOSMO, TOSMOGains
@@ -113,7 +112,7 @@ class AFxTSMC(ControllerPolicy):
     def __init__(self, nominal_model, dt, torque_limit, config: AFxTSMCConfig | None = None):
         super().__init__(nominal_model, dt, torque_limit, config)
         self.observer = TOSMO(self.dt, self.config.observer)
-        self._use_kernel = kernels.backend() == "numba" and hasattr(nominal_model, "_cw")
+        self._use_kernel = getattr(nominal_model, "backend", None) == "numba"
         c, g = self.config, self.config.observer
         self._kernel_params = np.array([
             c.psi1, c.kappa1, c.mu1, c.rho1, c.kappa2, c.rho2, c.c_gamma,
@@ -129,7 +128,7 @@ class AFxTSMC(ControllerPolicy):
         n, o, model = obs.shape[0], self.observer, self.nominal_model
         tau, s, ups, gain, d_hat, u_eq, u_r = (np.empty((n, 3)) for _ in range(7))
         afxtsmc_step(np.ascontiguousarray(obs), np.ascontiguousarray(reset, dtype=np.bool_),
-                     model._cw, model._cg, model.scale, self._kernel_params, o.v1, o.v2, o.d_hat,
+                     *model.basis_coefficients, model.scale, self._kernel_params, o.v1, o.v2, o.d_hat,
                      o._q, o._qd, o._w, o._h, self.theta, tau, s, ups, gain, d_hat, u_eq, u_r)
         self.internals = {"s": s, "upsilon": ups, "gain": gain, "d_hat": d_hat, "u_eq": u_eq,
                           "u_r": u_r, "torque": tau}

@@ -8,7 +8,6 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fara_gym import kernels
 from fara_gym.disturbances import friction_torque, paper_disturbance
 from fara_gym.model import ArmParameters, RobotModel
 from fara_gym.references import (DERIVATIVE_MODES, ReferenceTable, paper_reference,
@@ -293,11 +292,7 @@ class FaraAT2Env(gym.Env):
             # Ŵ = s W, ĥ = s h: D = W⁻¹(τ − h − f_r − τ_d) − W⁻¹(τ/s − h), one solve, no h.
             s = self.nominal_model.scale / self.model.scale
             rhs = tau * (1.0 - 1.0 / s) - resist
-            if self.model._numba:
-                out = np.empty((1, 3))
-                kernels.mass_solve_kernel(q[None], rhs[None], self.model._cw, self.model.scale, out)
-                return out[0]
-            return np.linalg.solve(self.model.mass_matrix(q), rhs)
+            return self.model.mass_solve(q, rhs)
         w, h = self.model.dynamics(q, qd)
         qdd = np.linalg.solve(w, tau - h - resist)
         w_n, h_n = self.nominal_model.dynamics(q, qd)

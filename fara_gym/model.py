@@ -203,6 +203,33 @@ class RobotModel:
     def __repr__(self) -> str:
         return f"RobotModel(mass={self.params.mass.tolist()}, scale={self.scale})"
 
+    # ------------------------------------------------------------------ public contract
+    @property
+    def backend(self) -> str:
+        """``"numba"`` or ``"numpy"``: the backend chosen when this model was built."""
+        return "numba" if self._numba else "numpy"
+
+    @property
+    def basis_coefficients(self) -> tuple[NDArray, NDArray]:
+        """(c_W (13, 9), c_g (13, 3)), unscaled: W(q) = scale · φ(q) c_W reshaped (3, 3),
+        g(q) = scale · φ(q) c_g, with φ the 13-function basis of ``_trig_basis``. What a
+        compiled kernel needs to evaluate this model; read-only views."""
+        cw, cg = self._cw.view(), self._cg.view()
+        cw.flags.writeable = cg.flags.writeable = False
+        return cw, cg
+
+    def mass_solve(self, q: ArrayLike, rhs: ArrayLike) -> NDArray:
+        """x = W(q)⁻¹ rhs: (..., 3) [rad/s² for rhs in N·m], for q, rhs (..., 3)."""
+        q, rhs = np.asarray(q, dtype=np.float64), np.asarray(rhs, dtype=np.float64)
+        if self._numba:
+            shape = np.broadcast_shapes(q.shape, rhs.shape)
+            fq = np.ascontiguousarray(np.broadcast_to(q, shape).reshape(-1, 3))
+            fr = np.ascontiguousarray(np.broadcast_to(rhs, shape).reshape(-1, 3))
+            out = np.empty_like(fq)
+            kernels.mass_solve_kernel(fq, fr, self._cw, self.scale, out)
+            return out.reshape(shape)
+        return np.linalg.solve(self.mass_matrix(q), rhs[..., None])[..., 0]
+
     # ------------------------------------------------------------------ kinematics
     def _kinematics(self, q: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """Link rotations R (..., 3, 3, 3), joint origins o, joint axes z, CoMs p (..., 3, 3)."""
