@@ -15,6 +15,8 @@ import os
 
 import numpy as np
 
+from fara_gym.cache import numba_cache_dir
+
 BACKENDS = ("auto", "numpy", "numba")
 
 try:  # pragma: no cover - depends on the install
@@ -40,10 +42,24 @@ def backend() -> str:
 
 def njit(fn):
     """``numba.njit(cache=True)`` when numba is installed; the plain function otherwise
-    (only ever called through ``backend() == "numba"`` then, so never slow by surprise)."""
-    if HAVE_NUMBA:
+    (only ever called through ``backend() == "numba"`` then, so never slow by surprise).
+
+    The cache goes to ``fara_gym.cache.numba_cache_dir()`` (a per-user folder, never the
+    installed package; no cache if it is unwritable). numba fixes a function's cache
+    location when it is decorated, from ``numba.config.CACHE_DIR``; it is set only for
+    that moment, so the user's own numba functions keep their own cache settings.
+    """
+    if not HAVE_NUMBA:
+        return fn
+    where = numba_cache_dir()
+    if where is None:
+        return numba.njit(cache=False, nogil=True)(fn)
+    saved = numba.config.CACHE_DIR
+    numba.config.CACHE_DIR = str(where)
+    try:
         return numba.njit(cache=True, nogil=True)(fn)
-    return fn
+    finally:
+        numba.config.CACHE_DIR = saved
 
 
 @njit
