@@ -30,6 +30,8 @@ def _experiments(text: str) -> tuple[str, ...]:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fara-gym", description=__doc__)
+    parser.add_argument("--debug", action="store_true",
+                        help="show the full traceback of any error (also: FARA_GYM_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", required=True)
     rep = sub.add_parser("reproduce", help="run the paper's Examples 1 and 2, write tables and figures")
     rep.add_argument("--out", default="results", help="output folder (default: %(default)s)")
@@ -84,12 +86,95 @@ def _positive_int(text: str) -> int:
     return x
 
 
-def _run(args: argparse.Namespace) -> int:
+# Which extra brings which top-level module, for "install the X extra" messages.
+EXTRA_OF_MODULE = {
+    "stable_baselines3": "rl", "torch": "rl", "yaml": "rl", "tensorboard": "rl", "rich": "rl",
+    "matplotlib": "repro", "tqdm": "repro", "numba": "fast",
+}
+# What each command needs before it starts (checked without importing anything heavy).
+NEEDS = {"train": ("rl", ("stable_baselines3", "torch", "yaml")),
+         "evaluate_agent": ("rl", ("stable_baselines3", "torch", "yaml"))}
+
+
+class UsageError(ValueError):
+    """Bad input found before any work: printed as one line, exit status 2."""
+
+
+def missing_extra(extra: str, modules: tuple[str, ...]) -> None:
+    """Raise ``UsageError`` naming the extra if any of ``modules`` is not importable."""
+    import importlib.util
+
+    absent = [m for m in modules if importlib.util.find_spec(m) is None]
+    if absent:
+        raise UsageError(f"this command needs the '{extra}' extra ({', '.join(absent)} not "
+                         f"installed): pip install 'fara-gym[{extra}]'")
+
+
+def check_output_dir(option: str, path: str) -> None:
+    """Refuse an output folder that cannot be written, before any work, creating nothing.
+
+    An existing folder must be writable; a missing one must be creatable, i.e. its nearest
+    existing ancestor must be a writable folder. Probed with a temporary file that is
+    removed at once, so a refused command leaves no file behind.
+    """
+    import tempfile
+    from pathlib import Path
+
+    if not path or not path.strip():
+        raise UsageError(f"{option} must be a folder path, got {path!r}")
+    target = Path(path).expanduser()
+    probe = target
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        what = "is" if probe == target else f"is inside {probe}, which is"
+        raise UsageError(f"{option} {path!r} {what} a file, not a folder")
+    try:
+        with tempfile.NamedTemporaryFile(dir=probe, prefix=".fara-gym-probe-"):
+            pass
+    except OSError as exc:
+        raise UsageError(f"{option} {path!r} is not writable ({exc.strerror or exc})") from None
+
+
+def check_input_path(option: str, path: str, kind: str = "file") -> None:
+    """Refuse a missing input file or folder before any work."""
+    from pathlib import Path
+
+    p = Path(path).expanduser()
+    ok = p.is_file() if kind == "file" else p.is_dir()
+    if not ok:
+        raise UsageError(f"{option} {path!r} is not an existing {kind}")
+
+
+def _preflight(args: argparse.Namespace) -> None:
+    """Every check that can be made before a command starts working."""
+    check_output_dir("--out", args.out)
+    if args.command == "reproduce" and args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
     if args.command == "train":
-        try:
-            from agents.train import train
-        except ImportError as exc:
-            raise ValueError(f"training needs the 'rl' extra (pip install '.[rl]'): {exc}") from None
+        missing_extra(*NEEDS["train"])
+        if args.hyperparams is not None:
+            check_input_path("--hyperparams", args.hyperparams)
+    if args.command == "evaluate":
+        for folder in args.agent:
+            check_input_path("--agent", folder, kind="folder")
+        if args.agent:
+            missing_extra(*NEEDS["evaluate_agent"])
+
+
+def _run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    if args.command == "bench":
+        from fara_gym.experiments.bench import run
+
+        run(args.out, quick=args.quick, reproduce=not args.no_reproduce)
+        return 0
+    if args.command == "train":
+        from agents.train import train
+
         out = train(args.mode, args.algo, args.timesteps, args.seed, args.out, args.scenario,
                     args.hyperparams, args.set, args.eval_freq, checkpoint_freq=args.checkpoint_freq,
                     resume=args.resume, progress_bar=not args.no_progress)
@@ -101,43 +186,59 @@ def _run(args: argparse.Namespace) -> int:
         names = [c.strip() for c in args.controllers.split(",") if c.strip()]
         evaluate(args.scenario, names, args.agent, args.episodes, args.out, args.duration,
                  args.seed, args.initial_noise)
-        from pathlib import Path
-
         print((Path(args.out) / "evaluation.md").read_text())
         return 0
-    return 2
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.command == "bench":
-        from fara_gym.experiments.bench import run
-
-        run(args.out, quick=args.quick, reproduce=not args.no_reproduce)
-        return 0
-    if args.command in ("train", "evaluate"):
-        try:
-            return _run(args)
-        except ValueError as exc:  # bad input: a message, no traceback
-            if os.environ.get("FARA_GYM_DEBUG"):
-                raise
-            print(f"fara-gym {args.command}: error: {exc} (FARA_GYM_DEBUG=1 shows a traceback)",
-                  file=sys.stderr)
-            return 2
     if args.command == "reproduce":
-        if args.jobs is not None and args.jobs < 1:
-            print("fara-gym reproduce: error: --jobs must be >= 1", file=sys.stderr)
-            return 2
         from fara_gym.experiments.reproduce import reproduce
 
         results = reproduce(args.out, args.duration, args.experiments, args.seed, args.jobs,
                             args.force, figures=not args.no_figures)
-        from pathlib import Path
-
         print((Path(args.out) / "tables.md").read_text())
         print(f"wrote {args.out}/results.json, tables.md"
               + (f", {', '.join(results.get('figures', []))}" if results.get("figures") else ""))
-    return 0
+        return 0
+    raise AssertionError(f"unhandled command {args.command!r}")  # argparse restricts it
+
+
+def _error_line(exc: BaseException) -> str | None:
+    """The one-line message for an expected failure, or None for a bug (traceback)."""
+    if isinstance(exc, ModuleNotFoundError) and exc.name:
+        top = exc.name.split(".")[0]
+        extra = EXTRA_OF_MODULE.get(top)
+        if extra is not None:
+            return (f"this command needs the '{extra}' extra ({top} not installed): "
+                    f"pip install 'fara-gym[{extra}]'")
+        return None
+    if isinstance(exc, ValueError):
+        return str(exc)
+    if isinstance(exc, OSError) and exc.filename is not None:
+        return f"{exc.strerror or exc}: {exc.filename}"
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command; expected failures print one line to stderr and return 2.
+
+    Bad input (``ValueError``), a missing optional extra and file-system errors on a named
+    path are expected and print ``fara-gym CMD: error: ...``; anything else is a bug and
+    keeps its traceback. ``--debug`` (or ``FARA_GYM_DEBUG=1``) shows the traceback always.
+    """
+    args = build_parser().parse_args(argv)
+    debug = args.debug or bool(os.environ.get("FARA_GYM_DEBUG"))
+    try:
+        _preflight(args)
+        return _run(args)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print(f"fara-gym {args.command}: interrupted (finished runs are kept)", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - sorted into expected and bug below
+        line = _error_line(exc)
+        if debug or line is None:
+            raise
+        print(f"fara-gym {args.command}: error: {line}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
