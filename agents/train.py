@@ -21,14 +21,22 @@ from typing import Any
 import numpy as np
 import yaml
 
-from agents.scenarios import scenario_kwargs, scenario_names
+from agents.scenarios import scenario_kwargs
+from agents.scenarios import scenario_names as _scenario_names
+from agents.suites import SampledEpisodeEnv, is_suite_scenario
 from agents.wrappers import ControllerActionWrapper
 from fara_gym.experiments.io import write_json
 
 ALGOS = ("sac", "td3", "ppo")
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 WRAPPER_KEYS = {"action_repeat", "scale", "gate_error", "action_penalty", "log_error_weight",
-                "hide_residual", "residual_space"}
+                "hide_residual", "residual_space", "gate_floor", "active_after_s", "features",
+                "termination_penalty"}
+
+
+def scenario_names(spec: str) -> list[str]:
+    """Scenario names of a training mix, or ``["suite:train"]`` (the training distribution)."""
+    return [str(spec)] if is_suite_scenario(spec) else _scenario_names(spec)
 
 
 def load_hyperparams(algo: str, mode: str, path: str | Path | None = None,
@@ -68,10 +76,15 @@ def load_hyperparams(algo: str, mode: str, path: str | Path | None = None,
 
 
 def make_env(scenario: str, mode: str, wrapper: dict, env_options: dict | None = None):
-    """One wrapped env of ``scenario`` (a thunk-friendly factory for vector envs)."""
+    """One wrapped env of ``scenario`` (a thunk-friendly factory for vector envs);
+    ``"suite:train"``: a new episode of the training distribution at every reset."""
     from controllers import AFxTSMC
     from fara_gym.env import FaraAT2Env
 
+    if is_suite_scenario(scenario):
+        if scenario != "suite:train":
+            raise ValueError(f"only the training distribution can be trained on, got {scenario!r}")
+        return SampledEpisodeEnv(lambda opts: make_env("paper", mode, wrapper, {**(env_options or {}), **opts}))
     options = {**scenario_kwargs(scenario), **(env_options or {})}
     valid = set(inspect.signature(FaraAT2Env.__init__).parameters) - {"self"}
     unknown = sorted(set(options) - valid)
@@ -132,9 +145,13 @@ def _latest_checkpoint(folder: Path) -> tuple[Path, int] | None:
 def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
           scenario: str = "payload", hyperparams: str | Path | None = None,
           overrides: list[str] | None = None, eval_freq: int = 5000, eval_episodes: int = 1,
-          checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True) -> Path:
+          checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True,
+          keep_checkpoints: tuple[int, ...] = ()) -> Path:
     """Train one agent; return the output folder. Every input is validated before any work
-    (and before torch is imported, so a typo fails in a fraction of a second)."""
+    (and before torch is imported, so a typo fails in a fraction of a second).
+    ``keep_checkpoints``: agent steps whose checkpoint (model and normalisation, not the
+    replay buffer) is never pruned, for learning curves from one run (multiples of
+    ``checkpoint_freq``)."""
     if mode not in ("residual", "pure"):
         raise ValueError(f"mode must be 'residual' or 'pure', got {mode!r}")
     if not (isinstance(timesteps, int) and timesteps > 0):
@@ -192,7 +209,7 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
     callbacks = CallbackList([
         _pruning_checkpoints(CheckpointCallback)(
             max(checkpoint_freq // n_envs, 1), str(ckpt_dir),
-            save_replay_buffer=algo != "ppo", save_vecnormalize=normalize),
+            save_replay_buffer=algo != "ppo", save_vecnormalize=normalize, keep=keep_checkpoints),
         EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
                      log_path=str(out / "eval"), deterministic=True, verbose=0),
     ])
@@ -211,14 +228,20 @@ def _pruning_checkpoints(base: type) -> type:
     buffer is ~18 MB, and --resume needs only the latest."""
 
     class PruningCheckpointCallback(base):
+        def __init__(self, *args: Any, keep: tuple[int, ...] = (), **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self.keep = set(keep)
+
         def _on_step(self) -> bool:
             result = super()._on_step()
             if self.n_calls % self.save_freq == 0:
                 steps = sorted({int(p.stem.split("_")[-2]) for p in Path(self.save_path).glob("rl_model_*_steps.*")
                                 if p.stem.split("_")[-2].isdigit()})
                 for old in steps[:-2]:
-                    for name in (f"rl_model_{old}_steps.zip", f"rl_model_replay_buffer_{old}_steps.pkl",
-                                 f"rl_model_vecnormalize_{old}_steps.pkl"):
+                    names = [f"rl_model_replay_buffer_{old}_steps.pkl"]
+                    if old not in self.keep:  # a kept budget's policy stays, its buffer goes
+                        names += [f"rl_model_{old}_steps.zip", f"rl_model_vecnormalize_{old}_steps.pkl"]
+                    for name in names:
                         (Path(self.save_path) / name).unlink(missing_ok=True)
             return result
 

@@ -16,7 +16,10 @@ are returned in ``info["substeps"]`` so that metrics (chattering, RMSE) are comp
 
 Observation (float32, (OBS_DIM_AGENT,) = 20): the tracking error e1 ×100 and its log-scaled
 magnitude sign(e)·log10(1 + |e|/1e-7)/8 (which resolves 1e-7 rad as well as 1e-1), ė1 ×10,
-q, q̇, the base torque / scale (zeros in pure mode), and sin, cos of the time at 1 rad/s.
+q, q̇, the base torque / scale (zeros in pure mode), and sin, cos of the time at 1 rad/s
+(``features="full"``); ``features="no_time"`` (18,) drops the two time features, so a policy
+cannot key on the episode clock (the paper's disturbance and reference are functions of
+time, and an agent trained on them learns the clock rather than the error).
 """
 
 from __future__ import annotations
@@ -32,17 +35,22 @@ from fara_gym.spaces import OBS, torque_to_action
 MODES = ("residual", "pure")
 RESIDUAL_SPACES = ("torque", "acceleration", "decoupled")
 OBS_DIM_AGENT = 20
+FEATURES = {"full": 20, "no_time": 18}  # feature set -> observation length
 LOG_ERROR_FLOOR = 1e-7  # rad: the log feature is linear below, logarithmic above
 
 
-def agent_features(obs: NDArray, base_torque: NDArray, scale: NDArray) -> NDArray:
-    """The agent's observation (20,) float32 from the env's (19,) and the base torque (3,)."""
+def agent_features(obs: NDArray, base_torque: NDArray, scale: NDArray,
+                   features: str = "full") -> NDArray:
+    """The agent's observation (20,) float32 (``"no_time"``: (18,)) from the env's (19,) and
+    the base torque (3,)."""
     e = obs[OBS.q] - obs[OBS.q_ref]
     ed = obs[OBS.qd] - obs[OBS.qd_ref]
     t = obs[OBS.time][0]
     log_e = np.sign(e) * np.log10(1.0 + np.abs(e) / LOG_ERROR_FLOOR) / 8.0
-    return np.concatenate((100.0 * e, log_e, 10.0 * ed, obs[OBS.q], obs[OBS.qd],
-                           base_torque / scale, [np.sin(t), np.cos(t)])).astype(np.float32)
+    parts = [100.0 * e, log_e, 10.0 * ed, obs[OBS.q], obs[OBS.qd], base_torque / scale]
+    if features == "full":
+        parts.append([np.sin(t), np.cos(t)])
+    return np.concatenate(parts).astype(np.float32)
 
 
 class ControllerActionWrapper(gym.Wrapper):
@@ -59,6 +67,18 @@ class ControllerActionWrapper(gym.Wrapper):
             g_i = min(1, |e1_i| / gate_error): where the base controller already tracks
             below ``gate_error`` the residual fades out proportionally, so its precision
             is not traded away (see docs/rl_results.md); None applies it everywhere.
+        gate_floor: a dead band [rad] below the gate (needs ``gate_error``, the ramp's
+            width): g_i = clip((|e1_i| − gate_floor) / gate_error, 0, 1), so the residual of
+            joint i is exactly 0 while |e1_i| ≤ gate_floor. 0 is the proportional gate above.
+        active_after_s: the residual is exactly 0 before this simulated time [s]. With
+            ``gate_floor`` it bounds the residual by construction: in an episode where the
+            base controller alone keeps every joint within ``gate_floor`` from
+            ``active_after_s`` on, the residual is 0 at every step, so the run *is* the
+            base controller's, bit for bit (tested), and cannot be worse on any metric.
+        features: ``"full"`` or ``"no_time"`` (see the module docstring).
+        termination_penalty: subtracted from the reward once when the env terminates the
+            episode on divergence (≥ 0). The env's rewards are all ≤ 0, so without it an agent
+            that tracks badly earns more by leaving the workspace early; pure RL needs it.
         action_penalty: reward term −w Σ a² per physics step (≥ 0), so that a residual
             that does not help costs something even where the tracking reward is flat.
         hide_residual: the base controller is told that its own torque τ_base was applied
@@ -89,7 +109,9 @@ class ControllerActionWrapper(gym.Wrapper):
                  base_factory: Callable[[gym.Env], Any] | None = None, action_repeat: int = 10,
                  scale: ArrayLike = 20.0, gate_error: float | None = None,
                  action_penalty: float = 0.0, log_error_weight: float = 0.0,
-                 hide_residual: bool = False, residual_space: str = "torque") -> None:
+                 hide_residual: bool = False, residual_space: str = "torque",
+                 gate_floor: float = 0.0, active_after_s: float = 0.0,
+                 features: str = "full", termination_penalty: float = 0.0) -> None:
         super().__init__(env)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -106,6 +128,16 @@ class ControllerActionWrapper(gym.Wrapper):
             raise ValueError(f"log_error_weight must be >= 0, got {log_error_weight!r}")
         if residual_space not in RESIDUAL_SPACES:
             raise ValueError(f"residual_space must be one of {RESIDUAL_SPACES}, got {residual_space!r}")
+        if not (np.isfinite(gate_floor) and gate_floor >= 0):
+            raise ValueError(f"gate_floor must be >= 0 rad, got {gate_floor!r}")
+        if gate_floor > 0 and gate_error is None:
+            raise ValueError("gate_floor > 0 needs gate_error (the width of the gate's ramp)")
+        if not (np.isfinite(active_after_s) and active_after_s >= 0):
+            raise ValueError(f"active_after_s must be >= 0 s, got {active_after_s!r}")
+        if not (np.isfinite(termination_penalty) and termination_penalty >= 0):
+            raise ValueError(f"termination_penalty must be >= 0, got {termination_penalty!r}")
+        if features not in FEATURES:
+            raise ValueError(f"features must be one of {tuple(FEATURES)}, got {features!r}")
         if mode == "residual" and base_factory is None:
             raise ValueError("mode='residual' needs a base_factory (e.g. AFxTSMC.from_env)")
         self.mode = mode
@@ -116,11 +148,15 @@ class ControllerActionWrapper(gym.Wrapper):
         self.log_error_weight = float(log_error_weight)
         self.hide_residual = bool(hide_residual)
         self.residual_space = residual_space
+        self.gate_floor = float(gate_floor)
+        self.active_after_s = float(active_after_s)
+        self.features = features
+        self.termination_penalty = float(termination_penalty)
         self._nominal = env.unwrapped.nominal_model
         self.base = base_factory(env) if mode == "residual" else None
         self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(OBS_DIM_AGENT,),
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(FEATURES[features],),
                                                 dtype=np.float32)
         self._obs = None
         self._base_tau = np.zeros(3)
@@ -144,7 +180,7 @@ class ControllerActionWrapper(gym.Wrapper):
         self._obs, self._start = obs, True
         self._last_residual = np.zeros(3)
         self._base_tau = self._base_torque(obs)
-        return agent_features(obs, self._base_tau, self.scale), info
+        return agent_features(obs, self._base_tau, self.scale, self.features), info
 
     def step(self, action: ArrayLike):
         a = np.asarray(action, dtype=np.float64)
@@ -167,18 +203,27 @@ class ControllerActionWrapper(gym.Wrapper):
             errors.append(info["tracking_error"])
             torques.append(info["applied_torque"])
             if terminated or truncated:
+                total -= self.termination_penalty if terminated else 0.0
                 break
             self._base_tau = self._base_torque(obs)
         self._obs = obs
         info = dict(info, substeps={"tracking_error": np.array(errors),
                                     "applied_torque": np.array(torques)})
-        return agent_features(obs, self._base_tau, self.scale), total, terminated, truncated, info
+        return agent_features(obs, self._base_tau, self.scale, self.features), total, terminated, truncated, info
 
     def _residual(self, obs: NDArray, a: NDArray) -> NDArray:
+        if obs[OBS.time][0] < self.active_after_s - 0.5 * self.env.unwrapped.dt:
+            return np.zeros(3)
         res = self.scale * a
         if self.gate_error is not None:
             e = np.abs(obs[OBS.q] - obs[OBS.q_ref])
-            res = res * np.minimum(1.0, e / self.gate_error)
+            if self.gate_floor > 0:
+                gate = np.clip((e - self.gate_floor) / self.gate_error, 0.0, 1.0)
+                if not gate.any():
+                    return np.zeros(3)  # exactly 0, whatever the mapping below would round to
+                res = res * gate
+            else:
+                res = res * np.minimum(1.0, e / self.gate_error)
         if self.residual_space == "acceleration":
             res = self._nominal.mass_matrix(obs[OBS.q]) @ res
         elif self.residual_space == "decoupled":

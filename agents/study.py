@@ -1,0 +1,379 @@
+"""The RL study on Ray Tune: a grid over design × seed, each trial one training run whose
+checkpoints at a log-spaced list of budgets are evaluated on a held-out suite.
+
+The budget axis of the grid is the trial's own time axis: a trial trains once to its
+largest budget, keeps the checkpoints at the smaller ones, and reports one Tune result per
+budget (``training_iteration`` = budget index), so a learning curve costs one run, not one
+run per budget. Everything a trial makes is a file under ``out/`` written atomically and
+skipped when present, so a study killed at any moment and restarted (Tune restores its own
+experiment state from ``out/tune``) repeats no finished training run or evaluation:
+
+    out/runs/<design>_<seed>/            the training run (fara-gym train's folder)
+    out/runs/<design>_<seed>/budget_<n>/ the agent at n agent steps (config, model, normalisation)
+    out/evals/<suite>_<duration>s/<label>.json   one candidate's per-episode metrics
+
+``gather(out)`` turns those files into ``summary.md``, ``summary.json`` and
+``learning_curves.png``. Ray is only needed to run the grid (the ``study`` extra);
+``run_trial`` and ``gather`` work without it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from agents.suite_eval import BASELINE, run_suite, summary
+from agents.suites import suite
+from fara_gym.experiments.io import atomic_write, write_json, write_text
+
+CONTROLLERS = ("A1", "A2", "A3", "A4", "CT")
+
+
+@dataclass(frozen=True)
+class Design:
+    """One trained configuration of the study (``curve`` groups designs on one learning curve)."""
+
+    mode: str
+    algo: str
+    budgets: tuple[int, ...]
+    checkpoint_freq: int
+    scenario: str = "suite:train"
+    overrides: tuple[str, ...] = ()
+    curve: str = ""
+
+
+DESIGNS: dict[str, Design] = {
+    # The default residual (agents/hyperparams/sac.yml), trained on the training distribution.
+    "residual": Design("residual", "sac", (3_000, 10_000, 20_000), 1_000, overrides=("n_envs=2",),
+                       curve="residual SAC"),
+    # Pure PPO (agents/hyperparams/ppo.yml), 5 seeds to 60k = the old study's budget; seed 0 to
+    # 600k = 10x (pure_ppo_long: the same configuration, its first budgets on the same curve).
+    "pure_ppo": Design("pure", "ppo", (20_000, 60_000), 20_000, curve="pure PPO"),
+    "pure_ppo_long": Design("pure", "ppo", (20_000, 60_000, 200_000, 600_000), 20_000, curve="pure PPO"),
+    # Not in the default grid (compute): pure SAC at the residual's budget.
+    "pure_sac": Design("pure", "sac", (3_000, 10_000, 20_000), 1_000, curve="pure SAC"),
+}
+
+# The documented study: (design, seeds). pure PPO seed 0 is the long run.
+DEFAULT_GRID: tuple[tuple[str, tuple[int, ...]], ...] = (
+    ("controllers", (0,)),
+    ("pure_ppo_long", (0,)),
+    ("residual", (0, 1, 2, 3, 4)),
+    ("pure_ppo", (1, 2, 3, 4)),
+)
+
+
+def grid_specs(grid=DEFAULT_GRID, designs: dict[str, Design] | None = None) -> list[dict[str, Any]]:
+    """The trial list: one dict per (design, seed), the design's fields included, so a
+    trial needs nothing but its config (and a custom design travels with it)."""
+    designs = DESIGNS if designs is None else designs
+    specs = []
+    for name, seeds in grid:
+        if name != "controllers" and name not in designs:
+            raise ValueError(f"unknown design {name!r}; choose from controllers, {', '.join(designs)}")
+        for seed in seeds:
+            d = {} if name == "controllers" else asdict(designs[name])
+            specs.append({"design": name, "seed": int(seed), **d})
+    return specs
+
+
+# ---------------------------------------------------------------- one trial
+def eval_dir(out: Path, suite_name: str, duration_s: float) -> Path:
+    return Path(out) / "evals" / f"{suite_name}_{duration_s:g}s"
+
+
+def _cached_eval(path: Path, label: str, build: Callable, suite_name: str,
+                 duration_s: float) -> dict[str, dict]:
+    """Per-episode metrics of one candidate, computed once and kept in ``path``."""
+    if path.is_file():
+        return json.loads(path.read_text())
+    results = run_suite(suite(suite_name), [(label, build)], duration_s, progress=False)[label]
+    write_json(path, results)
+    return results
+
+
+def controller_results(out: Path, suite_name: str, duration_s: float,
+                       names: tuple[str, ...] = CONTROLLERS) -> dict[str, dict]:
+    from agents.evaluate import _candidates
+
+    folder = eval_dir(out, suite_name, duration_s)
+    return {label: _cached_eval(folder / f"{label}.json", label, build, suite_name, duration_s)
+            for label, build in _candidates(list(names), [])}
+
+
+def _snapshot(run: Path, budget: int) -> Path:
+    """``run/budget_<n>``: an agent folder of the checkpoint at ``budget`` agent steps."""
+    dest = run / f"budget_{budget}"
+    if (dest / "config.json").is_file():
+        return dest
+    ckpt = run / "checkpoints"
+    model, norm = ckpt / f"rl_model_{budget}_steps.zip", ckpt / f"rl_model_vecnormalize_{budget}_steps.pkl"
+    if not model.is_file():
+        raise RuntimeError(f"{run}: no checkpoint at {budget} steps (checkpoint_freq must divide every budget)")
+    dest.mkdir(exist_ok=True)
+    for src, name in ((model, "model.zip"), (norm, "vecnormalize.pkl")):
+        if src.is_file():
+            atomic_write(dest / name, lambda f, s=src: f.write(s.read_bytes()), binary=True)
+    config = json.loads((run / "config.json").read_text())
+    config["timesteps"] = budget
+    write_json(dest / "config.json", config)  # last: its presence marks the snapshot complete
+    return dest
+
+
+def train_run(out: Path, spec: dict[str, Any], progress: bool = False) -> Path:
+    """Train (or resume, or skip) the run of ``spec``; return its folder."""
+    from agents.train import train
+
+    run = Path(out) / "runs" / f"{spec['design']}_{spec['seed']}"
+    budgets = tuple(spec["budgets"])
+    if (run / "model.zip").is_file():
+        return run
+    resume = any((run / "checkpoints").glob("rl_model_*_steps.zip"))
+    start = time.time()
+    train(spec["mode"], spec["algo"], max(budgets), spec["seed"], run, scenario=spec["scenario"],
+          overrides=list(spec["overrides"]), eval_freq=10**12, checkpoint_freq=spec["checkpoint_freq"],
+          resume=resume, progress_bar=progress, keep_checkpoints=budgets)
+    timing = {"wall_s": time.time() - start, "resumed": resume}
+    write_json(run / "timing.json", timing)
+    return run
+
+
+def budget_seconds(run: Path, budget: int) -> float:
+    """Wall time from the run's start (its config.json) to the checkpoint at ``budget``
+    [s] (includes any pause of a killed and resumed run)."""
+    start = (run / "config.json").stat().st_mtime
+    return (run / "checkpoints" / f"rl_model_{budget}_steps.zip").stat().st_mtime - start
+
+
+def headline(agent: dict[str, dict], baseline: dict[str, dict], suite_name: str) -> dict[str, float]:
+    """Scalar results of one agent on the suite for Tune: harm fractions, diverged episodes
+    and the hard half's median relative steady-state RMSE on A4's worst joint."""
+    s = summary({BASELINE: baseline, "agent": agent}, suite(suite_name))["agent"]
+    out = {"harm": s["harm"]["fraction"], "harm_worst": s["harm"]["worst"],
+           "harm_all_metrics": s["harm_all_metrics"]["fraction"], "diverged": s["diverged"]}
+    for group in ("easy", "hard"):
+        if group in s:
+            out[f"{group}_rel_steady_worst_joint"] = s[group]["rel_steady_worst_joint"]
+    return out
+
+
+def run_trial(config: dict[str, Any], report: Callable[[dict], None] | None = None) -> list[dict]:
+    """One trial: ``config = {"trial": spec, "study": {"out", "suite", "duration_s"}}``.
+    Trains the run, evaluates each budget's agent (or, for ``controllers``, A1–A4 and CT) on
+    the suite and reports one result per budget; returns the reported results."""
+    from agents.policy import AgentPolicy
+
+    spec, study = config["trial"], config["study"]
+    out, suite_name, duration = Path(study["out"]), study["suite"], float(study["duration_s"])
+    results: list[dict] = []
+
+    def emit(r: dict) -> None:
+        results.append(r)
+        if report is not None:
+            report(r)
+
+    if spec["design"] == "controllers":
+        ctrl = controller_results(out, suite_name, duration)
+        for name, res in ctrl.items():
+            emit({"design": "controllers", "candidate": name,
+                  "diverged": sum(r["terminated"] for r in res.values())})
+        return results
+    baseline = controller_results(out, suite_name, duration, (BASELINE,))[BASELINE]
+    run = train_run(out, spec)
+    for budget in spec["budgets"]:
+        agent_dir = _snapshot(run, budget)
+        label = f"{spec['design']}_{spec['seed']}_{budget}"
+        agent = AgentPolicy(agent_dir)
+        res = _cached_eval(eval_dir(out, suite_name, duration) / f"{label}.json", label,
+                           lambda env, a=agent: (a.wrap(env), a), suite_name, duration)
+        emit({"design": spec["design"], "seed": spec["seed"], "budget": budget,
+              "wall_s": budget_seconds(run, budget), **headline(res, baseline, suite_name)})
+    return results
+
+
+# ---------------------------------------------------------------- the grid on Ray Tune
+def run_study(out: str | Path, grid=DEFAULT_GRID, designs: dict[str, Design] | None = None,
+              suite_name: str = "test", duration_s: float = 13.0, address: str | None = None,
+              cpus: int | None = None, concurrent: int | None = None) -> Path:
+    """Run (or resume) the grid on Ray Tune, then ``gather``. ``address``: an existing Ray
+    cluster (``ray start --head`` on one machine, ``ray start --address`` on the others;
+    ``out`` must then be a folder every node sees); None: Ray in this process, ``cpus``
+    logical CPUs (default: all). One CPU per trial."""
+    try:
+        import ray
+        from ray import tune
+    except ImportError:
+        raise ValueError("the RL study needs Ray Tune: pip install \".[study]\"") from None
+    out = Path(out).resolve()
+    suite(suite_name)  # a bad name fails before Ray starts
+    if not duration_s > 1.5:
+        raise ValueError(f"duration must be > 1.5 s (the steady-state window starts there), got {duration_s}")
+    specs = grid_specs(grid, designs)
+    study = {"out": str(out), "suite": suite_name, "duration_s": float(duration_s)}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "runs").mkdir(exist_ok=True)
+    if address:
+        ray.init(address=address)
+    else:
+        ray.init(num_cpus=cpus, include_dashboard=False, configure_logging=False)
+    try:
+        trainable = tune.with_resources(_tune_trainable, {"cpu": 1})
+        path = out / "tune" / "rl_study"
+        param_space = {"trial": tune.grid_search(specs), "study": study}
+        if tune.Tuner.can_restore(str(path)):
+            tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True, param_space=param_space)
+        else:
+            tuner = tune.Tuner(trainable, param_space=param_space,
+                               tune_config=tune.TuneConfig(max_concurrent_trials=concurrent),
+                               run_config=tune.RunConfig(name="rl_study", storage_path=str(out / "tune"),
+                                                         verbose=1))
+        grid_result = tuner.fit()
+        errors = [str(r.error) for r in grid_result if r.error is not None]
+    finally:
+        ray.shutdown()
+    gather(out, suite_name, duration_s)
+    if errors:
+        raise RuntimeError(f"{len(errors)} trial(s) failed; rerun to resume. First: {errors[0]}")
+    return out
+
+
+def _tune_trainable(config: dict[str, Any]) -> None:
+    import torch
+    from ray import tune
+
+    torch.set_num_threads(1)
+    run_trial(config, report=tune.report)
+
+
+# ---------------------------------------------------------------- tables and figures
+def _collect(out: Path, suite_name: str, duration_s: float) -> dict[str, Any]:
+    folder = eval_dir(out, suite_name, duration_s)
+    base_path = folder / f"{BASELINE}.json"
+    if not base_path.is_file():
+        raise ValueError(f"{folder} has no {BASELINE} results: nothing to gather")
+    baseline = json.loads(base_path.read_text())
+    rows = []
+    for run in sorted((out / "runs").glob("*_*")):
+        if not (run / "config.json").is_file():
+            continue
+        design, seed = run.name.rsplit("_", 1)
+        for snap in sorted(run.glob("budget_*"), key=lambda p: int(p.name.split("_")[1])):
+            budget = int(snap.name.split("_")[1])
+            res_path = folder / f"{design}_{seed}_{budget}.json"
+            if not res_path.is_file():
+                continue
+            res = json.loads(res_path.read_text())
+            d = DESIGNS.get(design)
+            rows.append({"design": design, "curve": d.curve if d and d.curve else design,
+                         "seed": int(seed), "budget": budget, "wall_s": budget_seconds(run, budget),
+                         "results": res, **headline(res, baseline, suite_name)})
+    controllers = {p.stem: json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))
+                   if p.stem in CONTROLLERS}
+    return {"baseline": baseline, "rows": rows, "controllers": controllers}
+
+
+def _spread(values: list[float], pct: bool = False) -> str:
+    v = np.asarray(values, float)
+    def f(x: float) -> str:
+        if np.isnan(x):
+            return "—"
+        if not np.isfinite(x):
+            return "inf"
+        return f"{100 * x:+.0f}%" if pct else f"{x:.3g}"
+
+    if len(v) == 1:
+        return f(v[0])
+    return f"{f(np.mean(v))} [{f(v.min())}, {f(v.max())}]"
+
+
+def gather(out: str | Path, suite_name: str = "test", duration_s: float = 13.0) -> dict[str, Any]:
+    """summary.md (learning curves, the last budget's suite table, controllers, harm),
+    summary.json and learning_curves.png from the files under ``out``."""
+    out = Path(out)
+    data = _collect(out, suite_name, duration_s)
+    episodes = suite(suite_name)
+    rows = data["rows"]
+    curves: dict[tuple[str, int], list[dict]] = {}
+    for r in rows:
+        curves.setdefault((r["curve"], r["budget"]), []).append(r)
+    lines = [f"# RL study on suite `{suite_name}` ({len(episodes)} episodes of {duration_s:g} s)", "",
+             "Mean [min, max] over seeds. harm = fraction of test episodes where the agent is "
+             f"worse than {BASELINE} alone by > 5% on some joint's steady-state RMSE or max |e| "
+             "after 1.5 s (or diverges); all-metric harm adds transient RMSE and chattering. "
+             f"hard/easy rel. = median over that half's episodes of (agent / {BASELINE} − 1) of the "
+             f"steady-state RMSE on the joint where {BASELINE}'s is largest.", "",
+             "| curve | agent steps | seeds | wall time [s] | harm | all-metric harm | diverged episodes | hard rel. steady RMSE | easy rel. steady RMSE |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for (curve, budget), rs in sorted(curves.items()):
+        lines.append(f"| {curve} | {budget} | {len(rs)} | {_spread([r['wall_s'] for r in rs])} | "
+                     f"{_spread([r['harm'] for r in rs], True)} | {_spread([r['harm_all_metrics'] for r in rs], True)} | "
+                     f"{_spread([r['diverged'] for r in rs])} | "
+                     f"{_spread([r.get('hard_rel_steady_worst_joint', np.nan) for r in rs], True)} | "
+                     f"{_spread([r.get('easy_rel_steady_worst_joint', np.nan) for r in rs], True)} |")
+    # The last budget of each curve, every seed, beside the controllers: suite medians.
+    final: dict[str, dict] = {f"{k}": v for k, v in data["controllers"].items()}
+    for curve in sorted({r["curve"] for r in rows}):
+        top = max(r["budget"] for r in rows if r["curve"] == curve)
+        for r in rows:
+            if r["curve"] == curve and r["budget"] == top:
+                final[f"{r['design']}_{r['seed']}_{top}"] = r["results"]
+    if BASELINE not in final:
+        final[BASELINE] = data["baseline"]
+    s = summary(final, episodes)
+    lines += ["", "## Per candidate at its largest budget (medians over episodes; J1, J2, J3)", "",
+              "| candidate | diverged | half | RMSE 0–1.5 s [rad] | RMSE 1.5 s–end [rad] | max \\|e\\| after 1.5 s [rad] | chattering [N·m] | harm | worst excess |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for label, r in s.items():
+        for group in ("easy", "hard"):
+            if group not in r:
+                continue
+            g = r[group]
+            h = r.get("harm")
+            lines.append(f"| {label} | {r['diverged']} | {group} | "
+                         + " | ".join(", ".join(f"{x:.2g}" for x in g[m]) for m in
+                                      ("rmse_transient", "rmse_steady", "max_abs_error_steady", "chattering"))
+                         + (f" | {100 * h['fraction']:.0f}% | {100 * h['worst']:+.1f}% ({h['worst_at']}) |" if h else " | — | — |"))
+    text = "\n".join(lines) + "\n"
+    write_text(out / "summary.md", text)
+    write_json(out / "summary.json", {"suite": suite_name, "duration_s": duration_s,
+                                      "learning_curves": [{k: v for k, v in r.items() if k != "results"} for r in rows],
+                                      "final": s})
+    try:
+        _plot_curves(curves, out / "learning_curves.png")
+    except ImportError:
+        pass
+    return {"rows": rows, "final": s, "markdown": text}
+
+
+def _plot_curves(curves: dict[tuple[str, int], list[dict]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    panels = (("harm", "harm fraction (test suite)", False),
+              ("hard_rel_steady_worst_joint", "hard half: steady RMSE vs A4 − 1", True),
+              ("easy_rel_steady_worst_joint", "easy half: steady RMSE vs A4 − 1", True))
+    for curve in sorted({c for c, _ in curves}):
+        budgets = sorted(b for c, b in curves if c == curve)
+        for k, (key, title, symlog) in enumerate(panels):
+            vals = [np.array([r.get(key, np.nan) for r in curves[(curve, b)]], float) for b in budgets]
+            vals = [np.where(np.isfinite(v), v, 10.0) for v in vals]  # diverged: drawn at +1000%
+            mean = [v.mean() for v in vals]
+            ax[k].plot(budgets, mean, marker="o", label=f"{curve} (mean)")
+            ax[k].fill_between(budgets, [v.min() for v in vals], [v.max() for v in vals], alpha=0.25)
+            ax[k].set_xscale("log")
+            ax[k].set_title(title)
+            ax[k].set_xlabel("agent steps")
+            if symlog:
+                ax[k].set_yscale("symlog", linthresh=0.1)
+    ax[0].legend(fontsize=8)
+    fig.tight_layout()
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
+    plt.close(fig)
