@@ -135,6 +135,8 @@ def train_run(out: Path, spec: dict[str, Any], progress: bool = False) -> Path:
         return run
     resume = any((run / "checkpoints").glob("rl_model_*_steps.zip"))
     start = time.time()
+    if not (run / "started.json").is_file():  # the first start (train rewrites config.json on resume)
+        write_json(run / "started.json", {"time": start})
     train(spec["mode"], spec["algo"], max(budgets), spec["seed"], run, scenario=spec["scenario"],
           overrides=list(spec["overrides"]), eval_freq=10**12, checkpoint_freq=spec["checkpoint_freq"],
           resume=resume, progress_bar=progress, keep_checkpoints=budgets)
@@ -144,9 +146,11 @@ def train_run(out: Path, spec: dict[str, Any], progress: bool = False) -> Path:
 
 
 def budget_seconds(run: Path, budget: int) -> float:
-    """Wall time from the run's start (its config.json) to the checkpoint at ``budget``
-    [s] (includes any pause of a killed and resumed run)."""
-    start = (run / "config.json").stat().st_mtime
+    """Wall time from the run's first start (``started.json``) to the checkpoint at
+    ``budget`` [s] (includes any pause of a killed and resumed run)."""
+    started = run / "started.json"
+    start = (json.loads(started.read_text())["time"] if started.is_file()
+             else (run / "config.json").stat().st_mtime)
     return (run / "checkpoints" / f"rl_model_{budget}_steps.zip").stat().st_mtime - start
 
 
@@ -183,8 +187,9 @@ def run_trial(config: dict[str, Any], report: Callable[[dict], None] | None = No
             emit({"design": "controllers", "candidate": name,
                   "diverged": sum(r["terminated"] for r in res.values())})
         return results
-    baseline = controller_results(out, suite_name, duration, (BASELINE,))[BASELINE]
     run = train_run(out, spec)
+    # After training: the controllers trial, started first, has usually cached it by then.
+    baseline = controller_results(out, suite_name, duration, (BASELINE,))[BASELINE]
     for budget in spec["budgets"]:
         agent_dir = _snapshot(run, budget)
         label = f"{spec['design']}_{spec['seed']}_{budget}"

@@ -72,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--initial-noise", type=float, default=0.0,
                     help="half-width of a uniform offset on q(0) [rad], drawn per seed")
+    ev.add_argument("--suite", default=None,
+                    help="a named episode suite (test, train, paper) instead of --scenario/--episodes: "
+                         "per-episode, aggregate and harm tables (agents/suite_eval.py)")
     ev.add_argument("--out", default="evaluation")
     return parser
 
@@ -158,6 +161,13 @@ def _preflight(args: argparse.Namespace) -> None:
         if args.hyperparams is not None:
             check_input_path("--hyperparams", args.hyperparams)
     if args.command == "evaluate":
+        if args.suite is not None:
+            from agents.suites import SUITES
+
+            if args.suite not in SUITES:
+                raise UsageError(f"--suite must be one of {', '.join(SUITES)}, got {args.suite!r}")
+            if args.duration <= 1.5:
+                raise UsageError(f"--duration must be > 1.5 s with --suite (the steady-state window), got {args.duration:g}")
         for folder in args.agent:
             check_input_path("--agent", folder, kind="folder")
         if args.agent:
@@ -184,6 +194,12 @@ def _run(args: argparse.Namespace) -> int:
         from agents.evaluate import evaluate
 
         names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+        if args.suite is not None:
+            from agents.suite_eval import evaluate_suite
+
+            evaluate_suite(args.suite, names, args.agent, args.out, args.duration)
+            print((Path(args.out) / "evaluation.md").read_text())
+            return 0
         evaluate(args.scenario, names, args.agent, args.episodes, args.out, args.duration,
                  args.seed, args.initial_noise)
         print((Path(args.out) / "evaluation.md").read_text())

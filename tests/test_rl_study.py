@@ -1,0 +1,112 @@
+"""The RL study: one trial (train, checkpoints at budgets, suite evaluation) and the grid on Ray Tune."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents.study import DEFAULT_GRID, DESIGNS, Design, gather, grid_specs, run_trial  # noqa: E402
+
+# A design small enough for a test: 2 envs × 1 s episodes, SAC learning from step 50.
+TINY = {"tiny": Design("residual", "sac", (100, 200), 100, overrides=(
+    "n_envs=2", "learning_starts=50", "batch_size=16", "env.episode_length_s=1.0"), curve="tiny")}
+STUDY = {"suite": "paper", "duration_s": 2.0}
+
+
+def _trial(out: Path, design: str = "tiny", seed: int = 0) -> list[dict]:
+    spec = grid_specs(((design, (seed,)),), TINY)[0]
+    return run_trial({"trial": spec, "study": {**STUDY, "out": str(out)}})
+
+
+def test_default_grid_covers_the_documented_designs():
+    specs = grid_specs()
+    names = [(s["design"], s["seed"]) for s in specs]
+    assert len(names) == len(set(names))
+    assert {d for d, _ in DEFAULT_GRID} == {"controllers", "residual", "pure_ppo", "pure_ppo_long"}
+    assert [s for _, s in names if _ == "residual"] == [0, 1, 2, 3, 4]
+    # pure PPO: 5 seeds on one curve (seed 0 is the long run), the long run at 10x the old 60k.
+    assert sorted(s["seed"] for s in specs if s.get("curve") == "pure PPO") == [0, 1, 2, 3, 4]
+    assert max(DESIGNS["pure_ppo_long"].budgets) >= 10 * 60_000
+    for d in DESIGNS.values():  # every budget is a kept checkpoint
+        assert all(b % d.checkpoint_freq == 0 for b in d.budgets)
+    with pytest.raises(ValueError, match="unknown design 'nope'"):
+        grid_specs((("nope", (0,)),))
+
+
+def test_trial_reports_each_budget_and_a_rerun_repeats_nothing(tmp_path):
+    first = _trial(tmp_path)
+    assert [r["budget"] for r in first] == [100, 200]
+    run = tmp_path / "runs" / "tiny_0"
+    for b in (100, 200):
+        cfg = json.loads((run / f"budget_{b}" / "config.json").read_text())
+        assert cfg["timesteps"] == b and (run / f"budget_{b}" / "model.zip").is_file()
+    evals = sorted((tmp_path / "evals" / "paper_2s").glob("*.json"))
+    assert [p.name for p in evals] == ["A4.json", "tiny_0_100.json", "tiny_0_200.json"]
+    stamps = {p: p.stat().st_mtime_ns for p in [run / "model.zip", *evals]}
+    second = _trial(tmp_path)
+    assert second == first
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps  # nothing trained or evaluated again
+
+
+def test_a_killed_run_resumes_from_its_checkpoints(tmp_path):
+    _trial(tmp_path)
+    run = tmp_path / "runs" / "tiny_0"
+    # As if killed after the 100-step checkpoint: no final model, no later checkpoint.
+    (run / "model.zip").unlink()
+    for p in (run / "checkpoints").glob("*200_steps*"):
+        p.unlink()
+    for p in run.glob("budget_200/*"):
+        p.unlink()
+    (run / "budget_200").rmdir()
+    res = _trial(tmp_path)
+    assert [r["budget"] for r in res] == [100, 200]
+    assert json.loads((run / "timing.json").read_text())["resumed"] is True
+    assert (run / "checkpoints" / "rl_model_200_steps.zip").is_file()
+
+
+def test_gather_writes_tables_and_curves(tmp_path):
+    _trial(tmp_path)
+    g = gather(tmp_path, "paper", 2.0)
+    md = (tmp_path / "summary.md").read_text()
+    assert "| tiny | 100 | 1 |" in md and "| tiny | 200 | 1 |" in md
+    assert (tmp_path / "summary.json").is_file()
+    pytest.importorskip("matplotlib")
+    assert (tmp_path / "learning_curves.png").stat().st_size > 1000
+    assert {r["budget"] for r in g["rows"]} == {100, 200}
+
+
+def test_gather_without_results_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="no A4 results"):
+        gather(tmp_path, "paper", 2.0)
+
+
+def test_study_script_refuses_bad_input_before_ray_starts(tmp_path):
+    script = Path(__file__).resolve().parents[1] / "scripts" / "rl_study.py"
+    for args, word in ((["--designs", "nope"], "nope"), (["--suite", "nope"], "nope"),
+                       (["--duration", "1.0"], "duration")):
+        r = subprocess.run([sys.executable, str(script), "--out", str(tmp_path / "o"), *args],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and word in r.stderr, (args, r.stderr)
+    assert not (tmp_path / "o").exists()
+
+
+def test_two_trial_grid_on_ray_tune_end_to_end_and_restored(tmp_path):
+    pytest.importorskip("ray.tune")
+    from agents.study import run_study
+
+    grid = (("controllers", (0,)), ("tiny", (0,)))
+    run_study(tmp_path, grid, designs=TINY, suite_name="paper", duration_s=2.0, cpus=2)
+    assert (tmp_path / "tune" / "rl_study").is_dir()  # Tune's own experiment state
+    md = (tmp_path / "summary.md").read_text()
+    assert "| tiny | 200 | 1 |" in md and "| A1 |" in md
+    model = tmp_path / "runs" / "tiny_0" / "model.zip"
+    stamp = model.stat().st_mtime_ns
+    # Run again: Tune restores the finished experiment, nothing is trained again.
+    run_study(tmp_path, grid, designs=TINY, suite_name="paper", duration_s=2.0, cpus=2)
+    assert model.stat().st_mtime_ns == stamp

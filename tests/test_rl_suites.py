@@ -1,0 +1,259 @@
+"""Held-out episode suites, the residual's by-construction bound, and the harm table."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.suite_eval import harm, relative, summary
+from agents.suites import (TEST_SEED_BASE, TRAIN_DISTRIBUTION, Episode, SampledEpisodeEnv,
+                           sample_training_episode, suite)
+from agents.wrappers import ControllerActionWrapper
+from controllers import AFxTSMC
+from fara_gym.env import FaraAT2Env
+from fara_gym.spaces import OBS
+
+
+# ------------------------------------------------------------------ suites
+def test_test_suite_is_disjoint_from_the_training_distribution():
+    test = suite("test")
+    rng = np.random.default_rng(123)
+    train = [sample_training_episode(rng) for _ in range(2000)]
+    assert all(ep.seed >= TEST_SEED_BASE for ep in test)
+    assert all(ep.seed < TEST_SEED_BASE for ep in train)
+    assert len({ep.name for ep in test}) == len(test) == 12
+    # Every non-default option value of a test episode lies outside the training values.
+    for ep in test:
+        for key in ("payload_mass", "mismatch", "disturbance_scale"):
+            if key in ep.options:
+                assert ep.options[key] not in TRAIN_DISTRIBUTION[key], (ep.name, key)
+    # 2000 draws cover every training value (so the check above is against what is trained on).
+    for key, values in TRAIN_DISTRIBUTION.items():
+        assert {ep.options[key] for ep in train} == set(values)
+
+
+def test_hard_half_is_exactly_payload_mismatch_or_doubled_disturbance():
+    test = suite("test")
+    for ep in test:
+        o = ep.options
+        expected = (o.get("payload_mass", 0.0) >= 5.0 or o.get("mismatch", 0.15) >= 0.4
+                    or o.get("disturbance_scale", 1.0) >= 2.0)
+        assert ep.hard == expected, ep.name
+    assert sum(ep.hard for ep in test) == 6
+
+
+def test_unknown_suite_is_named():
+    with pytest.raises(ValueError, match="unknown suite 'nope'.*test"):
+        suite("nope")
+
+
+def test_sampled_episode_env_is_seeded_and_varies():
+    def episodes(seed):
+        env = SampledEpisodeEnv(lambda opts: FaraAT2Env(**opts, episode_length_s=0.01))
+        names = [env.reset(seed=seed)[1]["episode"]] + [env.reset()[1]["episode"] for _ in range(5)]
+        env.close()
+        return names
+
+    a, b, c = episodes(3), episodes(3), episodes(4)
+    assert a == b and a != c
+    assert len(set(a)) > 1
+
+
+def test_sampled_episode_env_builds_each_episodes_plant():
+    built = []
+
+    def factory(opts):
+        built.append(opts)
+        return FaraAT2Env(**opts, episode_length_s=0.01)
+
+    env = SampledEpisodeEnv(factory)
+    for s in range(30):
+        env.reset(seed=s)
+        assert built[-1] == env.episode.options
+    env.close()
+    assert {b.get("payload_mass") for b in built[1:]} == set(TRAIN_DISTRIBUTION["payload_mass"])
+
+
+# ------------------------------------------------------------------ the gate's bound
+def _a4_alone(options, seconds):
+    env = FaraAT2Env(**options, episode_length_s=seconds)
+    policy = AFxTSMC.from_env(env)
+    obs, _ = env.reset(seed=5)
+    e, u, start = [], [], np.ones(1, bool)
+    trunc = term = False
+    while not (trunc or term):
+        a, _ = policy.predict(obs[None], episode_start=start)
+        start[:] = False
+        obs, _, term, trunc, info = env.step(a[0])
+        e.append(info["tracking_error"])
+        u.append(info["applied_torque"])
+    env.close()
+    return np.array(e), np.array(u)
+
+
+def _gated(options, seconds, actions, **kw):
+    env = ControllerActionWrapper(FaraAT2Env(**options, episode_length_s=seconds), base_factory=AFxTSMC.from_env,
+                                  scale=10.0, gate_error=5e-3, hide_residual=True,
+                                  residual_space="decoupled", **kw)
+    env.reset(seed=5)
+    e, u, k = [], [], 0
+    trunc = term = False
+    while not (trunc or term):
+        _, _, term, trunc, info = env.step(actions(k))
+        e.append(info["substeps"]["tracking_error"])
+        u.append(info["substeps"]["applied_torque"])
+        k += 1
+    env.close()
+    return np.concatenate(e), np.concatenate(u)
+
+
+GATED = dict(gate_floor=5e-3, active_after_s=1.5)
+rng_actions = np.random.default_rng(0).uniform(-1, 1, size=(1000, 3))
+
+
+@pytest.mark.parametrize("options,actions", [
+    ({}, lambda k: np.ones(3)),                                   # the paper's setup, full action
+    ({"reference": "random"}, lambda k: rng_actions[k]),          # a random reference, random actions
+    ({"disturbance_scale": 0.0}, lambda k: -np.ones(3)),          # no disturbance
+    ({"initial_position_noise": 0.2}, lambda k: rng_actions[k]),  # an initial offset
+])
+def test_gated_residual_is_the_base_controller_bit_for_bit_where_it_is_precise(options, actions):
+    # 2.5 s: the residual is allowed from 1.5 s, where A4 holds every joint below 5e-3 rad
+    # in these episodes (asserted), so the gate keeps it exactly 0 whatever the agent does.
+    e_ref, u_ref = _a4_alone(options, 2.5)
+    assert np.abs(e_ref[1500:]).max() < 5e-3
+    e, u = _gated(options, 2.5, actions, **GATED)
+    np.testing.assert_array_equal(e, e_ref)
+    np.testing.assert_array_equal(u, u_ref)
+
+
+def test_without_the_dead_band_the_same_agent_changes_the_run():
+    # The bound comes from the dead band and the start time: the proportional gate alone
+    # (gate_floor 0) lets the same actions through, and the run differs from A4's.
+    e_ref, _ = _a4_alone({}, 2.5)
+    e, _ = _gated({}, 2.5, lambda k: np.ones(3))
+    assert np.abs(e - e_ref).max() > 1e-6
+
+
+def test_gate_opens_above_the_floor_and_only_after_the_start_time():
+    env = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, scale=10.0,
+                                  gate_error=5e-3, **GATED)
+    env.reset(seed=0)
+    obs = env.unwrapped._obs.copy()
+    a = np.ones(3)
+    obs[OBS.time] = 2.0
+    obs[OBS.q] = obs[OBS.q_ref] + np.array([0.0, 0.0, 4.9e-3])    # every joint inside the floor
+    assert np.all(env._residual(obs, a) == 0.0)
+    obs[OBS.q] = obs[OBS.q_ref] + np.array([0.0, 0.0, 7.5e-3])    # joint 3 halfway up the ramp
+    res = env._residual(obs, a)
+    assert np.any(res != 0.0)
+    # In torque space the halfway gate halves joint 3's residual and leaves the others at 0.
+    env.residual_space = "torque"
+    np.testing.assert_allclose(env._residual(obs, a), [0.0, 0.0, 5.0], rtol=1e-12)
+    obs[OBS.time] = 1.0                                           # before active_after_s
+    assert np.all(env._residual(obs, a) == 0.0)
+    env.close()
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"gate_floor": -1e-3, "gate_error": 1e-3}, "gate_floor"),
+    ({"gate_floor": 1e-3}, "gate_floor > 0 needs gate_error"),
+    ({"active_after_s": -1.0}, "active_after_s"),
+    ({"active_after_s": float("nan")}, "active_after_s"),
+    ({"features": "clock"}, "features"),
+    ({"termination_penalty": -1.0}, "termination_penalty"),
+])
+def test_bad_wrapper_options_are_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, **kwargs)
+
+
+def test_no_time_features_do_not_see_the_clock():
+    env = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, features="no_time")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == env.observation_space.shape == (18,)
+    raw = env.unwrapped._obs.copy()
+    late = raw.copy()
+    late[OBS.time] = 7.3
+    from agents.wrappers import agent_features
+
+    np.testing.assert_array_equal(agent_features(raw, np.ones(3), np.ones(3), "no_time"),
+                                  agent_features(late, np.ones(3), np.ones(3), "no_time"))
+    assert not np.array_equal(agent_features(raw, np.ones(3), np.ones(3)),
+                              agent_features(late, np.ones(3), np.ones(3)))
+    env.close()
+
+
+def test_termination_penalty_is_charged_once_on_divergence():
+    def total(penalty):
+        env = ControllerActionWrapper(FaraAT2Env(), mode="pure", scale=1000.0, termination_penalty=penalty)
+        env.reset(seed=0)
+        rewards, term = [], False
+        while not term:
+            _, r, term, trunc, info = env.step(np.ones(3))
+            rewards.append(r)
+            assert not trunc
+        env.close()
+        return np.array(rewards), info["termination_reason"]
+
+    r0, why = total(0.0)
+    r1, _ = total(1234.0)
+    assert why  # full torque leaves the workspace
+    np.testing.assert_array_equal(r0[:-1], r1[:-1])
+    assert r0[-1] - r1[-1] == pytest.approx(1234.0, rel=1e-12)
+
+
+# ------------------------------------------------------------------ harm table
+def _ep(steady, max_e, terminated=False):
+    return {"rmse_transient": [1.0, 1.0, 1.0], "rmse_steady": steady, "max_abs_error_steady": max_e,
+            "chattering": [1.0, 1.0, 1.0], "terminated": terminated}
+
+
+def test_harm_counts_episodes_worse_by_more_than_five_percent_on_any_joint():
+    base = {"a": _ep([1.0, 1.0, 1.0], [1.0, 1.0, 1.0]), "b": _ep([1.0, 1.0, 1.0], [1.0, 1.0, 1.0]),
+            "c": _ep([1.0, 1.0, 1.0], [1.0, 1.0, 1.0]), "d": _ep([np.nan] * 3, [np.nan] * 3, True)}
+    cand = {"a": _ep([1.049, 0.1, 0.1], [1.0, 1.0, 1.0]),        # +4.9%: not harm
+            "b": _ep([0.1, 0.1, 0.1], [1.0, 1.06, 1.0]),         # max |e| +6% on J2: harm
+            "c": _ep([np.nan] * 3, [np.nan] * 3, True),          # diverges where A4 does not
+            "d": _ep([0.5, 0.5, 0.5], [0.5, 0.5, 0.5])}          # A4 diverged, candidate did not
+    h = harm(cand, base)
+    assert h["harmed"] == ["b", "c"]
+    assert h["fraction"] == 0.5
+    assert h["worst"] == np.inf and h["worst_at"].startswith("c ")
+    rel = relative(cand, base, "rmse_steady")
+    np.testing.assert_allclose(rel[0], [0.049, -0.9, -0.9], rtol=1e-9)
+    np.testing.assert_array_equal(rel[3], [-1.0, -1.0, -1.0])
+
+
+def test_summary_medians_split_easy_and_hard_and_find_the_worst_joint():
+    episodes = [Episode("e", 0), Episode("h1", 1, hard=True), Episode("h2", 2, hard=True)]
+    base = {"e": _ep([1.0, 1.0, 2.0], [1.0] * 3), "h1": _ep([1.0, 4.0, 1.0], [1.0] * 3),
+            "h2": _ep([3.0, 1.0, 1.0], [1.0] * 3)}
+    cand = {"e": _ep([1.0, 1.0, 1.0], [1.0] * 3), "h1": _ep([1.0, 1.0, 1.0], [1.0] * 3),
+            "h2": _ep([1.5, 1.0, 1.0], [1.0] * 3)}
+    s = summary({"A4": base, "x": cand}, episodes)["x"]
+    assert s["easy"]["rel_steady_worst_joint"] == pytest.approx(-0.5)
+    # h1: joint 2 4 -> 1 (-75%), h2: joint 1 3 -> 1.5 (-50%); median -62.5%
+    assert s["hard"]["rel_steady_worst_joint"] == pytest.approx(-0.625)
+    assert s["harm"]["fraction"] == 0.0
+
+
+def test_evaluate_suite_writes_tables_and_compares_with_a4(tmp_path):
+    from agents.suite_eval import evaluate_suite
+
+    report = evaluate_suite("paper", ["CT"], [], tmp_path / "ev", duration_s=2.0, progress=False)
+    assert set(report["results"]) == {"A4", "CT"}  # A4 is always there: the harm baseline
+    md = (tmp_path / "ev" / "evaluation.md").read_text()
+    assert "| CT | 100% |" in md  # CT's steady state is ~1e-2 rad against A4's ~1e-7
+    assert (tmp_path / "ev" / "evaluation.json").is_file()
+
+
+def test_cli_evaluate_suite_refuses_bad_suite_before_work(tmp_path, capsys):
+    from fara_gym.cli import main
+
+    out = tmp_path / "out"
+    assert main(["evaluate", "--suite", "nope", "--controllers", "A4", "--out", str(out)]) == 2
+    assert "--suite" in capsys.readouterr().err
+    assert main(["evaluate", "--suite", "test", "--duration", "1.0", "--out", str(out)]) == 2
+    assert "--duration" in capsys.readouterr().err
+    assert not out.exists()
