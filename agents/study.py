@@ -49,8 +49,12 @@ class Design:
 
 DESIGNS: dict[str, Design] = {
     # The default residual (agents/hyperparams/sac.yml), trained on the training distribution.
-    "residual": Design("residual", "sac", (3_000, 10_000, 20_000), 1_000, overrides=("n_envs=2",),
+    "residual": Design("residual", "sac", (2_000, 5_000, 10_000), 1_000, overrides=("n_envs=2",),
                        curve="residual SAC"),
+    # The same without the residual's low-pass filter (the design before it), to 20k.
+    "residual_nofilter": Design("residual", "sac", (3_000, 10_000, 20_000), 1_000,
+                                overrides=("n_envs=2", "wrapper.residual_filter_s=0.0"),
+                                curve="residual SAC, no filter"),
     # Pure PPO (agents/hyperparams/ppo.yml), 5 seeds to 60k = the old study's budget; seed 0 to
     # 600k = 10x (pure_ppo_long: the same configuration, its first budgets on the same curve).
     "pure_ppo": Design("pure", "ppo", (20_000, 60_000), 20_000, curve="pure PPO"),
@@ -61,10 +65,11 @@ DESIGNS: dict[str, Design] = {
 
 # The documented study: (design, seeds). pure PPO seed 0 is the long run.
 DEFAULT_GRID: tuple[tuple[str, tuple[int, ...]], ...] = (
-    ("controllers", (0,)),
     ("pure_ppo_long", (0,)),
     ("residual", (0, 1, 2, 3, 4)),
+    ("controllers", (0,)),
     ("pure_ppo", (1, 2, 3, 4)),
+    ("residual_nofilter", (0, 1)),
 )
 
 

@@ -28,7 +28,7 @@ HARM_TOLERANCE = 0.05  # relative: worse than A4 by more than 5 % counts as harm
 HARM_METRICS = ("rmse_steady", "max_abs_error_steady")
 ALL_METRICS = ("rmse_transient", "rmse_steady", "max_abs_error_steady", "chattering")
 LABELS = {"rmse_transient": "RMSE 0–1.5 s", "rmse_steady": "RMSE 1.5 s–end",
-          "max_abs_error_steady": "max |e| after 1.5 s", "chattering": "chattering"}
+          "max_abs_error_steady": "max \\|e\\| after 1.5 s", "chattering": "chattering"}  # markdown-escaped
 
 
 def run_suite(episodes: list[Episode], candidates: list[tuple[str, Any]], duration_s: float,

@@ -31,7 +31,7 @@ ALGOS = ("sac", "td3", "ppo")
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 WRAPPER_KEYS = {"action_repeat", "scale", "gate_error", "action_penalty", "log_error_weight",
                 "hide_residual", "residual_space", "gate_floor", "active_after_s", "features",
-                "termination_penalty"}
+                "termination_penalty", "residual_filter_s"}
 
 
 def scenario_names(spec: str) -> list[str]:

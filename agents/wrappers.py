@@ -76,6 +76,12 @@ class ControllerActionWrapper(gym.Wrapper):
             ``active_after_s`` on, the residual is 0 at every step, so the run *is* the
             base controller's, bit for bit (tested), and cannot be worse on any metric.
         features: ``"full"`` or ``"no_time"`` (see the module docstring).
+        residual_filter_s: time constant [s] of a first-order low-pass filter on the residual
+            torque (after gate and mapping), updated at every physics step; 0 = none. The
+            arm's joints are coupled and the nominal model is not the plant, so a residual
+            on one joint leaks into the others; the base controller's observer cancels a
+            slow leak but not the 100 Hz steps of a held action. The filter starts at 0
+            and stays exactly 0 while the gate is closed, so the bound above still holds.
         termination_penalty: subtracted from the reward once when the env terminates the
             episode on divergence (≥ 0). The env's rewards are all ≤ 0, so without it an agent
             that tracks badly earns more by leaving the workspace early; pure RL needs it.
@@ -111,7 +117,8 @@ class ControllerActionWrapper(gym.Wrapper):
                  action_penalty: float = 0.0, log_error_weight: float = 0.0,
                  hide_residual: bool = False, residual_space: str = "torque",
                  gate_floor: float = 0.0, active_after_s: float = 0.0,
-                 features: str = "full", termination_penalty: float = 0.0) -> None:
+                 features: str = "full", termination_penalty: float = 0.0,
+                 residual_filter_s: float = 0.0) -> None:
         super().__init__(env)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -136,6 +143,8 @@ class ControllerActionWrapper(gym.Wrapper):
             raise ValueError(f"active_after_s must be >= 0 s, got {active_after_s!r}")
         if not (np.isfinite(termination_penalty) and termination_penalty >= 0):
             raise ValueError(f"termination_penalty must be >= 0, got {termination_penalty!r}")
+        if not (np.isfinite(residual_filter_s) and residual_filter_s >= 0):
+            raise ValueError(f"residual_filter_s must be >= 0 s, got {residual_filter_s!r}")
         if features not in FEATURES:
             raise ValueError(f"features must be one of {tuple(FEATURES)}, got {features!r}")
         if mode == "residual" and base_factory is None:
@@ -152,6 +161,10 @@ class ControllerActionWrapper(gym.Wrapper):
         self.active_after_s = float(active_after_s)
         self.features = features
         self.termination_penalty = float(termination_penalty)
+        dt = env.unwrapped.dt
+        # Exact discretisation of dr/dt = (r_raw − r)/T at the physics step.
+        self._filter_gain = 1.0 - np.exp(-dt / residual_filter_s) if residual_filter_s > 0 else 1.0
+        self.residual_filter_s = float(residual_filter_s)
         self._nominal = env.unwrapped.nominal_model
         self.base = base_factory(env) if mode == "residual" else None
         self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=np.float64)
@@ -191,7 +204,9 @@ class ControllerActionWrapper(gym.Wrapper):
         obs, terminated, truncated, info = self._obs, False, False, {}
         for _ in range(self.action_repeat):
             if self.mode == "residual":
-                self._last_residual = self._residual(obs, a)
+                raw = self._residual(obs, a)
+                self._last_residual = (raw if self._filter_gain == 1.0 else
+                                       self._last_residual + self._filter_gain * (raw - self._last_residual))
                 tau = self._base_tau + self._last_residual
             else:
                 tau = self.scale * a

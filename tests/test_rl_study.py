@@ -28,7 +28,8 @@ def test_default_grid_covers_the_documented_designs():
     specs = grid_specs()
     names = [(s["design"], s["seed"]) for s in specs]
     assert len(names) == len(set(names))
-    assert {d for d, _ in DEFAULT_GRID} == {"controllers", "residual", "pure_ppo", "pure_ppo_long"}
+    assert {d for d, _ in DEFAULT_GRID} == {"controllers", "residual", "pure_ppo", "pure_ppo_long",
+                                            "residual_nofilter"}
     assert [s for _, s in names if _ == "residual"] == [0, 1, 2, 3, 4]
     # pure PPO: 5 seeds on one curve (seed 0 is the long run), the long run at 10x the old 60k.
     assert sorted(s["seed"] for s in specs if s.get("curve") == "pure PPO") == [0, 1, 2, 3, 4]

@@ -107,7 +107,7 @@ def _gated(options, seconds, actions, **kw):
     return np.concatenate(e), np.concatenate(u)
 
 
-GATED = dict(gate_floor=5e-3, active_after_s=1.5)
+GATED = dict(gate_floor=5e-3, active_after_s=1.5, residual_filter_s=0.2)
 rng_actions = np.random.default_rng(0).uniform(-1, 1, size=(1000, 3))
 
 
@@ -133,6 +133,27 @@ def test_without_the_dead_band_the_same_agent_changes_the_run():
     e_ref, _ = _a4_alone({}, 2.5)
     e, _ = _gated({}, 2.5, lambda k: np.ones(3))
     assert np.abs(e - e_ref).max() > 1e-6
+
+
+def test_residual_filter_is_a_first_order_lag_of_the_residual():
+    # Torque space, gate off, a constant action: the applied residual after k physics steps
+    # is r·(1 − exp(−k·dt/T)) exactly as the discretised lag gives it, on every joint.
+    def residuals(filter_s):
+        env = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, action_repeat=1,
+                                      scale=10.0, residual_filter_s=filter_s, hide_residual=True)
+        env.reset(seed=0)
+        out = []
+        for _ in range(50):
+            env.step(np.array([1.0, -0.5, 0.25]))
+            out.append(env._last_residual.copy())
+        env.close()
+        return np.array(out)
+
+    k = np.arange(1, 51)[:, None]
+    expected = np.array([10.0, -5.0, 2.5]) * (1.0 - np.exp(-k * 1e-3 / 0.02))
+    # Rounding of the recursion r += g·(r_raw − r) over 50 steps: a few ulp of 10 N·m.
+    np.testing.assert_allclose(residuals(0.02), expected, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(residuals(0.0), np.tile([10.0, -5.0, 2.5], (50, 1)))
 
 
 def test_gate_opens_above_the_floor_and_only_after_the_start_time():
@@ -162,6 +183,7 @@ def test_gate_opens_above_the_floor_and_only_after_the_start_time():
     ({"active_after_s": float("nan")}, "active_after_s"),
     ({"features": "clock"}, "features"),
     ({"termination_penalty": -1.0}, "termination_penalty"),
+    ({"residual_filter_s": -0.1}, "residual_filter_s"),
 ])
 def test_bad_wrapper_options_are_named(kwargs, match):
     with pytest.raises(ValueError, match=match):

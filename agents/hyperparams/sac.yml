@@ -14,7 +14,7 @@ residual:
   ent_coef: auto
   policy_kwargs: {net_arch: [64, 64], log_std_init: -3.0}
   normalize_obs: true
-  wrapper: {action_repeat: 10, scale: 10.0, gate_error: 0.005, gate_floor: 0.005, active_after_s: 1.5, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, features: no_time}
+  wrapper: {action_repeat: 10, scale: 10.0, gate_error: 0.005, gate_floor: 0.005, active_after_s: 1.5, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, features: no_time, residual_filter_s: 0.2}
   env: {episode_length_s: 8.0}
 pure:
   n_envs: 1
