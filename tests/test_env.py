@@ -439,3 +439,58 @@ def test_package_exports_env_class():
     assert fara_gym.FaraAT2Env is FaraAT2Env
     with pytest.raises(AttributeError):
         fara_gym.does_not_exist  # noqa: B018
+
+
+# ---------------------------------------------------------------- issue 17: the library's edges
+def test_reset_option_initial_position_sets_this_episode_only():
+    env = FaraAT2Env()
+    obs, _ = env.reset(seed=0, options={"initial_position": [0.1, -0.2, 0.3]})
+    np.testing.assert_array_equal(obs[OBS.q], [0.1, -0.2, 0.3])
+    obs, _ = env.reset(seed=0)  # the next reset without options is back to the default
+    np.testing.assert_array_equal(obs[OBS.q], env.initial_position)
+    env.close()
+
+
+def test_step_returns_copies_not_internal_buffers():
+    env = FaraAT2Env()
+    env.reset(seed=0)
+    obs, _, _, _, info = env.step(np.array([0.01, 0.0, 0.0]))
+    before = env.tracking_error.copy()
+    twin = FaraAT2Env()
+    twin.reset(seed=0)
+    twin.step(np.array([0.01, 0.0, 0.0]))
+    obs[:] = 123.0
+    for key in ("applied_torque", "tracking_error", "velocity_error"):
+        info[key][:] = 7.0
+    np.testing.assert_array_equal(env.tracking_error, before)
+    # the next step (its reward reads the previous torque) is unchanged, bit for bit
+    a = np.array([0.02, 0.0, -0.01])
+    r1, r2 = env.step(a), twin.step(a)
+    np.testing.assert_array_equal(r1[0], r2[0])
+    assert r1[1] == r2[1]
+    env.close(), twin.close()
+
+
+@pytest.mark.parametrize("call", ["step", "reset", "render"])
+def test_calls_after_close_raise_a_clear_error(call):
+    env = FaraAT2Env(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.close()
+    args = {"step": (np.zeros(3),)}.get(call, ())
+    with pytest.raises(RuntimeError, match=rf"{call}\(\) after close\(\)"):
+        getattr(env, call)(*args)
+
+
+@pytest.mark.parametrize("display", [":97", "localhost:97", "garbage"])
+def test_human_render_with_an_unreachable_display_raises_in_a_live_interpreter(display):
+    # In a child process: before the fix PyBullet's GUI called exit() and the interpreter
+    # died without an exception; now the error is raised, caught, and the code after runs.
+    code = ("from fara_gym.env import FaraAT2Env\n"
+            "try:\n    FaraAT2Env(render_mode='human')\n"
+            "except RuntimeError as e:\n    print('RAISED', e)\n"
+            "print('ALIVE')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**__import__("os").environ, "DISPLAY": display}, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "RAISED" in proc.stdout and "cannot open the display" in proc.stdout
+    assert "ALIVE" in proc.stdout

@@ -1,0 +1,171 @@
+"""One validation layer for every entry point: env options, reset options, CLI flags,
+configs and saved folders read back.
+
+Types are checked strictly, because a lenient conversion turns a typo into a silently
+wrong experiment: a bool is ``True``/``False`` (or a numpy bool) and nothing else —
+``"no"``, ``"False"``, ``nan``, ``[0, 0, 0]`` and ``1`` are refused; a number is an
+``int``/``float``/numpy number, never a string or a bool. Every error is a
+``ValueError`` that names the field, the value given and the valid range or choices, and
+every check runs before any work (no simulator, no file, no process started).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+SEED_MAX = 2**32 - 1  # numpy's SeedSequence/Generator accept seeds in [0, 2**32 - 1] here
+
+
+class ValidationError(ValueError):
+    """Bad input: the message names the field, the value and what is valid."""
+
+
+def _range_text(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
+    lo = "-inf" if low is None else f"{low:g}"
+    hi = "inf" if high is None else f"{high:g}"
+    return f"{'(' if low_open or low is None else '['}{lo}, {hi}{')' if high_open or high is None else ']'}"
+
+
+def _is_number(value: Any) -> bool:
+    # bool is an int subclass in Python; a flag is not a number.
+    return (isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)))
+
+
+def check_bool(name: str, value: Any) -> bool:
+    """``value`` if it is ``True``/``False`` (Python or numpy); ``ValidationError`` otherwise."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise ValidationError(f"{name} must be True or False, got {value!r}")
+
+
+def check_number(name: str, value: Any, low: float | None = None, high: float | None = None,
+                 low_open: bool = False, high_open: bool = False) -> float:
+    """A finite real number in the given range (``low_open``: ``low`` itself excluded)."""
+    valid = _range_text(low, high, low_open, high_open)
+    if not _is_number(value):
+        raise ValidationError(f"{name} must be a number in {valid}, got {value!r}")
+    x = float(value)
+    if (not math.isfinite(x) or (low is not None and (x <= low if low_open else x < low))
+            or (high is not None and (x >= high if high_open else x > high))):
+        raise ValidationError(f"{name} must be a finite number in {valid}, got {value!r}")
+    return x
+
+
+def check_int(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:
+    """An integer (not a bool, not a float with a fraction, not a string) in [low, high]."""
+    valid = _range_text(low, high, False, False)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral,)):
+        raise ValidationError(f"{name} must be an integer in {valid}, got {value!r}")
+    x = int(value)
+    if (low is not None and x < low) or (high is not None and x > high):
+        raise ValidationError(f"{name} must be an integer in {valid}, got {value!r}")
+    return x
+
+
+def check_seed(name: str, value: Any) -> int:
+    """A reset seed: an integer in [0, 2**32 − 1]."""
+    return check_int(name, value, 0, SEED_MAX)
+
+
+def check_vector3(name: str, value: Any, low: float | None = None, high: float | None = None,
+                  low_open: bool = False) -> NDArray:
+    """A scalar (broadcast to 3) or a sequence/array of 3 finite numbers in range → (3,) float64."""
+    valid = _range_text(low, high, low_open, False)
+    what = f"{name} must be a number or 3 numbers in {valid}"
+    if isinstance(value, (str, bytes, Mapping)):
+        raise ValidationError(f"{what}, got {value!r}")
+    if _is_number(value):
+        items: list[Any] = [value] * 3
+    elif isinstance(value, np.ndarray):
+        if value.shape != (3,) or value.dtype.kind not in "iuf":
+            raise ValidationError(f"{what}, got an array of shape {value.shape} and dtype {value.dtype}")
+        items = list(value)
+    elif isinstance(value, Iterable):
+        items = list(value)
+        if len(items) != 3:
+            raise ValidationError(f"{what}, got {len(items)} values: {value!r}")
+    else:
+        raise ValidationError(f"{what}, got {value!r}")
+    for x in items:
+        if not _is_number(x):
+            raise ValidationError(f"{what}, got {value!r} (element {x!r} is not a number)")
+    arr = np.array([float(x) for x in items], dtype=np.float64)
+    bad = ~np.isfinite(arr)
+    if low is not None:
+        bad |= arr <= low if low_open else arr < low
+    if high is not None:
+        bad |= arr > high
+    if bad.any():
+        raise ValidationError(f"{what}, got {value!r}")
+    return arr
+
+
+def check_choice(name: str, value: Any, choices: Iterable[Any]) -> Any:
+    """``value`` if it is one of ``choices`` (same type: ``1`` is not ``"1"``, nor ``True``)."""
+    choices = tuple(choices)
+    if not any(value is c or (type(value) is type(c) and value == c) for c in choices):
+        raise ValidationError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+    return value
+
+
+def check_keys(name: str, mapping: Any, allowed: Iterable[str], required: Iterable[str] = ()) -> dict:
+    """``mapping`` is a dict whose keys are all in ``allowed`` and include ``required``."""
+    allowed, required = sorted(allowed), sorted(required)
+    if not isinstance(mapping, Mapping):
+        raise ValidationError(f"{name} must be a mapping with keys from {allowed}, "
+                              f"got {type(mapping).__name__} {mapping!r:.80}")
+    unknown = sorted(str(k) for k in mapping if k not in allowed)
+    if unknown:
+        raise ValidationError(f"{name}: unknown key(s) {unknown}; valid: {allowed}")
+    missing = [k for k in required if k not in mapping]
+    if missing:
+        raise ValidationError(f"{name}: missing key(s) {missing}")
+    return dict(mapping)
+
+
+def check_unique(name: str, values: Iterable[Any]) -> list:
+    """The values, refusing any repeated one (a duplicate would run or be written twice)."""
+    seen: list = []
+    for v in values:
+        if v in seen:
+            raise ValidationError(f"{name} lists {v!r} more than once")
+        seen.append(v)
+    return seen
+
+
+def check_output_dir(name: str, path: Any) -> Path:
+    """A folder that can be written: it exists as a writable folder, or it can be created
+    in the nearest existing ancestor, which must be a writable folder. Creates nothing."""
+    if not isinstance(path, (str, os.PathLike)) or str(path).strip() == "":
+        raise ValidationError(f"{name} must be a folder path, got {path!r}")
+    p = Path(path)
+    probe = p
+    while not probe.exists():
+        if probe.is_symlink():  # a dangling symlink: mkdir would fail on it
+            raise ValidationError(f"{name} {str(p)!r}: {probe} is a broken symbolic link")
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        what = "is a file, not a folder" if probe == p else f"cannot be created: {probe} is a file"
+        raise ValidationError(f"{name} {str(p)!r} {what}")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        what = "is not writable" if probe == p else f"cannot be created: {probe} is not writable"
+        raise ValidationError(f"{name} {str(p)!r} {what}")
+    return p
+
+
+def check_input_file(name: str, path: Path) -> Path:
+    if path.is_dir():
+        raise ValidationError(f"{name} {str(path)!r} is a folder, not a file")
+    if not path.is_file():
+        raise ValidationError(f"{name} {str(path)!r} does not exist")
+    return path
