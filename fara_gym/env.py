@@ -14,6 +14,8 @@ from fara_gym.references import (DERIVATIVE_MODES, ReferenceTable, paper_referen
                                   random_reference)
 from fara_gym.sim import BulletArm
 from fara_gym.spaces import OBS, OBS_DIM
+from fara_gym.validation import (ValidationError, check_bool, check_choice, check_keys,
+                                 check_number, check_vector3)
 
 PAPER_INITIAL_POSITION = (0.2, 0.1, 0.15)  # rad; the extraction may have lost minus signs
 REFERENCES = ("paper", "random")
@@ -23,33 +25,26 @@ MAX_REFERENCE_ACCELERATION = 100.0  # rad/s²: the references here stay below ~3
 
 def _vector3(name: str, value: ArrayLike, low: float = -np.inf, high: float = np.inf,
              strict_low: bool = False) -> NDArray:
-    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (3,)).copy() \
-        if np.ndim(value) == 0 else np.asarray(value, dtype=np.float64)
-    bad = (arr.shape != (3,) or not np.all(np.isfinite(arr))
-           or np.any(arr <= low if strict_low else arr < low) or np.any(arr > high))
-    if bad:
-        op = ">" if strict_low else ">="
-        raise ValueError(f"{name} must be a finite scalar or 3-vector with values {op} {low}"
-                         f"{'' if high == np.inf else f' and <= {high}'}, got {value!r}")
-    return arr
+    return check_vector3(name, value, None if low == -np.inf else low,
+                         None if high == np.inf else high, low_open=strict_low)
 
 
 def _scalar(name: str, value: float, low: float, high: float = np.inf,
             strict_low: bool = False) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(x) or (x <= low if strict_low else x < low) or x > high:
-        lo = "(" if strict_low else "["
-        raise ValueError(f"{name} must be in {lo}{low}, {high}], got {value!r}")
-    return x
+    return check_number(name, value, low, None if high == np.inf else high, low_open=strict_low)
 
 
 def _choice(name: str, value: str, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
-    return value
+    return check_choice(name, value, choices)
+
+
+# Physical bounds of the options (fara_gym.validation checks them; see docs/reliability.md).
+MAX_TORQUE_LIMIT = 1e5  # N·m: 100× the default; beyond it a unit action means nothing physical
+MAX_DISTURBANCE_SCALE = 100.0  # × the paper's τ_d (the hardest scenario uses 2)
+MAX_WEIGHT = 1e6  # reward weights: larger ones only rescale the reward to overflow
+MAX_VELOCITY_BOUND = 1e4  # rad/s
+MAX_POSITION_BOUND = 1e3  # rad
+RESET_OPTIONS = ("initial_position",)
 
 
 class FaraAT2Env(gym.Env):
@@ -137,21 +132,26 @@ class FaraAT2Env(gym.Env):
                                              DERIVATIVE_MODES)
         self.initial_position = _vector3("initial_position", initial_position)
         self.initial_position_noise = _scalar("initial_position_noise", initial_position_noise, 0.0, np.pi)
-        self.disturbance = bool(disturbance)
-        self.disturbance_scale = _scalar("disturbance_scale", disturbance_scale, 0.0)
-        self.friction = bool(friction)
+        self.disturbance = check_bool("disturbance", disturbance)
+        self.disturbance_scale = _scalar("disturbance_scale", disturbance_scale, 0.0,
+                                         MAX_DISTURBANCE_SCALE)
+        self.friction = check_bool("friction", friction)
         self.mismatch = _scalar("mismatch", mismatch, 0.0, 1.0)
         if self.mismatch >= 1.0:
             raise ValueError(f"mismatch must be in [0, 1), got {mismatch!r}")
         self.payload_mass = _scalar("payload_mass", payload_mass, 0.0, 1000.0)
-        self.torque_limit = _vector3("torque_limit", torque_limit, 0.0, strict_low=True)
+        self.torque_limit = _vector3("torque_limit", torque_limit, 0.0, MAX_TORQUE_LIMIT,
+                                     strict_low=True)
         self.episode_length_s = None if episode_length_s is None else _scalar(
-            "episode_length_s", episode_length_s, 0.0, strict_low=True)
-        self.w_pos = _scalar("w_pos", w_pos, 0.0)
-        self.w_vel = _scalar("w_vel", w_vel, 0.0)
-        self.w_rate = _scalar("w_rate", w_rate, 0.0)
-        self.max_velocity = _scalar("max_velocity", max_velocity, 0.0, strict_low=True)
-        self.max_position = _scalar("max_position", max_position, 0.0, strict_low=True)
+            "episode_length_s", episode_length_s, 0.0, MAX_TIME_S, strict_low=True)
+        self.w_pos = _scalar("w_pos", w_pos, 0.0, MAX_WEIGHT)
+        self.w_vel = _scalar("w_vel", w_vel, 0.0, MAX_WEIGHT)
+        self.w_rate = _scalar("w_rate", w_rate, 0.0, MAX_WEIGHT)
+        self.max_velocity = _scalar("max_velocity", max_velocity, 0.0, MAX_VELOCITY_BOUND,
+                                    strict_low=True)
+        self.max_position = _scalar("max_position", max_position, 0.0, MAX_POSITION_BOUND,
+                                    strict_low=True)
+        self._check_start(self.initial_position, "initial_position")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of "
                              f"{self.metadata['render_modes']}, got {render_mode!r}")
@@ -177,11 +177,20 @@ class FaraAT2Env(gym.Env):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode. ``options`` may hold ``initial_position`` ((3,) rad, this
+        episode only, within ``max_position``); any other key is refused, not ignored."""
+        self._check_open("reset")
+        q0 = self.initial_position.copy()
+        if options is not None:
+            check_keys("reset options", options, RESET_OPTIONS)
+            if "initial_position" in options:
+                q0 = self._check_start(_vector3("reset options initial_position",
+                                                options["initial_position"]),
+                                       "reset options initial_position")
         super().reset(seed=seed)
         if self.reference_kind == "random":
             self._reference = random_reference(self.np_random)
         self._table = ReferenceTable(self._reference, self.dt, self.reference_derivatives)
-        q0 = self.initial_position.copy()
         if self.initial_position_noise > 0:
             q0 += self.np_random.uniform(-self.initial_position_noise,
                                          self.initial_position_noise, size=3)
@@ -193,6 +202,8 @@ class FaraAT2Env(gym.Env):
         return self._obs.copy(), {"time": 0.0}
 
     def step(self, action: ArrayLike):
+        if self._sim.client < 0:
+            self._check_open("step")
         a = self._check_action(action)
         clipped = np.abs(a) > 1.0
         tau = (np.clip(a, -1.0, 1.0) if clipped.any() else a) * self.torque_limit
@@ -220,7 +231,7 @@ class FaraAT2Env(gym.Env):
             "reward_velocity": -self.w_vel * float(ed @ ed),
             "reward_torque_rate": -self.w_rate * float(rate @ rate),
         }
-        self._prev_tau = tau
+        self._prev_tau = tau.copy()  # info hands tau to the caller
         truncated = (self.episode_length_s is not None
                      and self.time >= self.episode_length_s - 0.5 * self.dt)
         info = {
@@ -237,9 +248,11 @@ class FaraAT2Env(gym.Env):
         }
         if self.render_mode == "human":
             self.render()
-        return obs, float(sum(terms.values())), bool(reason), bool(truncated), info
+        # A copy: the caller may modify what it gets without touching the env's state.
+        return obs.copy(), float(sum(terms.values())), bool(reason), bool(truncated), info
 
     def render(self):
+        self._check_open("render")
         if self.render_mode == "rgb_array":
             return self._sim.render()
         return None
@@ -248,6 +261,20 @@ class FaraAT2Env(gym.Env):
         self._sim.close()
 
     # ------------------------------------------------------------------ helpers
+    def _check_open(self, what: str) -> None:
+        if self._sim.client < 0:
+            raise RuntimeError(f"FaraAT2Env.{what}() after close(): the simulator is "
+                               f"disconnected; make a new env")
+
+    def _check_start(self, q0: NDArray, name: str) -> NDArray:
+        """A start state inside the divergence bound: |q0| + noise ≤ max_position."""
+        reach = float(np.abs(q0).max()) + self.initial_position_noise
+        if reach > self.max_position:
+            raise ValidationError(
+                f"{name} {q0.tolist()} (+ initial_position_noise {self.initial_position_noise:g}) "
+                f"must lie within max_position = {self.max_position:g} rad, reaching {reach:g} rad")
+        return q0
+
     @property
     def time(self) -> float:
         """Simulated time of the current state [s]."""
