@@ -38,6 +38,30 @@ def _urdf_with_inertia(params: ArmParameters) -> str:
     return text
 
 
+def _check_display() -> None:
+    """Raise ``RuntimeError`` unless an X server answers at ``$DISPLAY`` (opened and
+    closed again with Xlib, as PyBullet's GUI would; an unreachable one makes PyBullet
+    call exit() and take the interpreter down)."""
+    import ctypes
+    import ctypes.util
+
+    display = os.environ.get("DISPLAY")
+    hint = "use render_mode='rgb_array' for headless frames"
+    if not display:
+        raise RuntimeError(f"render_mode='human' needs a display (DISPLAY is not set); {hint}")
+    lib = ctypes.util.find_library("X11")
+    if lib is None:
+        raise RuntimeError(f"render_mode='human' needs libX11, which is not installed; {hint}")
+    x11 = ctypes.CDLL(lib)
+    x11.XOpenDisplay.restype = ctypes.c_void_p
+    x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
+    x11.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    handle = x11.XOpenDisplay(display.encode())
+    if not handle:
+        raise RuntimeError(f"render_mode='human': cannot open the display DISPLAY={display!r}; {hint}")
+    x11.XCloseDisplay(handle)
+
+
 class BulletArm:
     """The FARA-AT2 in its own PyBullet client.
 
@@ -51,10 +75,9 @@ class BulletArm:
     def __init__(self, dt: float, gui: bool = False, params: ArmParameters | None = None) -> None:
         self.dt = float(dt)
         self.client = -1
-        if gui and not os.environ.get("DISPLAY"):
+        if gui:
             # PyBullet's GUI calls exit() when it finds no X server; fail politely instead.
-            raise RuntimeError("render_mode='human' needs a display (DISPLAY is not set); "
-                               "use render_mode='rgb_array' for headless frames")
+            _check_display()
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.client < 0:
             raise RuntimeError("could not connect to PyBullet")
