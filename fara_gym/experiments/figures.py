@@ -17,7 +17,16 @@ COLORS = {"A1": "tab:blue", "A2": "tab:green", "A3": "tab:purple", "A4": "tab:re
 JOINTS = ("joint 1", "joint 2", "joint 3")
 
 
+FIGURE_FILES = ("fig4_observers.png", "fig5_tracking.png", "fig6_sliding.png", "fig7_errors.png",
+                "fig8_gains_torques.png")
+# The traces draw_all was given (name -> arrays): the reproduction passes the traces it
+# verified against its run records, so that the figures show the runs of the tables.
+_GIVEN: dict[str, dict] | None = None
+
+
 def _load(out: Path, name: str) -> dict | None:
+    if _GIVEN is not None:
+        return _GIVEN.get(name)
     path = out / "runs" / f"{name}.npz"
     return dict(np.load(path)) if path.is_file() else None
 
@@ -139,8 +148,18 @@ def fig_gains_torques(out: Path, methods: list[str]) -> str | None:
     return _save(fig, out / "fig8_gains_torques.png")
 
 
-def draw_all(out: Path, names: list[str]) -> list[str]:
-    """Draw every figure whose runs exist; return the file names written."""
+def draw_all(out: Path, names: list[str], traces: dict[str, dict] | None = None) -> list[str]:
+    """Draw every figure whose runs exist; return the file names written. ``traces``
+    (name -> arrays): draw these instead of reading ``out/runs/*.npz``."""
+    global _GIVEN
+    _GIVEN = traces
+    try:
+        return _draw_all(out, names)
+    finally:
+        _GIVEN = None
+
+
+def _draw_all(out: Path, names: list[str]) -> list[str]:
     methods = [n for n in ("A1", "A2", "A3", "A4") if n in names]
     drawn = [fig_observers(out) if "example1" in names else None,
              fig_tracking(out, methods), fig_sliding(out, methods), fig_errors(out, methods),

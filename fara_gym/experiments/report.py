@@ -42,6 +42,8 @@ def tables_markdown(results: dict) -> str:
     """All tables of a reproduction as one Markdown document (ratio = ours / paper)."""
     out = [f"# Reproduction tables ({results['config']['duration_s']:g} s episodes, "
            f"wall time {results['wall_time_s']:.1f} s)", ""]
+    if "runs_digest" in results:  # ties this file to the results.json of the same runs
+        out += [f"Runs digest: `{results['runs_digest']}` (the same in results.json).", ""]
     if "example1" in results:
         band = results["config"]["settling_band_rad_s2"]
         out += ["## Example 1: observers beside a conventional SMC", "",

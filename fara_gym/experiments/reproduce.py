@@ -1,19 +1,27 @@
 """``fara-gym reproduce``: the paper's Examples 1 and 2 on this plant, tables and figures.
 
 Each run (one controller, one 30 s episode of the paper's setup) is independent: runs go
-to a pool of worker processes, and each writes ``runs/<name>.json`` (metrics) and
-``runs/<name>.npz`` (decimated traces for the figures) atomically when it completes. A
-restarted reproduction reuses every finished run whose settings match, so an
-interrupted one loses nothing already finished. ``results.json``, ``tables.md`` and
-the figures are then assembled from those files.
+to a pool of worker processes (which exit when the main process dies), and each writes
+``runs/<name>.npz`` (decimated traces for the figures) and then ``runs/<name>.json``
+(metrics, settings, the SHA-256 of the trace file and of the record itself), both
+atomically. A restarted reproduction reuses a finished run only if it verifies: the
+record parses, has every field, its own hash matches (a changed number is caught), its
+settings match this reproduction's, and the trace's hash matches the record. Anything
+else is rerun with a note on stderr, never reused and never a crash. ``tables.md``, the
+figures and, last, ``results.json`` are then assembled from exactly those verified runs
+(the traces the figures draw are the bytes whose hash the records hold), and
+``results.json`` and ``tables.md`` carry the same ``runs_digest``.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import multiprocessing as mp
 import os
 import platform
+import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
@@ -22,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from fara_gym.experiments.io import atomic_write, write_json, write_text
+from fara_gym.experiments.io import (folder_lock, json_digest, remove_stale_temporaries,
+                                     sha256, write_bytes, write_json, write_text)
 from fara_gym.experiments.metrics import observer_metrics, tracking_metrics
 from fara_gym.experiments.rollout import decimate, rollout
 
@@ -47,7 +56,15 @@ COST = {"example1": 2.4, "A3": 1.5, "A1": 1.35, "A2": 1.3, "A4": 1.0, "A4_fast_o
         "A3_paper": 0.5}
 SETTLING_BAND = 0.5  # rad/s²: |D̂ − D| band for the observers' settling time (see docs)
 PLOT_EVERY = 10  # keep every 10th sample (10 ms) in the saved traces
-SCHEMA = 1
+SCHEMA = 2  # 2: records hold the trace's hash and their own
+# --duration bounds: the steady-state window of Table 2 starts at 1.5 s, and 0.5 s of it
+# is the least over which its RMSE means something; 300 s keeps a run's full-rate trace
+# (~240 B per step) below 100 MB in each worker.
+MIN_DURATION_S = 2.0
+MAX_DURATION_S = 300.0
+MAX_JOBS = 64
+RECORD_FIELDS = ("key", "wall_time_s", "terminated", "termination_reason", "simulated_s",
+                 "config", "trace", "record_sha256")
 
 
 def _policy(name: str, env: Any):
@@ -107,20 +124,110 @@ def run_one(name: str, duration_s: float, seed: int, out_dir: str) -> dict:
         record["metrics"] = tracking_metrics(trace["t"], trace["e"], trace["u"])
     runs = Path(out_dir) / "runs"
     small = decimate({k: v for k, v in trace.items() if isinstance(v, np.ndarray)}, PLOT_EVERY)
-    atomic_write(runs / f"{name}.npz", lambda f: np.savez_compressed(f, **small), binary=True)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **small)
+    data = buf.getvalue()
+    record["trace"] = {"file": f"{name}.npz", "sha256": sha256(data), "bytes": len(data)}
+    record["record_sha256"] = json_digest(record)
+    _clear(runs / f"{name}.npz")
+    write_bytes(runs / f"{name}.npz", data)
+    _clear(runs / f"{name}.json")
     write_json(runs / f"{name}.json", record)  # last: its presence marks the run finished
     return record
 
 
-def load_finished(name: str, duration_s: float, seed: int, out_dir: Path) -> dict | None:
-    path = out_dir / "runs" / f"{name}.json"
-    if not (path.is_file() and (out_dir / "runs" / f"{name}.npz").is_file()):
-        return None
+def _clear(path: Path) -> None:
+    """Move a directory squatting on an output name aside (``<name>.bad``), so the
+    atomic rename can put the file there; its content is kept, not deleted."""
+    if path.is_dir() and not path.is_symlink():
+        k = 0
+        while (bad := path.with_name(f"{path.name}.bad{k or ''}")).exists():
+            k += 1
+        os.rename(path, bad)
+
+
+def verify_run(name: str, duration_s: float, seed: int, out_dir: Path
+               ) -> tuple[dict | None, bytes | None, str]:
+    """``(record, trace_bytes, "")`` for a finished run that verifies, else
+    ``(None, None, why)``; ``why`` is "" when the run simply is not there."""
+    runs = Path(out_dir) / "runs"
+    path, npz = runs / f"{name}.json", runs / f"{name}.npz"
+    if not path.exists() and not npz.exists():
+        return None, None, ""
+    if not path.is_file():
+        return None, None, f"{path.name} is {'a folder' if path.is_dir() else 'missing'}"
     try:
         record = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    return record if record.get("key") == run_key(name, duration_s, seed) else None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return None, None, f"{path.name} is not valid JSON ({type(exc).__name__})"
+    if not isinstance(record, dict):
+        return None, None, f"{path.name} holds a {type(record).__name__}, not a run record"
+    missing = [k for k in RECORD_FIELDS if k not in record]
+    if missing:
+        return None, None, f"{path.name} lacks {', '.join(missing)}"
+    body = {k: v for k, v in record.items() if k != "record_sha256"}
+    if json_digest(body) != record["record_sha256"]:
+        return None, None, f"{path.name} was changed after it was written (its hash does not match)"
+    if record["key"] != run_key(name, duration_s, seed):
+        return None, None, (f"{path.name} has other settings ({_key_text(record['key'])}) "
+                            f"than this reproduction ({_key_text(run_key(name, duration_s, seed))})")
+    if not npz.is_file():
+        return None, None, f"{npz.name} is {'a folder' if npz.is_dir() else 'missing'}"
+    data = npz.read_bytes()
+    trace = record["trace"]
+    if not isinstance(trace, dict) or sha256(data) != trace.get("sha256"):
+        return None, None, f"{npz.name} is not the trace its record describes (hash differs)"
+    return record, data, ""
+
+
+def _key_text(key: Any) -> str:
+    if not isinstance(key, dict):
+        return repr(key)
+    return ", ".join(f"{k}={key.get(k)!r}" for k in ("duration_s", "seed", "version", "schema"))
+
+
+def load_finished(name: str, duration_s: float, seed: int, out_dir: Path) -> dict | None:
+    """The record of a finished run that verifies (see ``verify_run``), else None."""
+    return verify_run(name, duration_s, seed, Path(out_dir))[0]
+
+
+def validate(out_dir: Any, duration_s: Any, experiments: Any, seed: Any, jobs: Any) -> Path:
+    """Every argument of ``reproduce`` checked before any work; ``ValueError`` names it."""
+    from fara_gym.kernels import backend
+    from fara_gym.validation import (ValidationError, check_int, check_number, check_output_dir,
+                                     check_seed, check_unique)
+
+    out = check_output_dir("--out", out_dir)
+    check_number("--duration", duration_s, MIN_DURATION_S, MAX_DURATION_S)
+    if isinstance(experiments, str) or not experiments:
+        raise ValidationError(f"--experiments must name one or more of {', '.join(EXPERIMENTS)}, "
+                              f"got {experiments!r}")
+    for e in experiments:
+        if e not in EXPERIMENTS:
+            raise ValidationError(f"unknown experiment {e!r}; choose from {', '.join(EXPERIMENTS)}")
+    check_unique("--experiments", experiments)
+    check_seed("--seed", seed)
+    if jobs is not None:
+        check_int("--jobs", jobs, 1, MAX_JOBS)
+    backend()  # FARA_GYM_BACKEND: a bad value is refused here, not inside a worker
+    return out
+
+
+def _note(text: str) -> None:
+    print(f"reproduce: {text}", file=sys.stderr, flush=True)
+
+
+def _watch_parent(parent: int) -> None:
+    """Pool initializer: exit this worker as soon as its parent is gone (after a kill -9
+    of the main process, the workers would otherwise finish and wait for ever, re-parented
+    to PID 1). A daemon thread polls the parent pid twice a second."""
+    def watch():
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(0.5)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
 def _versions() -> dict[str, str]:
@@ -161,14 +268,30 @@ def reproduce(out_dir: str | Path = "results", duration_s: float = 30.0,
               experiments: tuple[str, ...] = ("example1", "example2", "variants"),
               seed: int = 0, jobs: int | None = None, force: bool = False,
               figures: bool = True) -> dict:
-    """Run the experiments, write results.json, tables.md and figures; return the results."""
-    out = Path(out_dir)
+    """Run the experiments, write tables.md, the figures and results.json; return the results.
+
+    Every argument is checked first (``ValueError``, nothing written); the output folder
+    is then locked against a second reproduction writing into it.
+    """
+    out = validate(out_dir, duration_s, experiments, seed, jobs)
     names = [n for e in experiments for n in EXPERIMENTS[e]]
+    with folder_lock(out, "reproduction"):
+        for folder in (out, out / "runs"):
+            for name in remove_stale_temporaries(folder):
+                _note(f"removed {name}, left by an interrupted write")
+        return _reproduce_locked(out, names, duration_s, seed, jobs, force, figures)
+
+
+def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
+                      jobs: int | None, force: bool, figures: bool) -> dict:
     records: dict[str, dict] = {}
     if not force:
         for n in names:
-            if (rec := load_finished(n, duration_s, seed, out)) is not None:
+            rec, _, why = verify_run(n, duration_s, seed, out)
+            if rec is not None:
                 records[n] = rec
+            elif why:
+                _note(f"runs/{why}; rerunning {n}")
     # Longest runs first, so that the pool's two workers finish together.
     todo = sorted((n for n in names if n not in records), key=lambda n: -COST.get(n, 1.0))
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
@@ -182,26 +305,40 @@ def reproduce(out_dir: str | Path = "results", duration_s: float = 30.0,
             bar.update()
     elif todo:
         method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-        with ProcessPoolExecutor(jobs, mp_context=mp.get_context(method)) as pool:
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context(method),
+                                 initializer=_watch_parent, initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(run_one, n, duration_s, seed, str(out)): n for n in todo}
             for fut in as_completed(futures):
                 records[futures[fut]] = fut.result()
                 bar.set_postfix_str(futures[fut])
                 bar.update()
     bar.close()
-    results = assemble(records, duration_s, seed, time.perf_counter() - start)
-    write_json(out / "results.json", results)
+    # Read each trace back once and check it against its record: the figures draw these
+    # bytes, so tables and figures describe the same runs.
+    traces = {}
+    for n in names:
+        rec, data, why = verify_run(n, duration_s, seed, out)
+        if rec is None or rec["record_sha256"] != records[n]["record_sha256"]:
+            raise RuntimeError(f"runs/{n} changed while this reproduction ran ({why or 'replaced'}); "
+                               f"is another process writing to {out}?")
+        traces[n] = dict(np.load(io.BytesIO(data)))
+    results = assemble({n: records[n] for n in names}, duration_s, seed,
+                       time.perf_counter() - start)
     from fara_gym.experiments.report import tables_markdown
 
     write_text(out / "tables.md", tables_markdown(results))
     if figures:
         try:
-            from fara_gym.experiments.figures import draw_all
+            from fara_gym.experiments.figures import FIGURE_FILES, draw_all
         except ImportError as exc:
             print(f"figures skipped ({exc}); install the 'repro' extra for them")
         else:
-            results["figures"] = draw_all(out, names)
-            write_json(out / "results.json", results)
+            results["figures"] = draw_all(out, names, traces)
+            # A figure of an earlier reproduction that this one did not draw would show
+            # other runs beside these results: remove it.
+            for stale in set(FIGURE_FILES) - set(results["figures"]):
+                (out / stale).unlink(missing_ok=True)
+    write_json(out / "results.json", results)  # last: it describes the files above
     return results
 
 
@@ -214,7 +351,11 @@ def assemble(records: dict[str, dict], duration_s: float, seed: int, wall: float
         "versions": _versions(),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
         "wall_time_s": wall,
+        # The runs these results come from: name -> the run record's own hash; tables.md
+        # carries the digest of this mapping.
+        "runs": {n: r["record_sha256"] for n, r in records.items()},
     }
+    results["runs_digest"] = json_digest(results["runs"])
     if "example1" in records:
         r = records["example1"]
         results["example1"] = {"observers": r["observers"], "smc_tracking": r["tracking"],
