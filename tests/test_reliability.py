@@ -241,3 +241,214 @@ def test_evaluate_reports_divergence_instead_of_crashing(tmp_path, monkeypatch):
     assert bad["terminated"] == 1 and bad["termination_reasons"]
     assert res["candidates"]["A4"]["terminated"] == 0
     assert "| UNSTABLE |" in (tmp_path / "evaluation.md").read_text()
+
+
+# ---------------------------------------------------------------- artefacts that verify themselves
+def _reproduce_quiet(out, **kw):
+    from fara_gym.experiments.reproduce import reproduce
+
+    kw = {"duration_s": 2.0, "experiments": ("example2",), "jobs": 1, "figures": False, **kw}
+    return reproduce(out, **kw)
+
+
+@pytest.fixture(scope="module")
+def clean_reproduction(tmp_path_factory):
+    out = tmp_path_factory.mktemp("clean")
+    results = _reproduce_quiet(out)
+    return out, results
+
+
+def _truncate(p):
+    p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2])
+
+
+def _edit_json(p, change):
+    rec = json.loads(p.read_text())
+    change(rec)
+    p.write_text(json.dumps(rec))
+
+
+def _scale_first_rmse(rec):
+    rec["metrics"]["rmse_steady"][0] *= 1.0 + 1e-12  # one number, barely changed
+
+
+def _replace_by_folder(p):
+    p.unlink()
+    p.mkdir()
+    (p / "inside").write_text("x")
+
+
+CORRUPTIONS = [
+    ("record garbage", "A1.json", lambda p: p.write_text("garbage{"), "not valid JSON"),
+    ("record binary", "A1.json", lambda p: p.write_bytes(b"\xff\xfe\x00"), "not valid JSON"),
+    ("record []", "A1.json", lambda p: p.write_text("[]"), "holds a list"),
+    ("record empty object", "A1.json", lambda p: p.write_text("{}"), "lacks"),
+    ("record missing key", "A1.json", lambda p: _edit_json(p, lambda r: r.pop("metrics")), "hash"),
+    ("record missing trace hash", "A1.json", lambda p: _edit_json(p, lambda r: r.pop("trace")), "lacks trace"),
+    ("record a folder", "A1.json", _replace_by_folder, "is a folder"),
+    ("record one number changed", "A1.json", lambda p: _edit_json(p, _scale_first_rmse), "hash does not match"),
+    ("record other duration", "A1.json",
+     lambda p: _edit_json(p, lambda r: r["key"].update(duration_s=3.0)), "hash"),
+    ("trace truncated", "A1.npz", _truncate, "hash differs"),
+    ("trace missing", "A1.npz", lambda p: p.unlink(), "A1.npz is missing"),
+    ("trace a folder", "A1.npz", _replace_by_folder, "A1.npz is a folder"),
+    ("trace of another run", "A1.npz",
+     lambda p: p.write_bytes((p.parent / "A2.npz").read_bytes()), "hash differs"),
+]
+
+
+@pytest.mark.parametrize("case, target, corrupt, note", CORRUPTIONS, ids=[c[0] for c in CORRUPTIONS])
+def test_a_run_that_does_not_verify_is_redone_with_a_note(case, target, corrupt, note,
+                                                           clean_reproduction, tmp_path, capsys):
+    import shutil
+
+    src, first = clean_reproduction
+    out = tmp_path / "rep"
+    shutil.copytree(src, out)
+    capsys.readouterr()
+    stamps = {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("A[234].*")}
+    corrupt(out / "runs" / target)
+    again = _reproduce_quiet(out)
+    err = capsys.readouterr().err
+    assert note in err and "rerunning A1" in err, err
+    # A1 redone to the same numbers (deterministic) and the same trace bytes; the others reused.
+    assert again["example2"] == _without_wall(first["example2"], again["example2"])
+    rec = json.loads((out / "runs" / "A1.json").read_text())
+    first_rec = json.loads((src / "runs" / "A1.json").read_text())
+    assert rec["trace"]["sha256"] == first_rec["trace"]["sha256"]
+    assert rec["metrics"] == first_rec["metrics"]
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("A[234].*")} == stamps
+    # and it now verifies: a third reproduction reruns nothing
+    _reproduce_quiet(out)
+    assert "rerunning" not in capsys.readouterr().err
+
+
+def _without_wall(expected, actual):
+    # the redone run's wall time differs; everything else must be equal
+    out = json.loads(json.dumps(expected))
+    for name, m in out["methods"].items():
+        m["wall_time_s"] = actual["methods"][name]["wall_time_s"]
+    return out
+
+
+def test_results_tables_and_figures_come_from_the_same_runs(clean_reproduction, tmp_path):
+    import shutil
+
+    pytest.importorskip("matplotlib")
+    src, _ = clean_reproduction
+    out = tmp_path / "rep"
+    shutil.copytree(src, out)
+    (out / "fig4_observers.png").write_bytes(b"an old figure of other runs")
+    stale = [out / ".results.json.x1.tmp", out / "runs" / ".A1.npz.x2.tmp"]
+    for p in stale:
+        p.write_bytes(b"left by a kill")
+    results = _reproduce_quiet(out, figures=True)
+    data = json.loads((out / "results.json").read_text())
+    assert data["runs_digest"] in (out / "tables.md").read_text()
+    assert set(data["runs"]) == {"A1", "A2", "A3", "A4"}
+    for name, digest in data["runs"].items():
+        assert json.loads((out / "runs" / f"{name}.json").read_text())["record_sha256"] == digest
+    # example1 was not part of this reproduction: its old figure is gone, not shown beside it
+    assert not (out / "fig4_observers.png").exists()
+    assert set(results["figures"]) == {p.name for p in out.glob("fig*.png")}
+    assert not any(p.exists() for p in stale)
+
+
+def test_a_second_reproduction_into_the_same_folder_is_refused(tmp_path):
+    from fara_gym.experiments.io import folder_lock
+
+    with folder_lock(tmp_path, "reproduction"):
+        with pytest.raises(ValueError, match="in use by another reproduction"):
+            _reproduce_quiet(tmp_path)
+    assert not (tmp_path / "runs").exists()
+
+
+# A kill at a chosen point of the file writes, from inside the child process: after the
+# trace's temporary is half written, and between the trace and its record.
+_KILL_HOOK = r"""
+import os, signal, sys
+import fara_gym.experiments.io as fio
+import fara_gym.experiments.reproduce as rep
+where, target = sys.argv[1], sys.argv[2]
+orig_atomic, orig_json = fio.atomic_write, rep.write_json
+def atomic(path, write, binary=False):
+    if where == "inside" and str(path).endswith(target):
+        def half(f):
+            import io
+            buf = io.BytesIO(); write(buf); data = buf.getvalue()
+            f.write(data[: len(data) // 2]); f.flush()
+            os.kill(os.getpid(), signal.SIGKILL)
+        return orig_atomic(path, half, binary)
+    return orig_atomic(path, write, binary)
+def write_json(path, data):
+    if where == "between" and str(path).endswith(target.replace(".npz", ".json")):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return orig_json(path, data)
+fio.atomic_write = atomic
+rep.write_json = write_json
+rep.reproduce(sys.argv[3], duration_s=2.0, experiments=("example2",), jobs=1, figures=False)
+"""
+
+
+@pytest.mark.parametrize("where", ["inside", "between"])
+def test_kill_inside_a_trace_write_or_before_its_record_finishes_identically(
+        where, clean_reproduction, tmp_path):
+    src, first = clean_reproduction
+    out = tmp_path / "rep"
+    proc = subprocess.run([sys.executable, "-c", _KILL_HOOK, where, "A2.npz", str(out)],
+                          capture_output=True, text=True)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
+    runs = out / "runs"
+    if where == "inside":  # the torn temporary is there, the trace is not
+        assert list(runs.glob(".A2.npz.*.tmp")) and not (runs / "A2.npz").exists()
+    else:  # the new trace is there, its record is not
+        assert (runs / "A2.npz").exists() and not (runs / "A2.json").exists()
+    done = subprocess.run([sys.executable, "-m", "fara_gym", "reproduce", "--out", str(out),
+                           "--duration", "2", "--jobs", "1", "--no-figures", "--experiments",
+                           "example2"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert not list(runs.glob(".*.tmp"))
+    again = json.loads((out / "results.json").read_text())
+    assert again["example2"] == _without_wall(first["example2"], again["example2"])
+    for name in ("A1", "A2", "A3", "A4"):
+        a = json.loads((runs / f"{name}.json").read_text())
+        b = json.loads((src / "runs" / f"{name}.json").read_text())
+        assert a["trace"]["sha256"] == b["trace"]["sha256"]  # the same trace, byte for byte
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(x) for x in text.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has exited; only its parent has not collected it
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_workers_exit_when_the_main_process_is_killed(tmp_path):
+    cmd = [sys.executable, "-m", "fara_gym", "reproduce", "--out", str(tmp_path / "rep"),
+           "--duration", "30", "--jobs", "2", "--no-figures", "--experiments", "example2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: list[int] = []
+    try:
+        assert _wait_for(lambda: len(_children(proc.pid)) >= 2, 120), "the pool never started"
+        workers = _children(proc.pid)
+        time.sleep(0.5)  # the workers are simulating now
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        # The watchdog polls twice a second; 10 s leaves room for a loaded machine.
+        gone = _wait_for(lambda: not any(_alive(w) for w in workers), 10)
+        assert gone, f"workers {[w for w in workers if _alive(w)]} outlived their parent"
+    finally:
+        proc.kill()
+        for w in workers:  # only the pids this test saw start
+            if _alive(w):
+                os.kill(w, signal.SIGKILL)
