@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -157,9 +158,17 @@ def check_output_dir(name: str, path: Any) -> Path:
     if not probe.is_dir():
         what = "is a file, not a folder" if probe == p else f"cannot be created: {probe} is a file"
         raise ValidationError(f"{name} {str(p)!r} {what}")
+    what = "is not writable" if probe == p else f"cannot be created: {probe} is not writable"
     if not os.access(probe, os.W_OK | os.X_OK):
-        what = "is not writable" if probe == p else f"cannot be created: {probe} is not writable"
         raise ValidationError(f"{name} {str(p)!r} {what}")
+    # os.access trusts permission bits; a read-only mount, a pseudo file system or (for
+    # root) nothing at all may still refuse. Create and delete one empty file to know.
+    try:
+        fd, tmp = tempfile.mkstemp(dir=probe, prefix=".fara-gym-probe-")
+    except OSError as exc:
+        raise ValidationError(f"{name} {str(p)!r} {what} ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(tmp)
     return p
 
 

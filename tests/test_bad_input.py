@@ -190,3 +190,92 @@ def test_cli_error_as_a_process_has_no_traceback():
 def test_the_table_is_large_enough():
     # The reliability issue asks for at least 40 distinct cases.
     assert len(LIBRARY_CASES) + len(ACTION_CASES) + len(CLI_CASES) >= 40
+
+
+# ---------------------------------------------------------------- reproduce, as a library call
+def _reproduce(out, **kw):
+    from fara_gym.experiments.reproduce import reproduce
+
+    return reproduce(out, **{"duration_s": 2.0, "experiments": ("example2",), "jobs": 1,
+                             "figures": False, **kw})
+
+
+REPRODUCE_CASES = [
+    ("seed -1", {"seed": -1}, "--seed"),
+    ("seed 2**32", {"seed": 2**32}, "--seed"),
+    ("seed float", {"seed": 1.5}, "--seed"),
+    ("seed text", {"seed": "0"}, "--seed"),
+    ("duration 1e-9", {"duration_s": 1e-9}, "--duration"),
+    ("duration 0.0004", {"duration_s": 0.0004}, "--duration"),
+    ("duration 1.5", {"duration_s": 1.5}, "--duration"),
+    ("duration 1e12", {"duration_s": 1e12}, "--duration"),
+    ("duration nan", {"duration_s": float("nan")}, "--duration"),
+    ("duration text", {"duration_s": "30"}, "--duration"),
+    ("experiments duplicate", {"experiments": ("example2", "example2")}, "more than once"),
+    ("experiments unknown", {"experiments": ("example2", "example7")}, "unknown experiment"),
+    ("experiments empty", {"experiments": ()}, "--experiments"),
+    ("experiments a string", {"experiments": "example2"}, "--experiments"),
+    ("jobs 0", {"jobs": 0}, "--jobs"),
+    ("jobs 1000", {"jobs": 1000}, "--jobs"),
+]
+
+
+@pytest.mark.parametrize("case, kw, match", REPRODUCE_CASES, ids=[c[0] for c in REPRODUCE_CASES])
+def test_reproduce_refuses_before_any_work(case, kw, match, tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=match):
+        _reproduce(out, **kw)
+    assert not out.exists(), "work started before the input was checked"
+
+
+def _read_only(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    return ro
+
+
+OUT_CASES = [
+    ("out empty", lambda tmp: "", "--out"),
+    ("out blank", lambda tmp: "   ", "--out"),
+    ("out a file", lambda tmp: (tmp / "f").write_text("x") and tmp / "f", "is a file"),
+    ("out under a file", lambda tmp: (tmp / "f").write_text("x") and tmp / "f" / "sub", "is a file"),
+    ("out read-only", _read_only, "not writable"),
+    ("out under read-only", lambda tmp: _read_only(tmp) / "sub", "not writable"),
+    ("out None", lambda tmp: None, "--out"),
+    ("out on a pseudo file system", lambda tmp: _unwritable_system_folder() / "results", "not writable"),
+]
+
+
+def _unwritable_system_folder():
+    # /sys refuses new entries even to root (sysfs): a folder no permission bit describes.
+    from pathlib import Path
+
+    p = Path("/sys/kernel")
+    try:
+        (p / "fara-gym-probe").mkdir()
+    except OSError:
+        return p
+    (p / "fara-gym-probe").rmdir()
+    pytest.skip("no unwritable system folder here")
+
+
+@pytest.mark.parametrize("case, make, match", OUT_CASES, ids=[c[0] for c in OUT_CASES])
+def test_output_folders_are_checked_before_any_work(case, make, match, tmp_path):
+    import os
+
+    if "read-only" in case and os.geteuid() == 0:
+        pytest.skip("root may write into a read-only folder (see the pseudo file system case)")
+    out = make(tmp_path)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    with pytest.raises(ValueError, match=match):
+        _reproduce(out)
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
+@pytest.mark.parametrize("value", ["garbage", "NUMBA", ""])
+def test_reproduce_refuses_a_bad_backend_before_any_work(value, tmp_path, monkeypatch):
+    monkeypatch.setenv("FARA_GYM_BACKEND", value)
+    with pytest.raises(ValueError, match="FARA_GYM_BACKEND"):
+        _reproduce(tmp_path / "out")
+    assert not (tmp_path / "out").exists()
