@@ -133,6 +133,17 @@ CLI_CASES = [
     ("reproduce duration", ["reproduce", "--duration", "-1"], "duration"),
     ("reproduce experiments", ["reproduce", "--experiments", "example9"], "unknown experiment"),
     ("reproduce jobs", ["reproduce", "--jobs", "0"], "--jobs"),
+    ("reproduce seed -1", ["reproduce", "--out", "X", "--seed", "-1"], "--seed"),
+    ("reproduce seed 2**32", ["reproduce", "--out", "X", "--seed", str(2**32)], "--seed"),
+    ("reproduce duration 1e-9", ["reproduce", "--out", "X", "--duration", "1e-9"], "--duration"),
+    ("reproduce duration 0.0004", ["reproduce", "--out", "X", "--duration", "0.0004"], "--duration"),
+    ("reproduce duration 1e12", ["reproduce", "--out", "X", "--duration", "1e12"], "--duration"),
+    ("reproduce experiments twice", ["reproduce", "--out", "X", "--experiments", "example2,example2"],
+     "more than once"),
+    ("reproduce experiments overlap", ["reproduce", "--out", "X", "--experiments",
+                                       "variants,example1,variants"], "more than once"),
+    ("reproduce out empty", ["reproduce", "--out", ""], "--out"),
+    ("reproduce jobs huge", ["reproduce", "--out", "X", "--jobs", "100000"], "--jobs"),
     ("train timesteps", ["train", "--out", "X", "--timesteps", "0"], "timesteps"),
     ("train algo", ["train", "--out", "X", "--algo", "dqn"], "algo"),
     ("train mode", ["train", "--out", "X", "--mode", "hybrid"], "mode"),
@@ -178,6 +189,15 @@ class _nothing:
 
     def __exit__(self, *exc):
         return False
+
+
+@pytest.mark.parametrize("value", ["garbage", "Numba"])
+def test_cli_refuses_a_bad_backend_in_one_line(value, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("FARA_GYM_BACKEND", value)
+    assert main(["reproduce", "--out", str(tmp_path / "X"), "--duration", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "FARA_GYM_BACKEND" in err[0], err
+    assert not (tmp_path / "X").exists()
 
 
 def test_cli_error_as_a_process_has_no_traceback():
