@@ -1,0 +1,236 @@
+"""Saved training state that survives a kill: checkpoints complete or absent, resume
+refusals, and the checks of a saved agent folder's ``config.json``.
+
+A checkpoint is one folder ``checkpoints/step_<steps>/`` holding ``model.zip``, the
+replay buffer (off-policy algorithms), ``vecnormalize.pkl`` (if observations are
+normalised) and, written last, ``manifest.json`` (steps, the run's identity, each file's
+size and SHA-256). It is written in full into a temporary folder ``.tmp_step_<steps>_<pid>``
+and then renamed, so after a kill at any moment the checkpoint is there complete or not
+at all; ``latest`` returns the newest one whose manifest and files verify, ignoring (and
+removing) torn temporaries and skipping any damaged checkpoint for the one before it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from fara_gym.experiments.io import write_json
+from fara_gym.validation import ValidationError, check_choice, check_keys
+
+ALGOS = ("sac", "td3", "ppo")
+MODES = ("residual", "pure")
+MANIFEST = "manifest.json"
+PREFIX = "step_"
+TMP_PREFIX = ".tmp_step_"
+KEEP = 2  # newest complete checkpoints kept: a replay buffer is ~18 MB
+# What a resumed run must share with the run that wrote the checkpoints.
+IDENTITY = ("mode", "algo", "scenario", "seed", "hyperparams")
+
+
+def validate_agent_config(config: Any, path: Path) -> dict:
+    """The ``config.json`` of a saved agent: a mapping with a known mode and algo and a
+    hyperparameter mapping (``ValueError`` naming the file and the field otherwise)."""
+    if not isinstance(config, dict):
+        raise ValidationError(f"{path} must hold a JSON object (mode, algo, hyperparams), "
+                              f"got a {type(config).__name__}")
+    missing = [k for k in ("mode", "algo", "hyperparams") if k not in config]
+    if missing:
+        raise ValidationError(f"{path} lacks {', '.join(missing)}: not a trained agent's config")
+    check_choice(f"{path}: mode", config["mode"], MODES)
+    check_choice(f"{path}: algo", config["algo"], ALGOS)
+    if not isinstance(config["hyperparams"], dict):
+        raise ValidationError(f"{path}: hyperparams must be a mapping, got {config['hyperparams']!r}")
+    if "scenario" in config and not isinstance(config["scenario"], str):
+        raise ValidationError(f"{path}: scenario must be a string, got {config['scenario']!r}")
+    return config
+
+
+def check_resume(saved: dict, requested: dict, out: Path) -> None:
+    """Refuse to resume a run under other settings than it was started with. ``timesteps``
+    is the run's total: it may be raised to train on, but not below the checkpoint."""
+    requested = json.loads(json.dumps(requested))  # as it reads back from the manifest
+    changed = [k for k in IDENTITY if saved.get(k) != requested.get(k)]
+    if changed:
+        what = "; ".join(f"{k}: {saved.get(k)!r} in {out}/config.json, {requested.get(k)!r} now"
+                         for k in changed)
+        raise ValidationError(f"--resume continues the run in {out} with its own settings, "
+                              f"but these differ: {what}. Start a new run with another --out")
+
+
+# ---------------------------------------------------------------- writing
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def save(folder: Path, steps: int, model: Any, venv_norm: Any, identity: dict) -> Path:
+    """Write one checkpoint of ``model`` at ``steps`` (with its replay buffer if it has one,
+    and ``venv_norm``'s statistics if given) complete-or-absent; prune old ones."""
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f"{TMP_PREFIX}{steps}_{os.getpid()}"
+    final = folder / f"{PREFIX}{steps:012d}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    model.save(str(tmp / "model.zip"))
+    files = ["model.zip"]
+    if hasattr(model, "replay_buffer") and getattr(model, "replay_buffer", None) is not None:
+        model.save_replay_buffer(str(tmp / "replay_buffer.pkl"))
+        files.append("replay_buffer.pkl")
+    if venv_norm is not None:
+        venv_norm.save(str(tmp / "vecnormalize.pkl"))
+        files.append("vecnormalize.pkl")
+    manifest = {"steps": int(steps), "identity": identity,
+                "files": {f: {"bytes": (tmp / f).stat().st_size, "sha256": _sha256(tmp / f)}
+                          for f in files}}
+    for f in files:  # the data on disk before the manifest that vouches for it
+        with open(tmp / f, "rb") as fh:
+            os.fsync(fh.fileno())
+    write_json(tmp / MANIFEST, manifest)
+    _fsync_dir(tmp)
+    if final.exists():  # a checkpoint of the same step from an earlier attempt
+        shutil.rmtree(final)
+    os.rename(tmp, final)
+    _fsync_dir(folder)
+    prune(folder)
+    return final
+
+
+def prune(folder: Path, keep: int = KEEP) -> None:
+    complete = [p for p, _ in _complete(folder)]
+    for old in complete[:-keep]:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def remove_torn(folder: Path) -> list[str]:
+    """Delete the temporaries of checkpoints that a kill interrupted."""
+    removed = []
+    if folder.is_dir():
+        for p in folder.glob(f"{TMP_PREFIX}*"):
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p.name)
+    return removed
+
+
+# ---------------------------------------------------------------- reading
+def verify(path: Path) -> dict | None:
+    """The manifest of a complete, intact checkpoint folder, else None."""
+    try:
+        manifest = json.loads((path / MANIFEST).read_text())
+        files = manifest["files"]
+        int(manifest["steps"])
+        for name, meta in files.items():
+            f = path / name
+            if not f.is_file() or f.stat().st_size != meta["bytes"] or _sha256(f) != meta["sha256"]:
+                return None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return manifest
+
+
+def _complete(folder: Path) -> list[tuple[Path, dict]]:
+    found = []
+    if folder.is_dir():
+        for p in sorted(folder.glob(f"{PREFIX}*")):
+            if p.is_dir() and (m := verify(p)) is not None:
+                found.append((p, m))
+    return sorted(found, key=lambda pm: pm[1]["steps"])
+
+
+def latest(folder: Path) -> tuple[Path, dict] | None:
+    """The newest checkpoint that verifies: ``(folder, manifest)``, or None."""
+    found = _complete(folder)
+    return found[-1] if found else None
+
+
+def damaged(folder: Path) -> list[str]:
+    """Names of checkpoint folders that do not verify (reported when resuming)."""
+    ok = {p for p, _ in _complete(folder)}
+    return [p.name for p in sorted(folder.glob(f"{PREFIX}*")) if p not in ok] if folder.is_dir() else []
+
+
+def callback(base: type, folder: Path, save_freq: int, identity: dict) -> Any:
+    """An SB3 callback (subclass of ``base``, SB3's ``BaseCallback``) that saves a
+    checkpoint every ``save_freq`` calls (one call = one step of every env)."""
+
+    class AtomicCheckpoints(base):
+        def _on_step(self) -> bool:
+            if self.n_calls % save_freq == 0:
+                save(folder, self.model.num_timesteps, self.model,
+                     self.model.get_vec_normalize_env(), identity)
+            return True
+
+    return AtomicCheckpoints(verbose=0)
+
+
+# ---------------------------------------------------------------- hyperparameter values
+# Types and ranges of the SB3 hyperparameters this project's YAML files use; a key not
+# listed here is left to the algorithm's constructor (whose errors train maps to
+# ValueError). Until the training config dataclass lands, this table is the check.
+def _number(lo, hi, lo_open=False):
+    from fara_gym.validation import check_number
+
+    return lambda name, v: check_number(name, v, lo, hi, low_open=lo_open)
+
+
+def _integer(lo, hi=None):
+    from fara_gym.validation import check_int
+
+    return lambda name, v: check_int(name, v, lo, hi)
+
+
+def _boolean(name, v):
+    from fara_gym.validation import check_bool
+
+    return check_bool(name, v)
+
+
+HYPERPARAM_CHECKS = {
+    "learning_rate": _number(0.0, 1.0, lo_open=True),
+    "gamma": _number(0.0, 1.0),
+    "tau": _number(0.0, 1.0, lo_open=True),
+    "gae_lambda": _number(0.0, 1.0),
+    "clip_range": _number(0.0, 1.0, lo_open=True),
+    "vf_coef": _number(0.0, None),
+    "max_grad_norm": _number(0.0, None, lo_open=True),
+    "action_noise_std": _number(0.0, 10.0),
+    "policy_delay": _integer(1),
+    "target_policy_noise": _number(0.0, 10.0),
+    "target_noise_clip": _number(0.0, 10.0),
+    "batch_size": _integer(1),
+    "buffer_size": _integer(1),
+    "learning_starts": _integer(0),
+    "gradient_steps": _integer(-1),
+    "n_steps": _integer(1),
+    "n_epochs": _integer(1),
+    "n_envs": _integer(1, 256),
+    "normalize_obs": _boolean,
+}
+
+
+def check_hyperparams(hp: dict) -> dict:
+    """Values of the known keys of a hyperparameter block (``ValueError`` naming the key)."""
+    for key, check in HYPERPARAM_CHECKS.items():
+        if key in hp:
+            check(f"hyperparameter {key}", hp[key])
+    if "train_freq" in hp and not isinstance(hp["train_freq"], (list, tuple)):
+        _integer(1)("hyperparameter train_freq", hp["train_freq"])
+    if "ent_coef" in hp and not (isinstance(hp["ent_coef"], str) and hp["ent_coef"].startswith("auto")):
+        _number(0.0, None)("hyperparameter ent_coef", hp["ent_coef"])
+    return hp
