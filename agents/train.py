@@ -61,10 +61,9 @@ def load_hyperparams(algo: str, mode: str, path: str | Path | None = None,
     unknown = set(hp.get("wrapper", {})) - WRAPPER_KEYS
     if unknown:
         raise ValueError(f"unknown wrapper option(s) {sorted(unknown)}; valid: {sorted(WRAPPER_KEYS)}")
-    n_envs = hp.get("n_envs", 1)
-    if not (isinstance(n_envs, int) and n_envs >= 1):
-        raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
-    return hp
+    from agents.checkpoints import check_hyperparams
+
+    return check_hyperparams(hp)
 
 
 def make_env(scenario: str, mode: str, wrapper: dict, env_options: dict | None = None):
@@ -116,19 +115,6 @@ def zero_last_layer(model: Any, algo: str) -> None:
             layer.bias.zero_()
 
 
-def _latest_checkpoint(folder: Path) -> tuple[Path, int] | None:
-    found = []
-    for p in folder.glob("rl_model_*_steps.zip"):
-        try:
-            found.append((int(p.stem.split("_")[2]), p))
-        except (IndexError, ValueError):
-            continue
-    if not found:
-        return None
-    steps, path = max(found)
-    return path, steps
-
-
 def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
           scenario: str = "payload", hyperparams: str | Path | None = None,
           overrides: list[str] | None = None, eval_freq: int = 5000, eval_episodes: int = 1,
@@ -139,30 +125,44 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
         raise ValueError(f"mode must be 'residual' or 'pure', got {mode!r}")
     if not (isinstance(timesteps, int) and timesteps > 0):
         raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
+    from agents import checkpoints as ckpt
+    from fara_gym.validation import check_output_dir, check_seed
+
     names = scenario_names(scenario)
+    check_seed("--seed", seed)
     hp = load_hyperparams(algo, mode, hyperparams, overrides)
-    out = Path(out)
+    out = check_output_dir("--out", out)
     ckpt_dir = out / "checkpoints"
-    latest = _latest_checkpoint(ckpt_dir) if resume else None
-    if resume and latest is None:
-        raise ValueError(f"--resume: no checkpoint in {ckpt_dir}")
-    if not resume and (out / "model.zip").exists():
-        raise ValueError(f"{out} already holds a trained model; choose another --out or pass --resume")
+    identity = {"mode": mode, "algo": algo, "scenario": scenario, "seed": seed, "hyperparams": hp}
+    latest = ckpt.latest(ckpt_dir) if resume else None
+    if resume:
+        if latest is None:
+            bad = ckpt.damaged(ckpt_dir)
+            raise ValueError(f"--resume: no checkpoint in {ckpt_dir} is complete"
+                             + (f" (damaged: {', '.join(bad)})" if bad else ""))
+        ckpt.check_resume(latest[1]["identity"], identity, out)
+        if latest[1]["steps"] > timesteps:
+            raise ValueError(f"--timesteps {timesteps} is the run's total and lies below its "
+                             f"checkpoint at {latest[1]['steps']} steps; give at least that")
+        if algo != "ppo" and "replay_buffer.pkl" not in latest[1]["files"]:
+            raise ValueError(f"--resume: {latest[0]} has no replay buffer; an off-policy run "
+                             f"would restart its buffer empty")
+    elif (out / "model.zip").exists() or ckpt.latest(ckpt_dir) is not None:
+        raise ValueError(f"{out} already holds a training run; choose another --out or pass --resume")
     # Build one env now: the env and wrapper options are validated before any training.
     for name in names:
         make_env(name, mode, hp.get("wrapper", {}), hp.get("env", {})).close()
 
     import torch
     from stable_baselines3 import PPO, SAC, TD3
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(1)  # small nets: threads cost more than they give; 2 runs share 2 cores
+    # --timesteps is the run's total number of agent steps; a resumed run may raise it.
     config = {"mode": mode, "algo": algo, "timesteps": timesteps, "seed": seed,
               "scenario": scenario, "hyperparams": hp}
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "config.json", config)
 
     hp = copy.deepcopy(hp)
     n_envs = hp.pop("n_envs", 1)
@@ -173,7 +173,7 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
     eval_env = _vec_env(names[-1], mode, config["hyperparams"], seed + 1000, 1)
     if normalize:
         if latest is not None:
-            venv = VecNormalize.load(str(ckpt_dir / f"rl_model_vecnormalize_{latest[1]}_steps.pkl"), venv)
+            venv = VecNormalize.load(str(latest[0] / "vecnormalize.pkl"), venv)
         else:
             venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0)
         eval_env = VecNormalize(eval_env, norm_obs=True, norm_reward=False, clip_obs=10.0, training=False)
@@ -181,22 +181,27 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
     if algo == "td3" and noise_std:
         hp["action_noise"] = NormalActionNoise(np.zeros(3), noise_std * np.ones(3))
     if latest is not None:
-        model = cls.load(str(latest[0]), env=venv, tensorboard_log=str(out / "tb"))
-        buffer = ckpt_dir / f"rl_model_replay_buffer_{latest[1]}_steps.pkl"
-        if algo != "ppo" and buffer.is_file():
-            model.load_replay_buffer(str(buffer))
+        model = cls.load(str(latest[0] / "model.zip"), env=venv, tensorboard_log=str(out / "tb"))
+        if algo != "ppo":
+            model.load_replay_buffer(str(latest[0] / "replay_buffer.pkl"))
     else:
-        model = cls("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=str(out / "tb"), **hp)
+        try:
+            model = cls("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=str(out / "tb"), **hp)
+        except (TypeError, ValueError, AssertionError) as exc:  # SB3 on a bad key or value
+            venv.close(), eval_env.close()
+            raise ValueError(f"hyperparameters rejected by {cls.__name__}: {exc}") from None
         if mode == "residual":
             zero_last_layer(model, algo)
+    # Files only now, when every input has been accepted.
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt.remove_torn(ckpt_dir)
+    write_json(out / "config.json", config)
     callbacks = CallbackList([
-        _pruning_checkpoints(CheckpointCallback)(
-            max(checkpoint_freq // n_envs, 1), str(ckpt_dir),
-            save_replay_buffer=algo != "ppo", save_vecnormalize=normalize),
+        ckpt.callback(BaseCallback, ckpt_dir, max(checkpoint_freq // n_envs, 1), identity),
         EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
                      log_path=str(out / "eval"), deterministic=True, verbose=0),
     ])
-    remaining = timesteps - (latest[1] if latest else 0)
+    remaining = timesteps - (latest[1]["steps"] if latest else 0)
     if remaining > 0:
         model.learn(remaining, callback=callbacks, progress_bar=progress_bar,
                     reset_num_timesteps=latest is None, tb_log_name=f"{algo}_{mode}")
@@ -204,25 +209,6 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
     venv.close()
     eval_env.close()
     return out
-
-
-def _pruning_checkpoints(base: type) -> type:
-    """SB3's CheckpointCallback that keeps only the newest two checkpoints: a replay
-    buffer is ~18 MB, and --resume needs only the latest."""
-
-    class PruningCheckpointCallback(base):
-        def _on_step(self) -> bool:
-            result = super()._on_step()
-            if self.n_calls % self.save_freq == 0:
-                steps = sorted({int(p.stem.split("_")[-2]) for p in Path(self.save_path).glob("rl_model_*_steps.*")
-                                if p.stem.split("_")[-2].isdigit()})
-                for old in steps[:-2]:
-                    for name in (f"rl_model_{old}_steps.zip", f"rl_model_replay_buffer_{old}_steps.pkl",
-                                 f"rl_model_vecnormalize_{old}_steps.pkl"):
-                        (Path(self.save_path) / name).unlink(missing_ok=True)
-            return result
-
-    return PruningCheckpointCallback
 
 
 def _save_atomically(model: Any, venv: Any, out: Path) -> None:
@@ -238,10 +224,12 @@ def _save_atomically(model: Any, venv: Any, out: Path) -> None:
 
 
 def load_config(folder: str | Path) -> dict:
+    from agents.checkpoints import validate_agent_config
+
     path = Path(folder) / "config.json"
     try:
-        return json.loads(path.read_text())
+        return validate_agent_config(json.loads(path.read_text()), path)
     except OSError:
         raise ValueError(f"{folder} is not a trained agent folder (no config.json)") from None
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path} is not valid JSON: {exc}") from None
