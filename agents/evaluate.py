@@ -41,12 +41,37 @@ def run_episode(env: Any, policy: Any, seed: int) -> dict:
     return out
 
 
+def agent_labels(agents: list[str], taken: list[str] = ()) -> list[str]:
+    """A unique label per agent folder: the folder's name, or as many trailing path parts
+    as it takes to tell folders apart (``seedA/agent``, ``seedB/agent``) and to differ
+    from a controller's name. The same folder given twice is refused."""
+    from fara_gym.validation import ValidationError
+
+    resolved = [Path(a).resolve() for a in agents]
+    for i, r in enumerate(resolved):
+        if r in resolved[:i]:
+            raise ValidationError(f"--agent {agents[i]!r} is given more than once "
+                                  f"(as {agents[resolved.index(r)]!r} before)")
+    labels = []
+    for r in resolved:
+        for k in range(1, len(r.parts) + 1):
+            label = "/".join(r.parts[-k:])
+            others = [o for o in resolved if o != r]
+            if label not in taken and not any("/".join(o.parts[-k:]) == label for o in others):
+                break
+        labels.append(label)
+    return labels
+
+
 def _candidates(controllers: list[str], agents: list[str]):
     import controllers as ctrl
+    from fara_gym.validation import check_unique
 
     for name in controllers:
         if name not in ctrl.METHODS:
             raise ValueError(f"unknown controller {name!r}; choose from {', '.join(ctrl.METHODS)}")
+    check_unique("--controllers", controllers)
+    labels = agent_labels(agents, taken=list(controllers))
     loaded = []
     for path in agents:
         from agents.policy import AgentPolicy
@@ -54,8 +79,8 @@ def _candidates(controllers: list[str], agents: list[str]):
         loaded.append(AgentPolicy(path))
     for name in controllers:
         yield name, (lambda env, n=name: (env, ctrl.METHODS[n].from_env(env)))
-    for agent in loaded:
-        yield agent.name, (lambda env, a=agent: (a.wrap(env), a))
+    for label, agent in zip(labels, loaded):
+        yield label, (lambda env, a=agent: (a.wrap(env), a))
 
 
 def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes: int, out: str | Path,
@@ -64,13 +89,21 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
     """Every candidate on episodes seeded seed..seed+episodes−1; writes evaluation.json/.md/.png."""
     from fara_gym.env import FaraAT2Env
 
+    from fara_gym.env import MAX_TIME_S
+    from fara_gym.validation import check_int, check_number, check_output_dir, check_seed
+
     kwargs = scenario_kwargs(scenario)
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
-    if not (duration_s > 0):
-        raise ValueError(f"duration must be > 0 s, got {duration_s}")
+    check_number("duration", duration_s, 0.0, MAX_TIME_S, low_open=True)
+    check_seed("--seed", seed)
+    check_int("--episodes", episodes, 1, 10_000)
+    check_seed("--seed + --episodes - 1 (the last episode's seed)", seed + episodes - 1)
+    check_number("--initial-noise", initial_noise, 0.0, np.pi)
+    out = check_output_dir("--out", out)
     if not controllers and not agents:
         raise ValueError("nothing to evaluate: give --controllers and/or --agent")
+    # Every candidate (and every agent folder's files) loaded before the first episode.
     candidates = list(_candidates(controllers, agents))
     results: dict[str, Any] = {"scenario": scenario, "episodes": episodes, "duration_s": duration_s,
                                "seed": seed, "initial_noise": initial_noise, "candidates": {}}
@@ -95,7 +128,6 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
         results["candidates"][label] = _aggregate(per_episode)
     if bar is not None:
         bar.close()
-    out = Path(out)
     write_json(out / "evaluation.json", results)
     write_text(out / "evaluation.md", markdown(results))
     try:

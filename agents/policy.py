@@ -42,9 +42,15 @@ class AgentPolicy:
         if self.config["hyperparams"].get("normalize_obs", True):
             if not norm_path.is_file():
                 raise ValueError(f"{folder} was trained with normalize_obs but has no vecnormalize.pkl")
-            with open(norm_path, "rb") as f:
-                vn = pickle.load(f)
-            self._norm = (vn.obs_rms.mean, np.sqrt(vn.obs_rms.var + vn.epsilon), vn.clip_obs)
+            try:
+                with open(norm_path, "rb") as f:
+                    vn = pickle.load(f)
+                self._norm = (np.asarray(vn.obs_rms.mean, dtype=np.float64),
+                              np.sqrt(np.asarray(vn.obs_rms.var, dtype=np.float64) + vn.epsilon),
+                              float(vn.clip_obs))
+            except Exception as exc:  # truncated, foreign or garbage: any unpickling error
+                raise ValueError(f"cannot load {norm_path} (torn or not SB3's VecNormalize): "
+                                 f"{type(exc).__name__}: {exc}") from None
         self.internals: dict[str, NDArray] = {}
 
     @property
