@@ -195,6 +195,8 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
     # Files only now, when every input has been accepted.
     out.mkdir(parents=True, exist_ok=True)
     ckpt.remove_torn(ckpt_dir)
+    for stale in out.glob(".tmp_*"):  # _save_atomically's temporaries from a killed run
+        stale.unlink()
     write_json(out / "config.json", config)
     callbacks = CallbackList([
         ckpt.callback(BaseCallback, ckpt_dir, max(checkpoint_freq // n_envs, 1), identity),

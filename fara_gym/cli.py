@@ -46,7 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train a Stable-Baselines3 agent (needs the 'rl' extra)")
     tr.add_argument("--mode", choices=("residual", "pure"), default="residual")
     tr.add_argument("--algo", choices=("sac", "td3", "ppo"), default="sac")
-    tr.add_argument("--timesteps", type=_positive_int, default=30_000, help="agent steps")
+    tr.add_argument("--timesteps", type=_positive_int, default=30_000,
+                    help="the run's total agent steps (with --resume: the total to reach, "
+                         "at least the checkpoint's)")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--scenario", default="payload", help="paper, payload, heavy_mismatch")
     tr.add_argument("--out", required=True, help="output folder")
@@ -55,7 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override a hyperparameter (dotted keys for nested ones); repeatable")
     tr.add_argument("--eval-freq", type=_positive_int, default=5000)
     tr.add_argument("--checkpoint-freq", type=_positive_int, default=5000)
-    tr.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    tr.add_argument("--resume", action="store_true",
+                    help="continue from the newest complete checkpoint in --out (same mode, "
+                         "algo, scenario, seed and hyperparameters, or it refuses)")
     tr.add_argument("--no-progress", action="store_true")
 
     be = sub.add_parser("bench", help="benchmark the simulation loop (figures and ratios to the PyBullet floor)")

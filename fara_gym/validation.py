@@ -171,10 +171,3 @@ def check_output_dir(name: str, path: Any) -> Path:
     os.unlink(tmp)
     return p
 
-
-def check_input_file(name: str, path: Path) -> Path:
-    if path.is_dir():
-        raise ValidationError(f"{name} {str(path)!r} is a folder, not a file")
-    if not path.is_file():
-        raise ValidationError(f"{name} {str(path)!r} does not exist")
-    return path

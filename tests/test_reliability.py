@@ -452,3 +452,34 @@ def test_workers_exit_when_the_main_process_is_killed(tmp_path):
         for w in workers:  # only the pids this test saw start
             if _alive(w):
                 os.kill(w, signal.SIGKILL)
+
+
+def test_reproduction_killed_at_random_moments_finishes_with_the_same_numbers(
+        clean_reproduction, tmp_path):
+    # kill -9 at seeded random moments (start-up, simulation, trace and record writes all
+    # take a share of the 2 s runs), several times, then let it finish.
+    src, first = clean_reproduction
+    out = tmp_path / "rep"
+    cmd = [sys.executable, "-m", "fara_gym", "reproduce", "--out", str(out), "--duration", "2",
+           "--jobs", "2", "--no-figures", "--experiments", "example2"]
+    rng = np.random.default_rng(170)
+    kills = 0
+    for _ in range(4):
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(float(rng.uniform(1.0, 4.0)))
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+            kills += 1
+        proc.wait(30)
+        if (out / "results.json").exists():
+            break
+    assert kills >= 1, "every attempt finished before its kill"
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    again = json.loads((out / "results.json").read_text())
+    assert again["example2"] == _without_wall(first["example2"], again["example2"])
+    for name in ("A1", "A2", "A3", "A4"):
+        a = json.loads((out / "runs" / f"{name}.json").read_text())
+        b = json.loads((src / "runs" / f"{name}.json").read_text())
+        assert a["trace"]["sha256"] == b["trace"]["sha256"]
+    assert not list(out.rglob(".*.tmp"))
