@@ -319,3 +319,22 @@ def test_a_kill_inside_a_checkpoint_write_leaves_the_previous_one_to_resume_from
     assert SAC.load(str(out / "model.zip")).num_timesteps == 150
     assert not list(folder.glob(".tmp_step_*"))
     assert all(ckpt.verify(p) is not None for p in folder.glob("step_*"))
+
+
+@pytest.mark.parametrize("block, match", [
+    ("residual:\n  learning_rate: 0.001\n  bogus_key: 1\n", "bogus_key"),
+    ("residual:\n  gamma: 2\n", "gamma"),
+    ("residual:\n  normalize_obs: no thanks\n", "normalize_obs"),
+    ("residual:\n  env: {friction: none}\n", "friction"),
+    ("residual:\n  env: {initial_position: [100, 0, 0]}\n", "max_position"),
+])
+def test_a_hyperparameter_file_with_a_bad_key_or_value_is_refused(block, match, tmp_path, capsys,
+                                                                 monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    Path("hp.yml").write_text(block)
+    before = _tree(tmp_path)
+    code = main(["train", "--out", "run", "--timesteps", "100", "--scenario", "paper",
+                 "--hyperparams", "hp.yml", "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and match in err and "Traceback" not in err, err
+    assert _tree(tmp_path) == before
