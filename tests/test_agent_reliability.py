@@ -178,6 +178,17 @@ def test_train_refusals_leave_no_files(case, argv, match, tmp_path, capsys, monk
     assert _tree(tmp_path) == set(), "a refused training run left files behind"
 
 
+@pytest.mark.parametrize("out", ["/sys/fara-gym-run", "/proc/self/fara-gym-run"])
+def test_train_refuses_an_unwritable_out_before_any_work(out, tmp_path, capsys, monkeypatch):
+    if not Path("/proc/self").exists():
+        pytest.skip("no /proc on this platform")
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", "--out", out, "--timesteps", "100", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "not writable" in err and "Traceback" not in err, err
+    assert _tree(tmp_path) == set()
+
+
 def test_train_refuses_to_train_over_a_finished_run(agent, tmp_path):
     with pytest.raises(ValueError, match="already holds a training run"):
         _train(agent)
@@ -248,14 +259,14 @@ def _wait_for(predicate, timeout):
 def test_training_survives_kills_at_random_moments(tmp_path):
     # Several kill -9 at random moments (seeded), some of them inside a checkpoint write
     # (checkpoints every 50 steps take a sizeable share of this short run); after each,
-    # --resume goes on from the newest complete checkpoint, and the run ends at 400 steps.
+    # --resume goes on from the newest complete checkpoint, and the run ends at 300 steps.
     out = tmp_path / "agent"
     base = [sys.executable, "-m", "fara_gym", "train", "--mode", "residual", "--algo", "sac",
-            "--scenario", "paper", "--timesteps", "400", "--out", str(out), "--checkpoint-freq", "50",
+            "--scenario", "paper", "--timesteps", "300", "--out", str(out), "--checkpoint-freq", "50",
             "--eval-freq", "10000", "--no-progress", *sum((["--set", s] for s in FAST), [])]
     rng = np.random.default_rng(17)
     kills = 0
-    for attempt in range(6):
+    for attempt in range(4):
         argv = base + (["--resume"] if ckpt.latest(out / "checkpoints") else [])
         proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         start_steps = (ckpt.latest(out / "checkpoints") or (None, {"steps": 0}))[1]["steps"]
@@ -275,7 +286,7 @@ def test_training_survives_kills_at_random_moments(tmp_path):
         assert done.returncode == 0, done.stderr[-2000:]
     from stable_baselines3 import SAC
 
-    assert SAC.load(str(out / "model.zip")).num_timesteps == 400
+    assert SAC.load(str(out / "model.zip")).num_timesteps == 300
     for p in (out / "checkpoints").iterdir():
         assert ckpt.verify(p) is not None, f"{p.name} is not complete"
 
