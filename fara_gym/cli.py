@@ -115,31 +115,11 @@ def missing_extra(extra: str, modules: tuple[str, ...]) -> None:
 
 
 def check_output_dir(option: str, path: str) -> None:
-    """Refuse an output folder that cannot be written, before any work, creating nothing.
+    """Refuse an output folder that cannot be written, before any work, creating nothing
+    (``fara_gym.validation.check_output_dir``, the one check every command uses)."""
+    from fara_gym.validation import check_output_dir as check
 
-    An existing folder must be writable; a missing one must be creatable, i.e. its nearest
-    existing ancestor must be a writable folder. Probed with a temporary file that is
-    removed at once, so a refused command leaves no file behind.
-    """
-    import tempfile
-    from pathlib import Path
-
-    if not path or not path.strip():
-        raise UsageError(f"{option} must be a folder path, got {path!r}")
-    target = Path(path).expanduser()
-    probe = target
-    while not probe.exists():
-        if probe.parent == probe:
-            break
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        what = "is" if probe == target else f"is inside {probe}, which is"
-        raise UsageError(f"{option} {path!r} {what} a file, not a folder")
-    try:
-        with tempfile.NamedTemporaryFile(dir=probe, prefix=".fara-gym-probe-"):
-            pass
-    except OSError as exc:
-        raise UsageError(f"{option} {path!r} is not writable ({exc.strerror or exc})") from None
+    check(option, path)
 
 
 def check_input_path(option: str, path: str, kind: str = "file") -> None:

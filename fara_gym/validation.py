@@ -147,7 +147,7 @@ def check_output_dir(name: str, path: Any) -> Path:
     in the nearest existing ancestor, which must be a writable folder. Creates nothing."""
     if not isinstance(path, (str, os.PathLike)) or str(path).strip() == "":
         raise ValidationError(f"{name} must be a folder path, got {path!r}")
-    p = Path(path)
+    p = Path(path).expanduser()
     probe = p
     while not probe.exists():
         if probe.is_symlink():  # a dangling symlink: mkdir would fail on it
