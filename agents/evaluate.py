@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 
 from agents.scenarios import scenario_kwargs
-from fara_gym.experiments.io import atomic_write, write_json, write_text
+from fara_gym.experiments.io import (atomic_write, folder_lock, remove_stale_temporaries,
+                                     write_json, write_text)
 from fara_gym.experiments.metrics import tracking_metrics
 
 METRICS = ("rmse_transient", "rmse_steady", "chattering", "max_abs_error_steady")
@@ -128,12 +129,15 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
         results["candidates"][label] = _aggregate(per_episode)
     if bar is not None:
         bar.close()
-    write_json(out / "evaluation.json", results)
-    write_text(out / "evaluation.md", markdown(results))
-    try:
-        _plot(results, out / "evaluation.png")
-    except ImportError:
-        pass
+    # Locked: removing a killed run's temporaries must not touch a live writer's.
+    with folder_lock(out, "evaluation"):
+        remove_stale_temporaries(out)
+        write_text(out / "evaluation.md", markdown(results))
+        try:
+            _plot(results, out / "evaluation.png")
+        except ImportError:
+            pass
+        write_json(out / "evaluation.json", results)  # last: it describes the files above
     return results
 
 

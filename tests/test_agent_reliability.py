@@ -349,3 +349,14 @@ def test_a_hyperparameter_file_with_a_bad_key_or_value_is_refused(block, match, 
     err = capsys.readouterr().err
     assert code == 2 and match in err and "Traceback" not in err, err
     assert _tree(tmp_path) == before
+
+
+def test_evaluate_removes_stale_temporaries_of_a_killed_run(tmp_path):
+    out = tmp_path / "ev"
+    out.mkdir()
+    stale = [out / ".evaluation.json.abc.tmp", out / ".evaluation.png.xyz.tmp"]
+    for p in stale:
+        p.write_bytes(b"torn")
+    evaluate("paper", ["A4"], [], episodes=1, out=out, duration_s=0.05, progress=False)
+    assert not any(p.exists() for p in stale)
+    assert json.loads((out / "evaluation.json").read_text())["candidates"]["A4"]
