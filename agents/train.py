@@ -4,8 +4,9 @@ Hyperparameters come from ``agents/hyperparams/<algo>.yml`` (one block per mode,
 style) or a file given with ``--hyperparams``, and ``--set key=value`` overrides any key
 (dotted for nested ones: ``--set wrapper.action_repeat=20``). The output folder holds
 ``model.zip``, ``vecnormalize.pkl`` (observation statistics), ``config.json`` (the fully
-resolved configuration, which ``fara-gym evaluate`` reads back), ``checkpoints/`` (with
-replay buffer and normalisation, for ``--resume``), ``eval/`` (periodic evaluation) and
+resolved configuration, which ``fara-gym evaluate`` reads back), ``checkpoints/``
+(``step_<n>/`` folders, each complete or absent: model, replay buffer and normalisation,
+for ``--resume``; see ``agents.checkpoints``), ``eval/`` (periodic evaluation) and
 ``tb/`` (TensorBoard logs).
 """
 
