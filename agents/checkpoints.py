@@ -19,6 +19,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fara_gym.experiments.io import write_json
 from fara_gym.validation import ValidationError, check_choice, check_keys
 
@@ -79,7 +81,8 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def save(folder: Path, steps: int, model: Any, venv_norm: Any, identity: dict) -> Path:
+def save(folder: Path, steps: int, model: Any, venv_norm: Any, identity: dict,
+         rng: dict | None = None) -> Path:
     """Write one checkpoint of ``model`` at ``steps`` (with its replay buffer if it has one,
     and ``venv_norm``'s statistics if given) complete-or-absent; prune old ones."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -96,7 +99,14 @@ def save(folder: Path, steps: int, model: Any, venv_norm: Any, identity: dict) -
     if venv_norm is not None:
         venv_norm.save(str(tmp / "vecnormalize.pkl"))
         files.append("vecnormalize.pkl")
+    if rng is not None:
+        import pickle
+
+        with open(tmp / "rng.pkl", "wb") as f:
+            pickle.dump(rng, f)
+        files.append("rng.pkl")
     manifest = {"steps": int(steps), "identity": identity,
+                "exact": bool(rng is not None and rng["exact"]),
                 "files": {f: {"bytes": (tmp / f).stat().st_size, "sha256": _sha256(tmp / f)}
                           for f in files}}
     for f in files:  # the data on disk before the manifest that vouches for it
@@ -165,18 +175,104 @@ def damaged(folder: Path) -> list[str]:
     return [p.name for p in sorted(folder.glob(f"{PREFIX}*")) if p not in ok] if folder.is_dir() else []
 
 
-def callback(base: type, folder: Path, save_freq: int, identity: dict) -> Any:
+def callback(base: type, folder: Path, save_freq: int, identity: dict,
+             start: int = 0) -> Any:
     """An SB3 callback (subclass of ``base``, SB3's ``BaseCallback``) that saves a
-    checkpoint every ``save_freq`` calls (one call = one step of every env)."""
+    checkpoint once ``save_freq`` agent steps (summed over envs) have passed since the last.
+
+    Saved between two iterations of SB3's loop (at the start of a rollout: the previous
+    transition stored, the gradient steps done) and, for off-policy algorithms, only when
+    every env has just started an episode: then the envs' state is their reset state,
+    which a resumed run recreates exactly, and with the random generators' states saved
+    too (``rng.pkl``) the resumed run continues bit for bit as the uninterrupted one
+    would have (tested). PPO's rollouts rarely end on an episode boundary, so its
+    checkpoints are taken when due and resume with fresh episodes (``exact: false``).
+    """
 
     class AtomicCheckpoints(base):
+        def _init_callback(self) -> None:
+            self._due = start + save_freq
+            self._boundary = False
+
         def _on_step(self) -> bool:
-            if self.n_calls % save_freq == 0:
-                save(folder, self.model.num_timesteps, self.model,
-                     self.model.get_vec_normalize_env(), identity)
+            self._boundary = bool(np.all(self.locals.get("dones", False)))
             return True
 
+        def _on_rollout_start(self) -> None:
+            m = self.model
+            off_policy = hasattr(m, "replay_buffer")
+            if m.num_timesteps >= self._due and (self._boundary or not off_policy):
+                save(folder, m.num_timesteps, m, m.get_vec_normalize_env(), identity,
+                     rng=capture_rng(m, exact=self._boundary))
+                self._due = m.num_timesteps + save_freq
+
     return AtomicCheckpoints(verbose=0)
+
+
+# ---------------------------------------------------------------- exact resume
+class RecordResetRng:
+    """Mixin-free helper: ``wrap(env)`` returns a Gymnasium wrapper that remembers its
+    env's generator state at the start of each reset, so that a resumed run can redo
+    the latest reset exactly (a random reference or start is drawn there)."""
+
+    @staticmethod
+    def wrap(env: Any) -> Any:
+        import gymnasium as gym
+
+        class _Recorder(gym.Wrapper):
+            reset_rng_state = None
+
+            def reset(self, **kwargs):
+                self.reset_rng_state = self.unwrapped.np_random.bit_generator.state
+                return self.env.reset(**kwargs)
+
+            def restore_reset_rng(self, state) -> None:
+                self.unwrapped.np_random.bit_generator.state = state
+
+        return _Recorder(env)
+
+
+def capture_rng(model: Any, exact: bool) -> dict:
+    """The random generators' states that the rest of a run draws from."""
+    import random
+
+    import torch
+
+    return {"exact": bool(exact), "torch": torch.get_rng_state(), "numpy": np.random.get_state(),
+            "python": random.getstate(),
+            "env_reset": model.get_env().get_attr("reset_rng_state")}
+
+
+def restore(path: Path, model: Any) -> bool:
+    """Put a freshly built training env and the loaded ``model`` back into the state the
+    checkpoint at ``path`` was taken in; True if that is exact (see ``callback``)."""
+    import pickle
+    import random
+
+    import torch
+
+    with open(path / "rng.pkl", "rb") as f:
+        state = pickle.load(f)
+    venv = model.get_env()
+    norm = model.get_vec_normalize_env()
+    venv.unwrapped._reset_seeds()  # the saved episodes were not reset with the seed
+    for i, st in enumerate(state["env_reset"]):
+        if st is not None:
+            venv.env_method("restore_reset_rng", st, indices=[i])
+    if norm is not None:
+        norm.training = False  # the statistics are the checkpoint's; this reset adds nothing
+    obs = venv.reset()
+    if norm is not None:
+        norm.training = True
+    exact = bool(state["exact"]) and np.array_equal(obs, model._last_obs)
+    if not exact:  # continue from fresh episodes
+        model._last_obs = obs
+        if norm is not None:
+            model._last_original_obs = norm.get_original_obs()
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    return exact
 
 
 # ---------------------------------------------------------------- hyperparameter values

@@ -88,7 +88,10 @@ def _vec_env(scenario, mode, hp, seed, n_envs):
     names = scenario_names(scenario)
 
     def thunk(i):
-        return lambda: Monitor(make_env(names[i % len(names)], mode, hp.get("wrapper", {}), hp.get("env", {})))
+        from agents.checkpoints import RecordResetRng
+
+        return lambda: Monitor(RecordResetRng.wrap(
+            make_env(names[i % len(names)], mode, hp.get("wrapper", {}), hp.get("env", {}))))
 
     # Off-policy updates dominate the cost; subprocesses only pay for themselves from 4 envs.
     cls = SubprocVecEnv if n_envs >= 4 else DummyVecEnv
@@ -185,6 +188,7 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
         model = cls.load(str(latest[0] / "model.zip"), env=venv, tensorboard_log=str(out / "tb"))
         if algo != "ppo":
             model.load_replay_buffer(str(latest[0] / "replay_buffer.pkl"))
+
     else:
         try:
             model = cls("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=str(out / "tb"), **hp)
@@ -200,11 +204,16 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
         stale.unlink()
     write_json(out / "config.json", config)
     callbacks = CallbackList([
-        ckpt.callback(BaseCallback, ckpt_dir, max(checkpoint_freq // n_envs, 1), identity),
+        ckpt.callback(BaseCallback, ckpt_dir, checkpoint_freq, identity,
+                      start=latest[1]["steps"] if latest else 0),
         EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
                      log_path=str(out / "eval"), deterministic=True, verbose=0),
     ])
     remaining = timesteps - (latest[1]["steps"] if latest else 0)
+    if latest is not None and "rng.pkl" in latest[1]["files"]:
+        # Last before learn: the envs back at the checkpoint's episode starts, the random
+        # generators at its states (nothing between here and the loop draws from them).
+        ckpt.restore(latest[0], model)
     if remaining > 0:
         model.learn(remaining, callback=callbacks, progress_bar=progress_bar,
                     reset_num_timesteps=latest is None, tb_log_name=f"{algo}_{mode}")

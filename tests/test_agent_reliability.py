@@ -196,26 +196,30 @@ def test_train_refuses_to_train_over_a_finished_run(agent, tmp_path):
 
 # ---------------------------------------------------------------- checkpoints and resume
 def test_a_checkpoint_is_complete_or_absent_and_the_newest_complete_one_is_used(tmp_path):
-    out = _train(tmp_path / "run", steps=150)
+    # Checkpoints every 50 steps, taken at the next episode boundary (0.3 s episodes of 30
+    # agent steps, 2 envs: every 60 steps): 60, 120, 180; the newest two are kept.
+    out = _train(tmp_path / "run", steps=200)
     folder = out / "checkpoints"
     done = sorted(p.name for p in folder.iterdir())
-    assert done == ["step_000000000100", "step_000000000150"]  # pruned to the newest two
+    assert done == ["step_000000000120", "step_000000000180"]
     for p in folder.iterdir():
-        assert set(ckpt.verify(p)["files"]) == {"model.zip", "replay_buffer.pkl", "vecnormalize.pkl"}
+        assert set(ckpt.verify(p)["files"]) == {"model.zip", "replay_buffer.pkl", "vecnormalize.pkl",
+                                                "rng.pkl"}
     # A torn newest checkpoint (the buffer cut short) is skipped for the one before it,
     # and a temporary folder from a kill is ignored.
-    buf = folder / "step_000000000150" / "replay_buffer.pkl"
+    buf = folder / "step_000000000180" / "replay_buffer.pkl"
     buf.write_bytes(buf.read_bytes()[:1000])
-    (folder / ".tmp_step_200_999").mkdir()
-    (folder / ".tmp_step_200_999" / "model.zip").write_bytes(b"half")
+    (folder / ".tmp_step_240_999").mkdir()
+    (folder / ".tmp_step_240_999" / "model.zip").write_bytes(b"half")
+    (out / "model.zip").unlink()
     path, manifest = ckpt.latest(folder)
-    assert path.name == "step_000000000100" and manifest["steps"] == 100
-    assert ckpt.damaged(folder) == ["step_000000000150"]
+    assert path.name == "step_000000000120" and manifest["steps"] == 120
+    assert ckpt.damaged(folder) == ["step_000000000180"]
     _train(out, steps=200, resume=True)
     from stable_baselines3 import SAC
 
     assert SAC.load(str(out / "model.zip")).num_timesteps == 200
-    assert not (folder / ".tmp_step_200_999").exists()
+    assert not (folder / ".tmp_step_240_999").exists()
 
 
 @pytest.mark.parametrize("change, match", [
@@ -224,7 +228,7 @@ def test_a_checkpoint_is_complete_or_absent_and_the_newest_complete_one_is_used(
     ({"scenario": "payload"}, "scenario: 'paper'"),
     ({"seed": 1}, "seed: 0"),
     ({"overrides": [*FAST, "gamma=0.9"]}, "hyperparams"),
-    ({"timesteps": 60}, "below its checkpoint"),
+    ({"timesteps": 30}, "below its checkpoint"),
 ])
 def test_resume_refuses_changed_settings_and_leaves_config_alone(change, match, agent, tmp_path):
     run = tmp_path / "run"
@@ -259,7 +263,8 @@ def _wait_for(predicate, timeout):
 def test_training_survives_kills_at_random_moments(tmp_path):
     # Several kill -9 at random moments (seeded), some of them inside a checkpoint write
     # (checkpoints every 50 steps take a sizeable share of this short run); after each,
-    # --resume goes on from the newest complete checkpoint, and the run ends at 300 steps.
+    # --resume goes on from the newest complete checkpoint, and the run ends at 300 steps
+    # with the same networks, bit for bit, as a run never interrupted.
     out = tmp_path / "agent"
     base = [sys.executable, "-m", "fara_gym", "train", "--mode", "residual", "--algo", "sac",
             "--scenario", "paper", "--timesteps", "300", "--out", str(out), "--checkpoint-freq", "50",
@@ -289,6 +294,48 @@ def test_training_survives_kills_at_random_moments(tmp_path):
     assert SAC.load(str(out / "model.zip")).num_timesteps == 300
     for p in (out / "checkpoints").iterdir():
         assert ckpt.verify(p) is not None, f"{p.name} is not complete"
+    _assert_same_model(out / "model.zip", _uninterrupted(300, tmp_path) / "model.zip")
+
+
+def _uninterrupted(steps, tmp_path, algo="sac"):
+    return _train(tmp_path / f"uninterrupted_{algo}_{steps}", steps=steps, algo=algo)
+
+
+def _assert_same_model(a, b, algo="sac"):
+    import torch
+    from stable_baselines3 import SAC, TD3
+
+    cls = {"sac": SAC, "td3": TD3}[algo]
+    pa, pb = cls.load(str(a)).policy.state_dict(), cls.load(str(b)).policy.state_dict()
+    assert pa.keys() == pb.keys()
+    for k in pa:  # bit for bit: the resumed run drew the same numbers in the same order
+        assert torch.equal(pa[k], pb[k]), k
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_a_resumed_run_ends_with_the_same_model_as_an_uninterrupted_one(algo, tmp_path, monkeypatch):
+    # Interrupted right after its checkpoint at 120 steps (an exception stands in for the
+    # kill), then resumed to 240: the networks equal those of a run never interrupted.
+    class Stop(Exception):
+        pass
+
+    save = ckpt.save
+
+    def save_then_stop(folder, steps, *a, **k):
+        out = save(folder, steps, *a, **k)
+        if steps >= 120:
+            raise Stop
+        return out
+
+    monkeypatch.setattr(ckpt, "save", save_then_stop)
+    with pytest.raises(Stop):
+        _train(tmp_path / "run", steps=240, algo=algo)
+    monkeypatch.setattr(ckpt, "save", save)
+    assert not (tmp_path / "run" / "model.zip").exists()
+    _train(tmp_path / "run", steps=240, algo=algo, resume=True)
+    _assert_same_model(tmp_path / "run" / "model.zip",
+                       _uninterrupted(240, tmp_path, algo) / "model.zip", algo)
 
 
 # A kill at a chosen point inside a checkpoint write, from inside the child process:
@@ -299,11 +346,11 @@ import agents.checkpoints as ckpt
 where, out = sys.argv[1], sys.argv[2]
 orig_json, orig_sync = ckpt.write_json, ckpt._fsync_dir
 def write_json(path, data):
-    if where == "manifest" and data.get("steps") == 100:
+    if where == "manifest" and data.get("steps") == 120:
         os.kill(os.getpid(), signal.SIGKILL)
     return orig_json(path, data)
 def fsync_dir(path):
-    if where == "rename" and path.name.startswith(".tmp_step_100_"):
+    if where == "rename" and path.name.startswith(".tmp_step_120_"):
         os.kill(os.getpid(), signal.SIGKILL)
     return orig_sync(path)
 ckpt.write_json, ckpt._fsync_dir = write_json, fsync_dir
@@ -321,13 +368,14 @@ def test_a_kill_inside_a_checkpoint_write_leaves_the_previous_one_to_resume_from
                           capture_output=True, text=True)
     assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
     folder = out / "checkpoints"
-    torn = list(folder.glob(".tmp_step_100_*"))
+    torn = list(folder.glob(".tmp_step_120_*"))
     assert torn and (torn[0] / "replay_buffer.pkl").is_file()  # the kill came mid-checkpoint
-    assert [p.name for p in folder.glob("step_*")] == ["step_000000000050"]
+    assert [p.name for p in folder.glob("step_*")] == ["step_000000000060"]
     _train(out, steps=150, resume=True)
     from stable_baselines3 import SAC
 
     assert SAC.load(str(out / "model.zip")).num_timesteps == 150
+    _assert_same_model(out / "model.zip", _uninterrupted(150, tmp_path) / "model.zip")
     assert not list(folder.glob(".tmp_step_*"))
     assert all(ckpt.verify(p) is not None for p in folder.glob("step_*"))
 

@@ -116,7 +116,7 @@ def test_killed_training_resumes_from_its_latest_checkpoint(tmp_path):
             "--set", "learning_starts=50", "--set", "policy_kwargs.net_arch=[16, 16]"]
     proc = subprocess.Popen(base, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        assert _wait_for(lambda: (out / "checkpoints" / "step_000000000200").exists(), 180)
+        assert _wait_for(lambda: (out / "checkpoints" / "step_000000000240").exists(), 180)
         time.sleep(0.2)
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
