@@ -267,6 +267,7 @@ def restore(path: Path, model: Any) -> bool:
     exact = bool(state["exact"]) and np.array_equal(obs, model._last_obs)
     if not exact:  # continue from fresh episodes
         model._last_obs = obs
+        model._last_episode_starts = np.ones(venv.num_envs, dtype=bool)
         if norm is not None:
             model._last_original_obs = norm.get_original_obs()
     torch.set_rng_state(state["torch"])

@@ -408,3 +408,31 @@ def test_evaluate_removes_stale_temporaries_of_a_killed_run(tmp_path):
     evaluate("paper", ["A4"], [], episodes=1, out=out, duration_s=0.05, progress=False)
     assert not any(p.exists() for p in stale)
     assert json.loads((out / "evaluation.json").read_text())["candidates"]["A4"]
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_ppo_resumes_from_a_checkpoint_taken_between_rollouts(tmp_path, monkeypatch):
+    # PPO's checkpoints fall between rollouts, rarely on an episode boundary: the manifest
+    # says so (exact: false) and the resumed run continues from fresh episodes.
+    fast_ppo = ["env.episode_length_s=0.3", "n_steps=64", "batch_size=32", "n_epochs=2",
+                "policy_kwargs.net_arch=[16, 16]"]
+
+    class Stop(Exception):
+        pass
+
+    save = ckpt.save
+
+    def save_then_stop(*a, **k):
+        save(*a, **k)
+        raise Stop
+
+    monkeypatch.setattr(ckpt, "save", save_then_stop)
+    with pytest.raises(Stop):
+        _train(tmp_path / "run", steps=512, algo="ppo", overrides=fast_ppo)
+    monkeypatch.setattr(ckpt, "save", save)
+    path, manifest = ckpt.latest(tmp_path / "run" / "checkpoints")
+    assert manifest["exact"] is False and "replay_buffer.pkl" not in manifest["files"]
+    _train(tmp_path / "run", steps=512, algo="ppo", overrides=fast_ppo, resume=True)
+    from stable_baselines3 import PPO
+
+    assert PPO.load(str(tmp_path / "run" / "model.zip")).num_timesteps == 512
