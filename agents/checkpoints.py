@@ -1,13 +1,15 @@
-"""Saved training state that survives a kill: checkpoints complete or absent, resume
-refusals, and the checks of a saved agent folder's ``config.json``.
+"""Saved training state that survives a kill: checkpoints complete or absent, an exact
+resume, resume refusals, and the checks of a saved agent's ``config.json`` and of
+hyperparameter values.
 
 A checkpoint is one folder ``checkpoints/step_<steps>/`` holding ``model.zip``, the
 replay buffer (off-policy algorithms), ``vecnormalize.pkl`` (if observations are
-normalised) and, written last, ``manifest.json`` (steps, the run's identity, each file's
-size and SHA-256). It is written in full into a temporary folder ``.tmp_step_<steps>_<pid>``
-and then renamed, so after a kill at any moment the checkpoint is there complete or not
-at all; ``latest`` returns the newest one whose manifest and files verify, ignoring (and
-removing) torn temporaries and skipping any damaged checkpoint for the one before it.
+normalised), ``rng.pkl`` (the random generators' states) and, written last,
+``manifest.json`` (steps, the run's identity, each file's size and SHA-256). It is
+written in full into a temporary folder ``.tmp_step_<steps>_<pid>`` and then renamed, so
+after a kill at any moment the checkpoint is there complete or not at all. ``latest``
+returns the newest one whose manifest and files verify, skipping a damaged one for the
+one before it; ``remove_torn`` deletes the temporaries a kill left.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from fara_gym.experiments.io import write_json
-from fara_gym.validation import ValidationError, check_choice, check_keys
+from fara_gym.validation import ValidationError, check_choice
 
 ALGOS = ("sac", "td3", "ppo")
 MODES = ("residual", "pure")
@@ -211,9 +213,9 @@ def callback(base: type, folder: Path, save_freq: int, identity: dict,
 
 # ---------------------------------------------------------------- exact resume
 class RecordResetRng:
-    """Mixin-free helper: ``wrap(env)`` returns a Gymnasium wrapper that remembers its
-    env's generator state at the start of each reset, so that a resumed run can redo
-    the latest reset exactly (a random reference or start is drawn there)."""
+    """``wrap(env)``: a Gymnasium wrapper that remembers its env's generator state at the
+    start of each reset, so that a resumed run can redo the latest reset exactly (a
+    random reference or start is drawn there)."""
 
     @staticmethod
     def wrap(env: Any) -> Any:

@@ -5,8 +5,8 @@ style) or a file given with ``--hyperparams``, and ``--set key=value`` overrides
 (dotted for nested ones: ``--set wrapper.action_repeat=20``). The output folder holds
 ``model.zip``, ``vecnormalize.pkl`` (observation statistics), ``config.json`` (the fully
 resolved configuration, which ``fara-gym evaluate`` reads back), ``checkpoints/``
-(``step_<n>/`` folders, each complete or absent: model, replay buffer and normalisation,
-for ``--resume``; see ``agents.checkpoints``), ``eval/`` (periodic evaluation) and
+(``step_<n>/`` folders, each complete or absent: model, replay buffer, normalisation and
+random generators, for an exact ``--resume``; see ``agents.checkpoints``), ``eval/`` (periodic evaluation) and
 ``tb/`` (TensorBoard logs).
 """
 
@@ -188,7 +188,6 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
         model = cls.load(str(latest[0] / "model.zip"), env=venv, tensorboard_log=str(out / "tb"))
         if algo != "ppo":
             model.load_replay_buffer(str(latest[0] / "replay_buffer.pkl"))
-
     else:
         try:
             model = cls("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=str(out / "tb"), **hp)
