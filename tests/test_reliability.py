@@ -483,3 +483,24 @@ def test_reproduction_killed_at_random_moments_finishes_with_the_same_numbers(
         b = json.loads((src / "runs" / f"{name}.json").read_text())
         assert a["trace"]["sha256"] == b["trace"]["sha256"]
     assert not list(out.rglob(".*.tmp"))
+
+
+def test_a_reproduction_with_another_duration_in_the_same_folder_reruns_everything(
+        clean_reproduction, tmp_path, capsys):
+    import shutil
+
+    src, _ = clean_reproduction
+    out = tmp_path / "rep"
+    shutil.copytree(src, out)
+    capsys.readouterr()
+    results = _reproduce_quiet(out, duration_s=2.5)
+    err = capsys.readouterr().err
+    assert err.count("has other settings") == 4, err
+    data = json.loads((out / "results.json").read_text())
+    assert data["config"]["duration_s"] == 2.5 and "(2.5 s episodes" in (out / "tables.md").read_text()
+    for name in ("A1", "A2", "A3", "A4"):
+        rec = json.loads((out / "runs" / f"{name}.json").read_text())
+        assert rec["key"]["duration_s"] == 2.5
+        with np.load(out / "runs" / f"{name}.npz") as tr:  # the trace is 2.5 s long too
+            assert abs(float(tr["t"][-1]) - 2.5) < 0.011  # decimated by 10 steps of 1 ms
+        assert results["example2"]["methods"][name]["simulated_s"] == 2.5
