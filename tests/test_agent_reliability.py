@@ -297,8 +297,16 @@ def test_training_survives_kills_at_random_moments(tmp_path):
     _assert_same_model(out / "model.zip", _uninterrupted(300, tmp_path) / "model.zip")
 
 
+_UNINTERRUPTED: dict = {}
+
+
 def _uninterrupted(steps, tmp_path, algo="sac"):
-    return _train(tmp_path / f"uninterrupted_{algo}_{steps}", steps=steps, algo=algo)
+    # One uninterrupted reference run per (steps, algo) for the whole module: training is
+    # deterministic, so every test may compare against the same one.
+    key = (steps, algo)
+    if key not in _UNINTERRUPTED or not (_UNINTERRUPTED[key] / "model.zip").is_file():
+        _UNINTERRUPTED[key] = _train(tmp_path / f"uninterrupted_{algo}_{steps}", steps=steps, algo=algo)
+    return _UNINTERRUPTED[key]
 
 
 def _assert_same_model(a, b, algo="sac"):
