@@ -9,7 +9,7 @@ skipped when present, so a study killed at any moment and restarted (Tune restor
 experiment state from ``out/tune``) repeats no finished training run or evaluation:
 
     out/runs/<design>_<seed>/            the training run (fara-gym train's folder)
-    out/runs/<design>_<seed>/budget_<n>/ the agent at n agent steps (config, model, normalisation)
+    out/runs/<design>_<seed>/budget_<n>/ the agent at n agent steps (saved during training)
     out/evals/<suite>_<duration>s/<label>.json   one candidate's per-episode metrics
 
 ``gather(out)`` turns those files into ``summary.md``, ``summary.json`` and
@@ -111,15 +111,22 @@ def controller_results(out: Path, suite_name: str, duration_s: float,
             for label, build in _candidates(list(names), [])}
 
 
+def _old_checkpoint(run: Path, budget: int) -> Path:
+    # Runs trained before the checkpoint folders of agents/checkpoints.py kept the policy at
+    # each budget as checkpoints/rl_model_<n>_steps.zip.
+    return run / "checkpoints" / f"rl_model_{budget}_steps.zip"
+
+
 def _snapshot(run: Path, budget: int) -> Path:
-    """``run/budget_<n>``: an agent folder of the checkpoint at ``budget`` agent steps."""
+    """``run/budget_<n>``: the agent at ``budget`` agent steps (written by training's
+    snapshot callback; for older runs, made from their kept checkpoint)."""
     dest = run / f"budget_{budget}"
     if (dest / "config.json").is_file():
         return dest
-    ckpt = run / "checkpoints"
-    model, norm = ckpt / f"rl_model_{budget}_steps.zip", ckpt / f"rl_model_vecnormalize_{budget}_steps.pkl"
+    model = _old_checkpoint(run, budget)
+    norm = run / "checkpoints" / f"rl_model_vecnormalize_{budget}_steps.pkl"
     if not model.is_file():
-        raise RuntimeError(f"{run}: no checkpoint at {budget} steps (checkpoint_freq must divide every budget)")
+        raise RuntimeError(f"{run}: no agent at {budget} steps")
     dest.mkdir(exist_ok=True)
     for src, name in ((model, "model.zip"), (norm, "vecnormalize.pkl")):
         if src.is_file():
@@ -138,13 +145,15 @@ def train_run(out: Path, spec: dict[str, Any], progress: bool = False) -> Path:
     budgets = tuple(spec["budgets"])
     if (run / "model.zip").is_file():
         return run
-    resume = any((run / "checkpoints").glob("rl_model_*_steps.zip"))
+    from agents import checkpoints as ckpt
+
+    resume = ckpt.latest(run / "checkpoints") is not None
     start = time.time()
     if not (run / "started.json").is_file():  # the first start (train rewrites config.json on resume)
         write_json(run / "started.json", {"time": start})
     train(spec["mode"], spec["algo"], max(budgets), spec["seed"], run, scenario=spec["scenario"],
           overrides=list(spec["overrides"]), eval_freq=10**12, checkpoint_freq=spec["checkpoint_freq"],
-          resume=resume, progress_bar=progress, keep_checkpoints=budgets)
+          resume=resume, progress_bar=progress, snapshot_steps=budgets)
     timing = {"wall_s": time.time() - start, "resumed": resume}
     write_json(run / "timing.json", timing)
     return run
@@ -156,7 +165,9 @@ def budget_seconds(run: Path, budget: int) -> float:
     started = run / "started.json"
     start = (json.loads(started.read_text())["time"] if started.is_file()
              else (run / "config.json").stat().st_mtime)
-    return (run / "checkpoints" / f"rl_model_{budget}_steps.zip").stat().st_mtime - start
+    old = _old_checkpoint(run, budget)
+    made = old if old.is_file() else run / f"budget_{budget}" / "model.zip"
+    return made.stat().st_mtime - start
 
 
 def headline(agent: dict[str, dict], baseline: dict[str, dict], suite_name: str) -> dict[str, float]:

@@ -13,9 +13,11 @@ pytest.importorskip("stable_baselines3")
 
 from agents.study import DEFAULT_GRID, DESIGNS, Design, gather, grid_specs, run_trial  # noqa: E402
 
-# A design small enough for a test: 2 envs × 1 s episodes, SAC learning from step 50.
+# A design small enough for a test: 2 envs × 0.5 s episodes (50 agent steps each, so the
+# envs restart together every 100 steps: where off-policy checkpoints are taken), SAC
+# learning from step 50.
 TINY = {"tiny": Design("residual", "sac", (100, 200), 100, overrides=(
-    "n_envs=2", "learning_starts=50", "batch_size=16", "env.episode_length_s=1.0"), curve="tiny")}
+    "n_envs=2", "learning_starts=50", "batch_size=16", "env.episode_length_s=0.5"), curve="tiny")}
 STUDY = {"suite": "paper", "duration_s": 2.0}
 
 
@@ -34,8 +36,8 @@ def test_default_grid_covers_the_documented_designs():
     # pure PPO: 5 seeds on one curve (seed 0 is the long run), the long run at 10x the old 60k.
     assert sorted(s["seed"] for s in specs if s.get("curve") == "pure PPO") == [0, 1, 2, 3, 4]
     assert max(DESIGNS["pure_ppo_long"].budgets) >= 10 * 60_000
-    for d in DESIGNS.values():  # every budget is a kept checkpoint
-        assert all(b % d.checkpoint_freq == 0 for b in d.budgets)
+    for d in DESIGNS.values():  # budgets on a log scale, ascending, within the run
+        assert list(d.budgets) == sorted(set(d.budgets)) and len(d.budgets) >= 2
     with pytest.raises(ValueError, match="unknown design 'nope'"):
         grid_specs((("nope", (0,)),))
 
@@ -56,19 +58,21 @@ def test_trial_reports_each_budget_and_a_rerun_repeats_nothing(tmp_path):
 
 
 def test_a_killed_run_resumes_from_its_checkpoints(tmp_path):
+    import shutil
+
     _trial(tmp_path)
     run = tmp_path / "runs" / "tiny_0"
-    # As if killed after the 100-step checkpoint: no final model, no later checkpoint.
+    assert (run / "checkpoints" / "step_000000000100").is_dir()
+    # As if killed after the 100-step checkpoint: no final model, no later checkpoint or agent.
     (run / "model.zip").unlink()
-    for p in (run / "checkpoints").glob("*200_steps*"):
-        p.unlink()
-    for p in run.glob("budget_200/*"):
-        p.unlink()
-    (run / "budget_200").rmdir()
+    for later in (run / "checkpoints").glob("step_*"):
+        if later.name != "step_000000000100":
+            shutil.rmtree(later)
+    shutil.rmtree(run / "budget_200")
     res = _trial(tmp_path)
     assert [r["budget"] for r in res] == [100, 200]
     assert json.loads((run / "timing.json").read_text())["resumed"] is True
-    assert (run / "checkpoints" / "rl_model_200_steps.zip").is_file()
+    assert (run / "budget_200" / "model.zip").is_file() and (run / "model.zip").is_file()
 
 
 def test_gather_writes_tables_and_curves(tmp_path):
