@@ -210,21 +210,28 @@ def test_scenario_mix_cycles_through_the_vector_env_slots():
     assert masses == [0.0, 10.0]
 
 
-def test_pretrained_agent_loads_and_evaluates(tmp_path):
+def test_pretrained_agent_reproduces_its_readme_numbers():
     from pathlib import Path
+
+    from agents.suite_eval import run_suite
+    from agents.suites import suite
 
     folder = Path(__file__).resolve().parent.parent / "agents" / "pretrained" / "residual_sac"
     agent = AgentPolicy(folder)
-    assert agent.config["mode"] == "residual" and agent.config["algo"] == "sac"
-    res = evaluate("paper", ["A4"], [str(folder)], episodes=1, out=tmp_path, duration_s=2.0,
-                   progress=False)
-    entry = res["candidates"]["residual_sac"]
-    assert entry["terminated"] == 0
-    # The transient RMSE (0–1.5 s) its README reports from a 30 s run, printed to 4 decimal
-    # places: the simulation is deterministic, so only that rounding (±5e-5 rad) differs.
-    np.testing.assert_allclose(entry["rmse_transient"]["mean"], [0.0558, 0.0270, 0.0372], rtol=0, atol=5e-5)
-    np.testing.assert_allclose(res["candidates"]["A4"]["rmse_transient"]["mean"], [0.0572, 0.0279, 0.0462],
-                               rtol=0, atol=5e-5)
+    assert agent.config["mode"] == "residual" and agent.config["scenario"] == "suite:train"
+    episodes = {e.name: e for e in suite("test")}
+    # The held-out payload episode of the README (13 s): the simulation is deterministic,
+    # so only the README's rounding to 4 significant digits (half a unit: 5e-4 relative) differs.
+    res = run_suite([episodes["payload10_paper"]], [("agent", lambda env: (agent.wrap(env), agent))],
+                    13.0, progress=False)["agent"]["payload10_paper"]
+    assert not res["terminated"]
+    np.testing.assert_allclose(res["rmse_steady"], [4.701e-07, 2.353e-06, 0.05629], rtol=5e-4)
+    np.testing.assert_allclose(res["max_abs_error_steady"], [1.075e-06, 6.994e-06, 0.1845], rtol=5e-4)
+    # On the paper's setup A4 stays inside the gate's dead band after 1.5 s, so the agent is
+    # AFxTSMC bit for bit (3 s suffice: the bound is per step).
+    runs = run_suite([episodes["paper"]], [("agent", lambda env: (agent.wrap(env), agent)),
+                                          ("A4", lambda env: (env, AFxTSMC.from_env(env)))], 3.0, progress=False)
+    assert runs["agent"]["paper"] == runs["A4"]["paper"]
 
 
 def test_acceleration_space_residual_goes_through_the_nominal_inertia():
