@@ -6,68 +6,89 @@ import pickle
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.train import load_config, make_env
-from agents.wrappers import ControllerActionWrapper
+from agents.config import ALGOS, ResidualConfig, algo_class, split_env_kwargs
+from agents.envs import make_agent_env
+from agents.train import load_config
+from agents.wrappers import wrap_agent_env
+
+
+def agent_env_config(config: dict) -> tuple[str, str, ResidualConfig, dict[str, Any]]:
+    """(mode, scenario, wrapper config, env options) of a ``config.json``.
+
+    Reads the RL-Zoo block (``hyperparams.env_kwargs``) and, for folders written before it
+    (such as ``agents/pretrained/residual_sac``), the older ``wrapper``/``env`` blocks,
+    whose base controller was always AFxTSMC ("A4").
+    """
+    mode, hp = config["mode"], config["hyperparams"]
+    if "env_kwargs" in hp:
+        scenario, wrapper, env_options = split_env_kwargs(hp["env_kwargs"], mode)
+    else:
+        wrapper = ResidualConfig.from_dict({**hp.get("wrapper", {}), **({"base": "A4"} if mode == "residual" else {})})
+        scenario, env_options = None, dict(hp.get("env", {}))
+    return mode, config.get("scenario") or scenario or "paper", wrapper, env_options
 
 
 class AgentPolicy:
     """Load ``model.zip``, ``vecnormalize.pkl`` and ``config.json`` from ``folder``.
 
-    ``wrap(env)`` puts a ``FaraAT2-v0`` env in the wrapper the agent was trained with
-    (same mode, rate, scale, gate); ``predict`` normalises the wrapper's observation with
-    the saved statistics and returns the deterministic action.
+    ``wrap(env)`` puts a ``FaraAT2-v0`` env in the wrappers the agent was trained with
+    (same mode, base controller, rate, scale, gate); ``predict`` normalises the wrappers'
+    observation with the saved SB3 ``VecNormalize`` and returns the deterministic action.
     """
 
     def __init__(self, folder: str | Path) -> None:
-        from stable_baselines3 import PPO, SAC, TD3
-
         folder = Path(folder)
         self.folder = folder
         self.config = load_config(folder)
         model_path = folder / "model.zip"
         if not model_path.is_file():
             raise ValueError(f"{folder} has no model.zip")
-        cls = {"sac": SAC, "td3": TD3, "ppo": PPO}.get(self.config.get("algo"))
-        if cls is None:
+        if self.config.get("algo") not in ALGOS:
             raise ValueError(f"{folder}/config.json names no known algo: {self.config.get('algo')!r}")
+        self.mode, self.scenario, self.wrapper_config, self.env_options = agent_env_config(self.config)
         try:
-            self.model = cls.load(str(model_path), device="cpu")
+            self.model = algo_class(self.config["algo"]).load(str(model_path), device="cpu")
         except Exception as exc:  # a torn or foreign zip
             raise ValueError(f"cannot load {model_path}: {exc}") from None
-        self._norm = None
-        norm_path = folder / "vecnormalize.pkl"
-        if self.config["hyperparams"].get("normalize_obs", True):
+        hp = self.config["hyperparams"]
+        normalized = hp.get("normalize", False) is not False if "env_kwargs" in hp else hp.get("normalize_obs", True)
+        self.normalizer = None  # stable_baselines3's VecNormalize, statistics frozen
+        if normalized:
+            norm_path = folder / "vecnormalize.pkl"
             if not norm_path.is_file():
-                raise ValueError(f"{folder} was trained with normalize_obs but has no vecnormalize.pkl")
+                raise ValueError(f"{folder} was trained with observation normalisation but has no vecnormalize.pkl")
             with open(norm_path, "rb") as f:
-                vn = pickle.load(f)
-            self._norm = (vn.obs_rms.mean, np.sqrt(vn.obs_rms.var + vn.epsilon), vn.clip_obs)
+                self.normalizer = pickle.load(f)  # VecNormalize drops its venv when pickled
+            self.normalizer.training = False
         self.internals: dict[str, NDArray] = {}
 
     @property
     def name(self) -> str:
         return self.folder.name
 
-    def wrap(self, env: Any) -> ControllerActionWrapper:
-        from controllers import AFxTSMC
+    def wrap(self, env: gym.Env, **changes: Any) -> gym.Env:
+        """``env`` in the agent's wrappers; ``changes`` replace fields of its
+        ``ResidualConfig`` (e.g. ``residual_space="torque"`` to map the same network's
+        residual differently, as ``scripts/rl_coupling.py`` does)."""
+        config = ResidualConfig.from_dict({**self.wrapper_config.to_dict(), **changes})
+        return wrap_agent_env(env, self.mode, config)
 
-        return ControllerActionWrapper(env, mode=self.config["mode"], base_factory=AFxTSMC.from_env,
-                                       **self.config["hyperparams"].get("wrapper", {}))
-
-    def make_training_like_env(self):
-        """An env exactly as the agent was trained on (scenario and env options)."""
-        hp = self.config["hyperparams"]
-        first = self.config["scenario"].split("+")[0]
-        return make_env(first, self.config["mode"], hp.get("wrapper", {}), hp.get("env", {}))
+    def make_training_like_env(self) -> gym.Env:
+        """An env exactly as the agent was trained on (first scenario, env options)."""
+        first = self.scenario.split("+")[0]
+        kw = self.wrapper_config.to_dict()
+        if self.mode == "pure":
+            kw = {k: v for k, v in kw.items() if k not in ("base", "gate_error", "hide_residual", "residual_space")}
+        return make_agent_env(self.mode, scenario=first, **kw, **self.env_options)
 
     def predict(self, observation: NDArray, state: Any = None, episode_start: NDArray | None = None,
                 deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float64)
-        if self._norm is not None:
-            mean, std, clip = self._norm
-            obs = np.clip((obs - mean) / std, -clip, clip)
-        action, _ = self.model.predict(obs.astype(np.float32), deterministic=deterministic)
+        # SB3's normalisation, (obs − mean)/sqrt(var + eps) clipped, in float64, then float32.
+        obs = self.normalizer.normalize_obs(obs) if self.normalizer is not None else obs.astype(np.float32)
+        action, _ = self.model.predict(obs, deterministic=deterministic)
         return action, None

@@ -1,18 +1,21 @@
-"""``fara-gym train``: Stable-Baselines3 agents, pure or residual on top of AFxTSMC.
+"""``fara-gym train``: Stable-Baselines3 agents, pure or residual on top of a base controller.
 
-Hyperparameters come from ``agents/hyperparams/<algo>.yml`` (one block per mode, RL-Zoo
-style) or a file given with ``--hyperparams``, and ``--set key=value`` overrides any key
-(dotted for nested ones: ``--set wrapper.action_repeat=20``). The output folder holds
-``model.zip``, ``vecnormalize.pkl`` (observation statistics), ``config.json`` (the fully
-resolved configuration, which ``fara-gym evaluate`` reads back), ``checkpoints/`` (with
-replay buffer and normalisation, for ``--resume``), ``eval/`` (periodic evaluation) and
-``tb/`` (TensorBoard logs).
+Hyperparameters come from ``agents/hyperparams/<algo>.yml`` (or ``--hyperparams FILE``),
+written in RL Baselines3 Zoo's own format: one block per env id (``FaraAT2Residual-v0``,
+``FaraAT2Pure-v0``), the Zoo's keys (``n_timesteps``, ``policy``, ``n_envs``, ``normalize``,
+``env_kwargs``, ``env_wrapper``, ``noise_type``/``noise_std``) and the algorithm's own
+arguments; the same file trains with ``python -m rl_zoo3.train``. ``--set key=value``
+overrides any key (dotted for nested ones: ``--set env_kwargs.action_repeat=20``); keys and
+values are checked by ``agents.config.TrainConfig`` before any work.
+
+The output folder holds ``model.zip``, ``vecnormalize.pkl`` (SB3's ``VecNormalize``
+statistics), ``config.json`` (the resolved block, base controller included, which
+``fara-gym evaluate`` reads back), ``checkpoints/`` (with replay buffer and normalisation,
+for ``--resume``), ``eval/`` (periodic evaluation) and ``tb/`` (TensorBoard logs).
 """
 
 from __future__ import annotations
 
-import copy
-import inspect
 import json
 import os
 from pathlib import Path
@@ -21,21 +24,20 @@ from typing import Any
 import numpy as np
 import yaml
 
-from agents.scenarios import scenario_kwargs, scenario_names
-from agents.wrappers import ControllerActionWrapper
+from agents.config import ALGOS, MODES, TrainConfig, algo_class, apply_overrides, check_choice
+from agents.envs import make_agent_env
+from agents.scenarios import scenario_names
 from fara_gym.experiments.io import write_json
 
-ALGOS = ("sac", "td3", "ppo")
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
-WRAPPER_KEYS = {"action_repeat", "scale", "gate_error", "action_penalty", "log_error_weight",
-                "hide_residual", "residual_space"}
 
 
 def load_hyperparams(algo: str, mode: str, path: str | Path | None = None,
-                     overrides: list[str] | None = None) -> dict[str, Any]:
-    """The resolved hyperparameters of ``algo`` in ``mode``; ``ValueError`` on a bad file or key."""
-    if algo not in ALGOS:
-        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+                     overrides: list[str] | None = None) -> TrainConfig:
+    """The validated block of ``MODES[mode]`` in an RL-Zoo file; ``ValueError`` on a bad
+    file, an unknown key or a badly typed value."""
+    check_choice("algo", algo, ALGOS)
+    check_choice("mode", mode, MODES)
     path = Path(path) if path else HYPERPARAMS_DIR / f"{algo}.yml"
     try:
         data = yaml.safe_load(path.read_text())
@@ -43,52 +45,57 @@ def load_hyperparams(algo: str, mode: str, path: str | Path | None = None,
         raise ValueError(f"cannot read hyperparameter file {path}: {exc.strerror}") from None
     except yaml.YAMLError as exc:
         raise ValueError(f"hyperparameter file {path} is not valid YAML: {exc}") from None
-    if not isinstance(data, dict) or mode not in data or not isinstance(data[mode], dict):
-        raise ValueError(f"hyperparameter file {path} has no mapping for mode {mode!r}")
-    hp = copy.deepcopy(data[mode])
-    for item in overrides or []:
-        if "=" not in item:
-            raise ValueError(f"--set takes key=value, got {item!r}")
-        key, text = item.split("=", 1)
-        value = yaml.safe_load(text)
-        node = hp
-        *parents, leaf = key.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise ValueError(f"--set {key}: {p} is not a mapping")
-        node[leaf] = value
-    unknown = set(hp.get("wrapper", {})) - WRAPPER_KEYS
-    if unknown:
-        raise ValueError(f"unknown wrapper option(s) {sorted(unknown)}; valid: {sorted(WRAPPER_KEYS)}")
-    n_envs = hp.get("n_envs", 1)
-    if not (isinstance(n_envs, int) and n_envs >= 1):
-        raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
-    return hp
+    env_id = MODES[mode]
+    if not isinstance(data, dict) or env_id not in data or not isinstance(data[env_id], dict):
+        found = sorted(data) if isinstance(data, dict) else []
+        raise ValueError(f"hyperparameter file {path} has no mapping for {env_id} (mode {mode!r}); "
+                         f"its top-level keys are {found}")
+    return TrainConfig.from_block(algo, mode, apply_overrides(data[env_id], overrides or []))
 
 
-def make_env(scenario: str, mode: str, wrapper: dict, env_options: dict | None = None):
-    """One wrapped env of ``scenario`` (a thunk-friendly factory for vector envs)."""
-    from controllers import AFxTSMC
-    from fara_gym.env import FaraAT2Env
-
-    options = {**scenario_kwargs(scenario), **(env_options or {})}
-    valid = set(inspect.signature(FaraAT2Env.__init__).parameters) - {"self"}
-    unknown = sorted(set(options) - valid)
-    if unknown:
-        raise ValueError(f"unknown env option(s) {unknown}; valid: {sorted(valid)}")
-    env = FaraAT2Env(**options)
-    return ControllerActionWrapper(env, mode=mode, base_factory=AFxTSMC.from_env, **wrapper)
+def make_env(scenario: str, mode: str, wrapper: dict | None = None, env_options: dict | None = None):
+    """One wrapped env of ``scenario``: ``gym.make(MODES[mode], scenario=..., **wrapper, **env)``
+    without the registry (a thunk-friendly factory for vector envs)."""
+    return make_agent_env(mode, scenario=scenario, **(wrapper or {}), **(env_options or {}))
 
 
-def _vec_env(scenario, mode, hp, seed, n_envs):
+def _env_wrapper(spec: Any):
+    """The Zoo's ``env_wrapper``: a dotted class name, a {name: kwargs} mapping, or a list."""
+    if spec is None:
+        return None
+    import importlib
+
+    items = spec if isinstance(spec, list) else [spec]
+    wrappers = []
+    for item in items:
+        name, kwargs = (next(iter(item.items())) if isinstance(item, dict) else (item, {}))
+        module, _, cls = str(name).rpartition(".")
+        try:
+            wrappers.append((getattr(importlib.import_module(module), cls), kwargs or {}))
+        except (ImportError, AttributeError, ValueError):
+            raise ValueError(f"env_wrapper {name!r} is not an importable class") from None
+
+    def apply(env):
+        for cls, kwargs in wrappers:
+            env = cls(env, **kwargs)
+        return env
+
+    return apply
+
+
+def _vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int):
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     names = scenario_names(scenario)
+    kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
+    wrapper = _env_wrapper(cfg.env_wrapper)
 
     def thunk(i):
-        return lambda: Monitor(make_env(names[i % len(names)], mode, hp.get("wrapper", {}), hp.get("env", {})))
+        def make():
+            env = Monitor(make_agent_env(cfg.mode, scenario=names[i % len(names)], **kwargs))
+            return wrapper(env) if wrapper else env
+        return make
 
     # Off-policy updates dominate the cost; subprocesses only pay for themselves from 4 envs.
     cls = SubprocVecEnv if n_envs >= 4 else DummyVecEnv
@@ -97,23 +104,24 @@ def _vec_env(scenario, mode, hp, seed, n_envs):
     return venv
 
 
-def zero_last_layer(model: Any, algo: str) -> None:
-    """Make the deterministic action exactly 0: the untrained residual agent is the base
-    controller. SAC: the mean head; TD3: the last linear layer before tanh (and its
-    target copy); PPO: the action head (the Gaussian mean)."""
-    import torch
+def resolve_policy(name: str) -> Any:
+    """``MlpPolicy`` (SB3's alias) or a dotted class path, as the Zoo resolves it."""
+    if "." not in name:
+        return name
+    import importlib
 
-    if algo == "sac":
-        layers = [model.actor.mu]
-    elif algo == "td3":
-        layers = [[m for m in net.mu if isinstance(m, torch.nn.Linear)][-1]
-                  for net in (model.actor, model.actor_target)]
-    else:
-        layers = [model.policy.action_net]
-    with torch.no_grad():
-        for layer in layers:
-            layer.weight.zero_()
-            layer.bias.zero_()
+    module, _, cls = name.rpartition(".")
+    try:
+        return getattr(importlib.import_module(module), cls)
+    except (ImportError, AttributeError):
+        raise ValueError(f"policy {name!r} is not an importable class") from None
+
+
+def zero_last_layer(model: Any, algo: str) -> None:
+    """Make the deterministic action exactly 0 (``agents.policies.zero_actor_mean``)."""
+    from agents.policies import zero_actor_mean
+
+    zero_actor_mean(model.policy)
 
 
 def _latest_checkpoint(folder: Path) -> tuple[Path, int] | None:
@@ -129,78 +137,114 @@ def _latest_checkpoint(folder: Path) -> tuple[Path, int] | None:
     return path, steps
 
 
-def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
-          scenario: str = "payload", hyperparams: str | Path | None = None,
+def _resume_source(out: Path, algo: str) -> dict | None:
+    """Where ``--resume`` continues from: the latest checkpoint, else the final model
+    (a run shorter than ``--checkpoint-freq`` has no checkpoint but has ``model.zip``)."""
+    ckpt = _latest_checkpoint(out / "checkpoints")
+    if ckpt is not None:
+        path, steps = ckpt
+        d = out / "checkpoints"
+        return {"model": path, "steps": steps, "vecnormalize": d / f"rl_model_vecnormalize_{steps}_steps.pkl",
+                "replay_buffer": d / f"rl_model_replay_buffer_{steps}_steps.pkl"}
+    if (out / "model.zip").is_file():
+        try:
+            steps = int(json.loads((out / "config.json").read_text())["trained_timesteps"])
+        except (OSError, KeyError, ValueError, TypeError):
+            steps = None  # read from the model after loading
+        return {"model": out / "model.zip", "steps": steps, "vecnormalize": out / "vecnormalize.pkl",
+                "replay_buffer": None}
+    return None
+
+
+def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Path,
+          scenario: str | None = None, hyperparams: str | Path | None = None,
           overrides: list[str] | None = None, eval_freq: int = 5000, eval_episodes: int = 1,
-          checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True) -> Path:
-    """Train one agent; return the output folder. Every input is validated before any work
-    (and before torch is imported, so a typo fails in a fraction of a second)."""
-    if mode not in ("residual", "pure"):
-        raise ValueError(f"mode must be 'residual' or 'pure', got {mode!r}")
-    if not (isinstance(timesteps, int) and timesteps > 0):
+          checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True,
+          log=print) -> Path:
+    """Train one agent; return the output folder.
+
+    ``timesteps`` (default: the file's ``n_timesteps``) is the total number of agent steps:
+    on ``resume`` training continues up to it, and a folder that already has that many
+    steps is reported (through ``log``) and left untouched. Every input is validated
+    before any work.
+    """
+    check_choice("mode", mode, MODES)
+    if timesteps is not None and not (isinstance(timesteps, int) and timesteps > 0):
         raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
+    cfg = load_hyperparams(algo, mode, hyperparams, overrides)
+    scenario = scenario or cfg.env_kwargs.get("scenario", "paper")
     names = scenario_names(scenario)
-    hp = load_hyperparams(algo, mode, hyperparams, overrides)
+    timesteps = timesteps or cfg.n_timesteps
     out = Path(out)
-    ckpt_dir = out / "checkpoints"
-    latest = _latest_checkpoint(ckpt_dir) if resume else None
-    if resume and latest is None:
-        raise ValueError(f"--resume: no checkpoint in {ckpt_dir}")
+    source = _resume_source(out, algo) if resume else None
+    if resume and source is None:
+        raise ValueError(f"--resume: no checkpoint in {out / 'checkpoints'} and no model.zip in {out}")
     if not resume and (out / "model.zip").exists():
         raise ValueError(f"{out} already holds a trained model; choose another --out or pass --resume")
-    # Build one env now: the env and wrapper options are validated before any training.
+    # Build one env per scenario now: env and wrapper options are validated before training.
+    kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
     for name in names:
-        make_env(name, mode, hp.get("wrapper", {}), hp.get("env", {})).close()
+        make_agent_env(mode, scenario=name, **kwargs).close()
+    policy = resolve_policy(cfg.policy)
+    _env_wrapper(cfg.env_wrapper)  # an unimportable wrapper fails here, before any work
 
     import torch
-    from stable_baselines3 import PPO, SAC, TD3
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
-    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
     from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(1)  # small nets: threads cost more than they give; 2 runs share 2 cores
-    config = {"mode": mode, "algo": algo, "timesteps": timesteps, "seed": seed,
-              "scenario": scenario, "hyperparams": hp}
+    cls = algo_class(algo)
+    if source is not None and source["steps"] is None:
+        source["steps"] = int(cls.load(str(source["model"]), device="cpu").num_timesteps)
+    if source is not None and source["steps"] >= timesteps:
+        log(f"fara-gym train: {out} already has {source['steps']} agent steps >= --timesteps "
+            f"{timesteps} (a total, not an increment); nothing to train, nothing rewritten")
+        return out
+
+    block = cfg.to_block()
+    if scenario != cfg.env_kwargs.get("scenario"):
+        block["env_kwargs"] = {**block["env_kwargs"], "scenario": scenario}
+    config = {"mode": mode, "algo": algo, "env_id": MODES[mode], "timesteps": timesteps,
+              "seed": seed, "scenario": scenario, "hyperparams": block}
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "config.json", config)
 
-    hp = copy.deepcopy(hp)
-    n_envs = hp.pop("n_envs", 1)
-    normalize = hp.pop("normalize_obs", True)
-    hp.pop("wrapper", None), hp.pop("env", None)
-    noise_std = hp.pop("action_noise_std", None)
-    venv = _vec_env(scenario, mode, config["hyperparams"], seed, n_envs)
-    eval_env = _vec_env(names[-1], mode, config["hyperparams"], seed + 1000, 1)
+    venv = _vec_env(scenario, cfg, seed, cfg.n_envs)
+    eval_env = _vec_env(names[-1], cfg, seed + 1000, 1)
+    normalize = cfg.normalize is not False
     if normalize:
-        if latest is not None:
-            venv = VecNormalize.load(str(ckpt_dir / f"rl_model_vecnormalize_{latest[1]}_steps.pkl"), venv)
+        norm_kwargs = cfg.normalize if isinstance(cfg.normalize, dict) else {}
+        if "gamma" in cfg.algo_kwargs:
+            norm_kwargs = {**norm_kwargs, "gamma": cfg.algo_kwargs["gamma"]}  # as the Zoo does
+        if source is not None and source["vecnormalize"].is_file():
+            venv = VecNormalize.load(str(source["vecnormalize"]), venv)
         else:
-            venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0)
-        eval_env = VecNormalize(eval_env, norm_obs=True, norm_reward=False, clip_obs=10.0, training=False)
-    cls = {"sac": SAC, "td3": TD3, "ppo": PPO}[algo]
-    if algo == "td3" and noise_std:
-        hp["action_noise"] = NormalActionNoise(np.zeros(3), noise_std * np.ones(3))
-    if latest is not None:
-        model = cls.load(str(latest[0]), env=venv, tensorboard_log=str(out / "tb"))
-        buffer = ckpt_dir / f"rl_model_replay_buffer_{latest[1]}_steps.pkl"
-        if algo != "ppo" and buffer.is_file():
+            venv = VecNormalize(venv, **norm_kwargs)
+        eval_env = VecNormalize(eval_env, **{**norm_kwargs, "norm_reward": False, "training": False})
+    hp = dict(cfg.algo_kwargs)
+    if cfg.noise_type is not None:
+        noise = NormalActionNoise if cfg.noise_type == "normal" else OrnsteinUhlenbeckActionNoise
+        hp["action_noise"] = noise(np.zeros(3), cfg.noise_std * np.ones(3))
+    if source is not None:
+        model = cls.load(str(source["model"]), env=venv, tensorboard_log=str(out / "tb"))
+        buffer = source["replay_buffer"]
+        if buffer is not None and algo != "ppo" and buffer.is_file():
             model.load_replay_buffer(str(buffer))
     else:
-        model = cls("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=str(out / "tb"), **hp)
-        if mode == "residual":
-            zero_last_layer(model, algo)
+        model = cls(policy, venv, seed=seed, verbose=0, tensorboard_log=str(out / "tb"), **hp)
     callbacks = CallbackList([
         _pruning_checkpoints(CheckpointCallback)(
-            max(checkpoint_freq // n_envs, 1), str(ckpt_dir),
+            max(checkpoint_freq // cfg.n_envs, 1), str(out / "checkpoints"),
             save_replay_buffer=algo != "ppo", save_vecnormalize=normalize),
-        EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
+        EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // cfg.n_envs, 1),
                      log_path=str(out / "eval"), deterministic=True, verbose=0),
     ])
-    remaining = timesteps - (latest[1] if latest else 0)
-    if remaining > 0:
-        model.learn(remaining, callback=callbacks, progress_bar=progress_bar,
-                    reset_num_timesteps=latest is None, tb_log_name=f"{algo}_{mode}")
+    done = source["steps"] if source else 0
+    model.learn(timesteps - done, callback=callbacks, progress_bar=progress_bar,
+                reset_num_timesteps=source is None, tb_log_name=f"{algo}_{mode}")
     _save_atomically(model, venv if normalize else None, out)
+    write_json(out / "config.json", {**config, "trained_timesteps": int(model.num_timesteps)})
     venv.close()
     eval_env.close()
     return out

@@ -1,42 +1,45 @@
-"""The agent's view of the arm: a base controller at 1 kHz inside, the agent at a lower rate.
+"""The agent's view of the arm, as small Gymnasium wrappers that each do one thing.
 
-``ControllerActionWrapper`` is a Gymnasium wrapper (not an override of ``predict``), so every
-SB3 algorithm, its replay buffer and ``SubprocVecEnv`` see one consistent action:
+``wrap_agent_env(env, mode, config)`` stacks them on a ``FaraAT2-v0`` env (inner to outer):
 
-- ``mode="residual"``: τ = τ_base + M(q) · (g · scale · a), with τ_base from the base
-  controller (default AFxTSMC) recomputed at every physics step, a ∈ [-1, 1]³ held for
-  ``action_repeat`` steps, ``scale`` [N·m] per joint, an optional gate g and the
-  ``residual_space`` map M (identity in torque space; below).
-- ``mode="pure"``: τ = scale · a; no base controller.
+1. ``ResidualAction`` (residual mode): τ = τ_base + M(q) · (g · scale · a) at every 1 kHz
+   physics step, τ_base from the base controller (default AFxTSMC, named by a string), an
+   optional error gate g and the ``residual_space`` map M (identity in torque space).
+   ``TorqueAction`` (pure mode): τ = scale · a; no base controller.
+2. ``RewardShaping``: −w_a Σa² and −w_log Σ log10(1 + |e1|/1e-7) added to every physics
+   step's reward (left out of the stack when both weights are 0).
+3. ``ActionRepeat``: the agent's action held for ``action_repeat`` physics steps, rewards
+   summed, every physics step's error and torque in ``info["substeps"]`` (so metrics are
+   computed at 1 kHz exactly as for a controller).
+4. ``AgentObservation``: the agent's observation (float32, (OBS_DIM_AGENT,) = 20): the
+   tracking error e1 ×100 and its log-scaled magnitude sign(e)·log10(1 + |e|/1e-7)/8
+   (which resolves 1e-7 rad as well as 1e-1), ė1 ×10, q, q̇, the base torque / scale
+   (zeros in pure mode), and sin, cos of the time at 1 rad/s.
 
-The base controller's state lives here, one slot (this env), and restarts with the episode.
-Rewards are summed over the repeated physics steps; every physics step's error and torque
-are returned in ``info["substeps"]`` so that metrics (chattering, RMSE) are computed at
-1 kHz exactly as for a controller.
-
-Observation (float32, (OBS_DIM_AGENT,) = 20): the tracking error e1 ×100 and its log-scaled
-magnitude sign(e)·log10(1 + |e|/1e-7)/8 (which resolves 1e-7 rad as well as 1e-1), ė1 ×10,
-q, q̇, the base torque / scale (zeros in pure mode), and sin, cos of the time at 1 rad/s.
+Every wrapper records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``,
+plain values only), so ``env.spec`` recreates the stack and Gymnasium's ``check_env`` runs
+on it. The base controller's state lives in ``ResidualAction``, one slot (this env), and
+restarts with the episode.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.utils import RecordConstructorArgs
 from numpy.typing import ArrayLike, NDArray
 
+from agents.config import ResidualConfig, check_choice, RESIDUAL_SPACES
 from fara_gym.spaces import OBS, torque_to_action
 
-MODES = ("residual", "pure")
-RESIDUAL_SPACES = ("torque", "acceleration", "decoupled")
 OBS_DIM_AGENT = 20
 LOG_ERROR_FLOOR = 1e-7  # rad: the log feature is linear below, logarithmic above
 
 
 def agent_features(obs: NDArray, base_torque: NDArray, scale: NDArray) -> NDArray:
-    """The agent's observation (20,) float32 from the env's (19,) and the base torque (3,)."""
+    """The agent's observation (20,) float32 from the env's (19,) and the base torque (3,) [N·m]."""
     e = obs[OBS.q] - obs[OBS.q_ref]
     ed = obs[OBS.qd] - obs[OBS.qd_ref]
     t = obs[OBS.time][0]
@@ -45,91 +48,95 @@ def agent_features(obs: NDArray, base_torque: NDArray, scale: NDArray) -> NDArra
                            base_torque / scale, [np.sin(t), np.cos(t)])).astype(np.float32)
 
 
-class ControllerActionWrapper(gym.Wrapper):
-    """Residual (or pure) RL on top of a base controller; see the module docstring.
+def _agent_action(action: ArrayLike) -> NDArray:
+    """A finite (3,) action clipped to [-1, 1] (float64); ``ValueError`` otherwise."""
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be a finite array of shape (3,), got {action!r}")
+    return np.clip(a, -1.0, 1.0)
+
+
+def _scale_vector(scale: Any) -> NDArray:
+    s = np.broadcast_to(np.asarray(scale, dtype=np.float64), (3,)).copy()
+    if not (np.all(np.isfinite(s)) and np.all(s > 0)):
+        raise ValueError(f"scale must be finite and > 0 N·m, got {scale!r}")
+    return s
+
+
+def _unit_box() -> gym.spaces.Box:
+    return gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+
+
+class TorqueAction(gym.ActionWrapper, RecordConstructorArgs):
+    """Pure RL: a ∈ [-1, 1]³ is the torque scale · a [N·m]. ``base_torque`` is 0 (no base)."""
+
+    def __init__(self, env: gym.Env, scale: float | list[float] = 20.0) -> None:
+        RecordConstructorArgs.__init__(self, scale=scale)
+        gym.ActionWrapper.__init__(self, env)
+        self.scale = _scale_vector(scale)
+        self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=np.float64)
+        self.action_space = _unit_box()
+        self.base_torque = np.zeros(3)
+
+    def action(self, action: ArrayLike) -> NDArray:
+        return torque_to_action(self.scale * _agent_action(action), self.torque_limit)
+
+
+class ResidualAction(gym.Wrapper, RecordConstructorArgs):
+    """Residual RL: τ = τ_base + M(q)·(g·scale·a) at every physics step (module docstring).
 
     Args:
-        env: a ``FaraAT2-v0`` env (the wrapper reads ``env.unwrapped``'s model and limits).
-        mode: ``"residual"`` or ``"pure"``.
-        base_factory: builds the base controller from ``env`` (residual mode), e.g.
-            ``AFxTSMC.from_env``.
-        action_repeat: physics steps per agent step (≥ 1); 10 = a 100 Hz agent.
-        scale: residual (or, in pure mode, total) torque per unit action [N·m], (3,) or scalar.
+        env: a ``FaraAT2-v0`` env (its ``unwrapped`` model and limits are read).
+        base: the base controller's name in ``controllers.METHODS`` ("A4" = AFxTSMC).
+        scale: residual torque per unit action [N·m] (scalar or 3 values); in
+            ``"acceleration"`` space [rad/s²].
         gate_error: if set [rad], the residual of joint i is multiplied by
             g_i = min(1, |e1_i| / gate_error): where the base controller already tracks
             below ``gate_error`` the residual fades out proportionally, so its precision
-            is not traded away (see docs/rl_results.md); None applies it everywhere.
-        action_penalty: reward term −w Σ a² per physics step (≥ 0), so that a residual
-            that does not help costs something even where the tracking reward is flat.
+            is not traded away (docs/rl_results.md); None applies it everywhere.
         hide_residual: the base controller is told that its own torque τ_base was applied
             (the observation's torque field is replaced), so its disturbance observer counts
             the residual as part of the lumped disturbance D and cancels whatever of it is
             slow. A residual then acts only where it changes faster than the observer
-            follows, and a constant offset can no longer spoil the base controller's steady
-            state. False: the base controller sees the applied torque, residual included.
+            follows. False: the base controller sees the applied torque, residual included.
         residual_space: ``"torque"``: the residual is scale · a [N·m]; ``"acceleration"``:
-            it is Ŵ(q) · (scale · a), scale in rad/s², with Ŵ the nominal inertia. The arm's
-            shoulder and elbow are strongly coupled (W_23 ≈ 2.8 kg·m² against W_33 ≈ 1.8),
-            so a torque residual meant for one joint also accelerates the other; through
-            Ŵ a residual asks for an acceleration of one joint and leaves the others alone
-            (as far as Ŵ ≈ W). ``"decoupled"``: it is Ŵ(q) · diag(Ŵ(q)⁻¹) · r with
-            r = scale · a [N·m]: each joint is accelerated by (W⁻¹)_ii · r_i, exactly as the
-            torque r_i accelerates it in the coupled arm, and (through Ŵ ≈ W) the other joints
-            not at all. The diagonal of W⁻¹, not 1/W_ii, keeps the torque residual's
-            authority: (W⁻¹)_ii · W_ii is 2.0–2.5 on joints 2–3 along the paper's
-            reference. In torque space a joint-3 residual that speeds up joint 3's
-            transient slows joint 2's through W_23 (measured in docs/rl_results.md).
-        log_error_weight: reward term −w Σ_i log10(1 + |e1_i|/1e-7) per physics step
-            (≥ 0). The env's −w_pos Σ e² cannot tell 1e-7 rad from 1e-4 (both ≈ 0);
-            the log term charges every decade alike, so an agent that spoils a precise
-            joint pays for it.
+            Ŵ(q) · (scale · a) with Ŵ the nominal inertia; ``"decoupled"``:
+            Ŵ(q) · diag(Ŵ(q)⁻¹) · r with r = scale · a [N·m]: each joint is accelerated by
+            (W⁻¹)_ii · r_i, exactly as the torque r_i accelerates it in the coupled arm, and
+            (through Ŵ ≈ W) the other joints not at all. The diagonal of W⁻¹, not 1/W_ii,
+            keeps the torque residual's authority ((W⁻¹)_ii · W_ii is 2.0–2.5 on joints 2–3
+            along the paper's reference). In torque space a joint-3 residual that speeds up
+            joint 3's transient slows joint 2's through W_23 (docs/rl_results.md).
+
+    ``base_torque`` (3,) [N·m] is the base controller's torque for the current observation.
     """
 
-    def __init__(self, env: gym.Env, mode: str = "residual",
-                 base_factory: Callable[[gym.Env], Any] | None = None, action_repeat: int = 10,
-                 scale: ArrayLike = 20.0, gate_error: float | None = None,
-                 action_penalty: float = 0.0, log_error_weight: float = 0.0,
-                 hide_residual: bool = False, residual_space: str = "torque") -> None:
-        super().__init__(env)
-        if mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-        if not (isinstance(action_repeat, (int, np.integer)) and action_repeat >= 1):
-            raise ValueError(f"action_repeat must be an integer >= 1, got {action_repeat!r}")
-        scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), (3,)).copy()
-        if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
-            raise ValueError(f"scale must be finite and > 0 N·m, got {scale}")
+    def __init__(self, env: gym.Env, base: str = "A4", scale: float | list[float] = 20.0,
+                 gate_error: float | None = None, hide_residual: bool = False,
+                 residual_space: str = "torque") -> None:
+        RecordConstructorArgs.__init__(self, base=base, scale=scale, gate_error=gate_error,
+                                       hide_residual=hide_residual, residual_space=residual_space)
+        gym.Wrapper.__init__(self, env)
+        from controllers import METHODS
+
+        check_choice("base", base, METHODS)
+        check_choice("residual_space", residual_space, RESIDUAL_SPACES)
         if gate_error is not None and not (np.isfinite(gate_error) and gate_error > 0):
             raise ValueError(f"gate_error must be None or > 0 rad, got {gate_error!r}")
-        if not (np.isfinite(action_penalty) and action_penalty >= 0):
-            raise ValueError(f"action_penalty must be >= 0, got {action_penalty!r}")
-        if not (np.isfinite(log_error_weight) and log_error_weight >= 0):
-            raise ValueError(f"log_error_weight must be >= 0, got {log_error_weight!r}")
-        if residual_space not in RESIDUAL_SPACES:
-            raise ValueError(f"residual_space must be one of {RESIDUAL_SPACES}, got {residual_space!r}")
-        if mode == "residual" and base_factory is None:
-            raise ValueError("mode='residual' needs a base_factory (e.g. AFxTSMC.from_env)")
-        self.mode = mode
-        self.action_repeat = int(action_repeat)
-        self.scale = scale
+        self.scale = _scale_vector(scale)
         self.gate_error = gate_error
-        self.action_penalty = float(action_penalty)
-        self.log_error_weight = float(log_error_weight)
         self.hide_residual = bool(hide_residual)
         self.residual_space = residual_space
+        self.base = METHODS[base].from_env(env)
         self._nominal = env.unwrapped.nominal_model
-        self.base = base_factory(env) if mode == "residual" else None
         self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=np.float64)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(OBS_DIM_AGENT,),
-                                                dtype=np.float32)
-        self._obs = None
-        self._base_tau = np.zeros(3)
+        self.action_space = _unit_box()
+        self.base_torque = np.zeros(3)
+        self._obs: NDArray | None = None
         self._last_residual = np.zeros(3)
         self._start = True
 
     def _base_torque(self, obs: NDArray) -> NDArray:
-        if self.base is None:
-            return np.zeros(3)
         if self.hide_residual and not self._start:
             # The applied torque less the residual added to it: the base controller's own
             # command (bit for bit when the residual is zero).
@@ -143,38 +150,24 @@ class ControllerActionWrapper(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         self._obs, self._start = obs, True
         self._last_residual = np.zeros(3)
-        self._base_tau = self._base_torque(obs)
-        return agent_features(obs, self._base_tau, self.scale), info
+        self.base_torque = self._base_torque(obs)
+        return obs, info
 
     def step(self, action: ArrayLike):
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (3,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be a finite array of shape (3,), got {action!r}")
-        a = np.clip(a, -1.0, 1.0)
-        total, errors, torques = 0.0, [], []
-        obs, terminated, truncated, info = self._obs, False, False, {}
-        for _ in range(self.action_repeat):
-            if self.mode == "residual":
-                self._last_residual = self._residual(obs, a)
-                tau = self._base_tau + self._last_residual
-            else:
-                tau = self.scale * a
-            obs, reward, terminated, truncated, info = self.env.step(torque_to_action(tau, self.torque_limit))
-            total += reward - self.action_penalty * float(a @ a)
-            if self.log_error_weight:
-                total -= self.log_error_weight * float(
-                    np.sum(np.log10(1.0 + np.abs(info["tracking_error"]) / LOG_ERROR_FLOOR)))
-            errors.append(info["tracking_error"])
-            torques.append(info["applied_torque"])
-            if terminated or truncated:
-                break
-            self._base_tau = self._base_torque(obs)
+        if self._obs is None:
+            raise RuntimeError("call reset() before step()")
+        self._last_residual = self.residual(self._obs, _agent_action(action))
+        tau = self.base_torque + self._last_residual
+        obs, reward, terminated, truncated, info = self.env.step(torque_to_action(tau, self.torque_limit))
         self._obs = obs
-        info = dict(info, substeps={"tracking_error": np.array(errors),
-                                    "applied_torque": np.array(torques)})
-        return agent_features(obs, self._base_tau, self.scale), total, terminated, truncated, info
+        if not (terminated or truncated):
+            # Computed now, for the observation the agent is about to see (its features
+            # include it) and for the next step; not on a final observation.
+            self.base_torque = self._base_torque(obs)
+        return obs, reward, terminated, truncated, info
 
-    def _residual(self, obs: NDArray, a: NDArray) -> NDArray:
+    def residual(self, obs: NDArray, a: NDArray) -> NDArray:
+        """The residual torque (3,) [N·m] for observation ``obs`` and clipped action ``a``."""
         res = self.scale * a
         if self.gate_error is not None:
             e = np.abs(obs[OBS.q] - obs[OBS.q_ref])
@@ -185,3 +178,88 @@ class ControllerActionWrapper(gym.Wrapper):
             w_nom = self._nominal.mass_matrix(obs[OBS.q])
             res = w_nom @ (res * np.diag(np.linalg.inv(w_nom)))
         return res
+
+
+class RewardShaping(gym.Wrapper, RecordConstructorArgs):
+    """Adds −action_penalty·Σa² and −log_error_weight·Σ_i log10(1 + |e1_i|/1e-7) to each step.
+
+    a is the (clipped) action this wrapper receives; e1 is ``info["tracking_error"]``. The
+    env's −w_pos Σe² cannot tell 1e-7 rad from 1e-4 (both ≈ 0); the log term charges every
+    decade alike, so an agent that spoils a precise joint pays for it. Components are in
+    ``info["reward_action_penalty"]`` and ``info["reward_log_error"]``.
+    """
+
+    def __init__(self, env: gym.Env, action_penalty: float = 0.0, log_error_weight: float = 0.0) -> None:
+        RecordConstructorArgs.__init__(self, action_penalty=action_penalty, log_error_weight=log_error_weight)
+        gym.Wrapper.__init__(self, env)
+        for name, w in (("action_penalty", action_penalty), ("log_error_weight", log_error_weight)):
+            if not (np.isfinite(w) and w >= 0):
+                raise ValueError(f"{name} must be >= 0, got {w!r}")
+        self.action_penalty = float(action_penalty)
+        self.log_error_weight = float(log_error_weight)
+
+    def step(self, action: ArrayLike):
+        a = _agent_action(action)
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        penalty = -self.action_penalty * float(a @ a)
+        log_term = -self.log_error_weight * float(
+            np.sum(np.log10(1.0 + np.abs(info["tracking_error"]) / LOG_ERROR_FLOOR)))
+        info = dict(info, reward_action_penalty=penalty, reward_log_error=log_term)
+        return obs, reward + penalty + log_term, terminated, truncated, info
+
+
+class ActionRepeat(gym.Wrapper, RecordConstructorArgs):
+    """Holds each action for ``action_repeat`` steps (fewer if the episode ends), sums the
+    rewards and returns every step's ``tracking_error`` and ``applied_torque`` as
+    ``info["substeps"]`` arrays (n, 3); the other info entries are the last step's."""
+
+    def __init__(self, env: gym.Env, action_repeat: int = 10) -> None:
+        RecordConstructorArgs.__init__(self, action_repeat=action_repeat)
+        gym.Wrapper.__init__(self, env)
+        if not (isinstance(action_repeat, (int, np.integer)) and not isinstance(action_repeat, bool)
+                and action_repeat >= 1):
+            raise ValueError(f"action_repeat must be an integer >= 1, got {action_repeat!r}")
+        self.action_repeat = int(action_repeat)
+
+    def step(self, action: ArrayLike):
+        total, errors, torques = 0.0, [], []
+        for _ in range(self.action_repeat):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total += reward
+            errors.append(info["tracking_error"])
+            torques.append(info["applied_torque"])
+            if terminated or truncated:
+                break
+        info = dict(info, substeps={"tracking_error": np.array(errors),
+                                    "applied_torque": np.array(torques)})
+        return obs, total, terminated, truncated, info
+
+
+class AgentObservation(gym.ObservationWrapper, RecordConstructorArgs):
+    """The env's (19,) observation → the agent's (20,) float32 features (``agent_features``),
+    with the base torque read from the action wrapper below (``base_torque``)."""
+
+    def __init__(self, env: gym.Env, scale: float | list[float] = 20.0) -> None:
+        RecordConstructorArgs.__init__(self, scale=scale)
+        gym.ObservationWrapper.__init__(self, env)
+        self.scale = _scale_vector(scale)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(OBS_DIM_AGENT,), dtype=np.float32)
+
+    def observation(self, observation: NDArray) -> NDArray:
+        return agent_features(observation, self.env.get_wrapper_attr("base_torque"), self.scale)
+
+
+def wrap_agent_env(env: gym.Env, mode: str, config: ResidualConfig | None = None) -> gym.Env:
+    """The agent's stack on ``env`` (a ``FaraAT2-v0`` env) for ``mode`` ("residual"/"pure")."""
+    config = config or ResidualConfig()
+    check_choice("mode", mode, ("residual", "pure"))
+    scale = config.to_dict()["scale"]
+    if mode == "residual":
+        env = ResidualAction(env, base=config.base, scale=scale, gate_error=config.gate_error,
+                             hide_residual=config.hide_residual, residual_space=config.residual_space)
+    else:
+        env = TorqueAction(env, scale=scale)
+    if config.action_penalty or config.log_error_weight:
+        env = RewardShaping(env, config.action_penalty, config.log_error_weight)
+    env = ActionRepeat(env, config.action_repeat)
+    return AgentObservation(env, scale=scale)

@@ -58,14 +58,13 @@ def main() -> None:
             raise ValueError(f"{folder} is not a residual agent")
         for space in ("torque", "decoupled"):
             for mask_name, mask in MASKS.items():
-                env = agent.wrap(FaraAT2Env(**kwargs, episode_length_s=args.duration))
-                env.residual_space = space  # the same network, its residual mapped differently
+                # The same network, its residual mapped through `space`.
+                env = agent.wrap(FaraAT2Env(**kwargs, episode_length_s=args.duration), residual_space=space)
                 res = run_episode(env, MaskedPolicy(agent, mask), 0)
                 env.close()
                 rel = {k: (100.0 * (np.asarray(res[k]) / np.asarray(base[k]) - 1.0)).tolist()
                        for k in ("rmse_transient", "rmse_steady")}
-                rows.append({"agent": agent.name, "trained_space": agent.config["hyperparams"]
-                             .get("wrapper", {}).get("residual_space", "torque"),
+                rows.append({"agent": agent.name, "trained_space": agent.wrapper_config.residual_space,
                              "space": space, "mask": mask_name, "relative_pct": rel,
                              "rmse_transient": res["rmse_transient"], "rmse_steady": res["rmse_steady"],
                              "terminated": res["terminated"]})

@@ -26,8 +26,8 @@ STEPS=${2:-30000}
 LONG=$((2 * STEPS))
 mkdir -p "$OUT"
 MIX="--scenario paper+payload --set n_envs=2"
-TORQUE="--set wrapper.residual_space=torque"
-SEEN="$TORQUE --set wrapper.hide_residual=false --set wrapper.log_error_weight=0.0"
+TORQUE="--set env_kwargs.residual_space=torque"
+SEEN="$TORQUE --set env_kwargs.hide_residual=false --set env_kwargs.log_error_weight=0.0"
 jobs=()
 for seed in 0 1 2 3 4; do  # the headline pair: 5 seeds
   jobs+=("--mode residual --seed $seed --out $OUT/decoupled_$seed $MIX --timesteps $LONG")
@@ -37,13 +37,13 @@ for seed in 0 1 2; do  # the ablations: 3 seeds
   jobs+=("--mode residual --seed $seed --out $OUT/decoupled30_$seed $MIX")
   jobs+=("--mode residual --seed $seed --out $OUT/mixed_$seed $MIX $TORQUE")
   jobs+=("--mode residual --seed $seed --out $OUT/long_$seed $MIX $TORQUE --timesteps $LONG")
-  jobs+=("--mode residual --seed $seed --out $OUT/mixed20_$seed $MIX $TORQUE --set wrapper.scale=20.0")
-  jobs+=("--mode residual --seed $seed --out $OUT/penalty_$seed $MIX $TORQUE --set wrapper.action_penalty=0.1")
-  jobs+=("--mode residual --seed $seed --out $OUT/accel_$seed $MIX --set wrapper.residual_space=acceleration --set wrapper.scale=5.0")
-  jobs+=("--mode residual --seed $seed --out $OUT/hidden_$seed $TORQUE --set wrapper.gate_error=null --set wrapper.scale=20.0")
-  jobs+=("--mode residual --seed $seed --out $OUT/gated_$seed $SEEN --set wrapper.scale=20.0")
-  jobs+=("--mode residual --seed $seed --out $OUT/logreward_$seed $SEEN --set wrapper.log_error_weight=0.1 --set wrapper.scale=20.0")
-  jobs+=("--mode residual --seed $seed --out $OUT/naive_$seed $SEEN --set wrapper.gate_error=null --set wrapper.action_penalty=0.0 --set wrapper.scale=20.0")
+  jobs+=("--mode residual --seed $seed --out $OUT/mixed20_$seed $MIX $TORQUE --set env_kwargs.scale=20.0")
+  jobs+=("--mode residual --seed $seed --out $OUT/penalty_$seed $MIX $TORQUE --set env_kwargs.action_penalty=0.1")
+  jobs+=("--mode residual --seed $seed --out $OUT/accel_$seed $MIX --set env_kwargs.residual_space=acceleration --set env_kwargs.scale=5.0")
+  jobs+=("--mode residual --seed $seed --out $OUT/hidden_$seed $TORQUE --set env_kwargs.gate_error=null --set env_kwargs.scale=20.0")
+  jobs+=("--mode residual --seed $seed --out $OUT/gated_$seed $SEEN --set env_kwargs.scale=20.0")
+  jobs+=("--mode residual --seed $seed --out $OUT/logreward_$seed $SEEN --set env_kwargs.log_error_weight=0.1 --set env_kwargs.scale=20.0")
+  jobs+=("--mode residual --seed $seed --out $OUT/naive_$seed $SEEN --set env_kwargs.gate_error=null --set env_kwargs.action_penalty=0.0 --set env_kwargs.scale=20.0")
   jobs+=("--mode pure --seed $seed --out $OUT/pure30_$seed")
 done
 # --scenario, --timesteps and --set given last win: the defaults here are payload and STEPS.

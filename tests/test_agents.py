@@ -12,9 +12,15 @@ pytest.importorskip("stable_baselines3")
 from agents.evaluate import evaluate  # noqa: E402
 from agents.policy import AgentPolicy  # noqa: E402
 from agents.scenarios import SCENARIOS, scenario_kwargs  # noqa: E402
+from agents.config import ResidualConfig  # noqa: E402
 from agents.train import load_hyperparams, train  # noqa: E402
-from agents.wrappers import OBS_DIM_AGENT, ControllerActionWrapper  # noqa: E402
+from agents.wrappers import OBS_DIM_AGENT, wrap_agent_env  # noqa: E402
 from controllers import AFxTSMC  # noqa: E402
+
+
+def ControllerActionWrapper(env, mode="residual", **options):  # noqa: N802
+    """The agent's wrapper stack with ``ResidualConfig`` options (the tests' shorthand)."""
+    return wrap_agent_env(env, mode, ResidualConfig(**options))
 from fara_gym.env import FaraAT2Env  # noqa: E402
 from fara_gym.experiments.rollout import rollout  # noqa: E402
 
@@ -25,7 +31,7 @@ def test_zero_residual_reproduces_afxtsmc_exactly(hide, space):
     env = FaraAT2Env()
     ref = rollout(env, AFxTSMC.from_env(env), 0.5)
     env.close()
-    wrapped = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, action_repeat=10,
+    wrapped = ControllerActionWrapper(FaraAT2Env(), action_repeat=10,
                                       hide_residual=hide, residual_space=space)
     obs, _ = wrapped.reset(seed=0)
     assert obs.shape == (OBS_DIM_AGENT,) and obs.dtype == np.float32
@@ -46,7 +52,7 @@ def test_hidden_residual_is_absorbed_by_the_observer():
     # and A4 keeps its precision (measured 4e-7, 3e-7, 3e-6 rad).
     rmse = {}
     for hide in (False, True):
-        w = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, action_repeat=10,
+        w = ControllerActionWrapper(FaraAT2Env(), action_repeat=10,
                                     hide_residual=hide)
         w.reset(seed=0)
         errors = []
@@ -73,7 +79,7 @@ def test_rewards_are_summed_over_repeated_steps():
 
 def test_gate_fades_the_residual_where_tracking_is_precise():
     env = FaraAT2Env(initial_position=(0.0, 0.0, 0.0))  # start on the reference: e = 0
-    wrapped = ControllerActionWrapper(env, base_factory=AFxTSMC.from_env, action_repeat=1, gate_error=1e-3)
+    wrapped = ControllerActionWrapper(env, action_repeat=1, gate_error=1e-3)
     wrapped.reset(seed=0)
     base = AFxTSMC.from_env(FaraAT2Env(initial_position=(0.0, 0.0, 0.0)))
     # With e1 = 0 exactly, the gate is 0 and a full residual of 1 adds nothing.
@@ -87,15 +93,16 @@ def test_gate_fades_the_residual_where_tracking_is_precise():
 @pytest.mark.parametrize("bad, match", [
     ({"mode": "hybrid"}, "mode"), ({"action_repeat": 0}, "action_repeat"),
     ({"scale": -1.0}, "scale"), ({"gate_error": 0.0}, "gate_error"),
-    ({"action_penalty": -1.0}, "action_penalty"), ({"base_factory": None}, "base_factory")])
+    ({"action_penalty": -1.0}, "action_penalty"), ({"base": "A9"}, "base"),
+    ({"hide_residual": "yes"}, "hide_residual"), ({"action_repeat": 2.5}, "action_repeat"),
+    ({"scale": [1.0, 2.0]}, "scale"), ({"log_error_weight": float("nan")}, "log_error_weight")])
 def test_wrapper_rejects_bad_options(bad, match):
-    kwargs = {"base_factory": AFxTSMC.from_env, **bad}
     with pytest.raises(ValueError, match=match):
-        ControllerActionWrapper(FaraAT2Env(), **kwargs)
+        ControllerActionWrapper(FaraAT2Env(), **bad)
 
 
 def test_wrapper_rejects_nan_action():
-    wrapped = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env)
+    wrapped = ControllerActionWrapper(FaraAT2Env())
     wrapped.reset(seed=0)
     with pytest.raises(ValueError, match="finite"):
         wrapped.step(np.array([np.nan, 0.0, 0.0]))
@@ -109,16 +116,16 @@ def test_scenarios_are_valid_env_options():
 
 
 def test_hyperparameter_overrides_and_errors(tmp_path):
-    hp = load_hyperparams("sac", "residual", overrides=["wrapper.action_repeat=20", "batch_size=64"])
-    assert hp["wrapper"]["action_repeat"] == 20 and hp["batch_size"] == 64
-    with pytest.raises(ValueError, match="unknown wrapper"):
-        load_hyperparams("sac", "residual", overrides=["wrapper.colour=1"])
+    hp = load_hyperparams("sac", "residual", overrides=["env_kwargs.action_repeat=20", "batch_size=64"])
+    assert hp.env_kwargs["action_repeat"] == 20 and hp.algo_kwargs["batch_size"] == 64
+    with pytest.raises(ValueError, match="unknown env_kwargs"):
+        load_hyperparams("sac", "residual", overrides=["env_kwargs.colour=1"])
     bad = tmp_path / "bad.yml"
     bad.write_text("residual: [1, 2")
     with pytest.raises(ValueError, match="not valid YAML"):
         load_hyperparams("sac", "residual", path=bad)
-    with pytest.raises(ValueError, match="no mapping for mode"):
-        load_hyperparams("sac", "pure", path=_write(tmp_path / "m.yml", "residual: {}\n"))
+    with pytest.raises(ValueError, match="no mapping for FaraAT2Pure-v0"):
+        load_hyperparams("sac", "pure", path=_write(tmp_path / "m.yml", "FaraAT2Residual-v0: {}\n"))
     with pytest.raises(ValueError, match="cannot read"):
         load_hyperparams("sac", "residual", path=tmp_path / "missing.yml")
 
@@ -130,8 +137,8 @@ def _write(path, text):
 
 # A few hundred agent steps per algorithm and mode, then save, load, evaluate. Short
 # episodes (0.3 s = 30 agent steps) and tiny networks keep all six under a minute.
-FAST = ["env.episode_length_s=0.3", "learning_starts=50", "policy_kwargs.net_arch=[16, 16]"]
-FAST_PPO = ["env.episode_length_s=0.3", "n_steps=64", "batch_size=32", "n_epochs=2",
+FAST = ["env_kwargs.episode_length_s=0.3", "learning_starts=50", "policy_kwargs.net_arch=[16, 16]"]
+FAST_PPO = ["env_kwargs.episode_length_s=0.3", "n_steps=64", "batch_size=32", "n_epochs=2",
             "policy_kwargs.net_arch=[16, 16]"]
 
 
@@ -156,13 +163,19 @@ def test_train_save_load_evaluate(tmp_path, algo, mode):
 
 @pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
 def test_zero_initialised_actor_applies_zero_residual(algo):
+    import torch
     from stable_baselines3 import PPO, SAC, TD3
 
-    from agents.train import make_env, zero_last_layer
+    from agents.policies import RESIDUAL_POLICIES
+    from agents.train import make_env
 
     env = make_env("paper", "residual", {"action_repeat": 10})
-    model = {"sac": SAC, "td3": TD3, "ppo": PPO}[algo]("MlpPolicy", env, seed=0, device="cpu")
-    zero_last_layer(model, algo)
+    model = {"sac": SAC, "td3": TD3, "ppo": PPO}[algo](RESIDUAL_POLICIES[algo], env, seed=0, device="cpu")
+    plain = {"sac": SAC, "td3": TD3, "ppo": PPO}[algo]("MlpPolicy", env, seed=0, device="cpu")
+    # Only the zeroed layer differs from MlpPolicy's weights for the same seed.
+    ours, theirs = model.policy.state_dict(), plain.policy.state_dict()
+    differ = sorted(k for k in ours if not torch.equal(ours[k], theirs[k]))
+    assert differ and all(torch.count_nonzero(ours[k]) == 0 for k in differ), differ
     obs = np.random.default_rng(0).normal(size=(5, OBS_DIM_AGENT)).astype(np.float32)
     action, _ = model.predict(obs, deterministic=True)
     np.testing.assert_array_equal(action, np.zeros((5, 3)))  # tanh(0) = 0 / clip(0) = 0 exactly
@@ -204,7 +217,7 @@ def test_scenario_mix_cycles_through_the_vector_env_slots():
     assert scenario_names("paper+payload") == ["paper", "payload"]
     with pytest.raises(ValueError, match="unknown scenario"):
         scenario_names("paper+moon")
-    venv = _vec_env("paper+payload", "residual", {"wrapper": {}}, seed=0, n_envs=2)
+    venv = _vec_env("paper+payload", load_hyperparams("sac", "residual"), seed=0, n_envs=2)
     masses = [e.unwrapped.payload_mass for e in venv.envs]
     venv.close()
     assert masses == [0.0, 10.0]
@@ -232,7 +245,7 @@ def test_acceleration_space_residual_goes_through_the_nominal_inertia():
     torques = []
     for action in (np.zeros(3), a):
         env = FaraAT2Env()
-        w = ControllerActionWrapper(env, base_factory=AFxTSMC.from_env, action_repeat=1, scale=5.0,
+        w = ControllerActionWrapper(env, action_repeat=1, scale=5.0,
                                     residual_space="acceleration", hide_residual=True)
         w.reset(seed=0)
         torques.append(w.step(action)[4]["applied_torque"])
@@ -243,7 +256,7 @@ def test_acceleration_space_residual_goes_through_the_nominal_inertia():
     # (the gate is open: |e| ≥ 0.1 rad at the start). Equal up to the rounding of τ/τ_max·τ_max.
     np.testing.assert_allclose(torques[1] - torques[0], w_nom @ (5.0 * a), rtol=1e-12, atol=1e-10)
     with pytest.raises(ValueError, match="residual_space"):
-        ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, residual_space="jerk")
+        ControllerActionWrapper(FaraAT2Env(), residual_space="jerk")
 
 
 def test_decoupled_residual_moves_only_its_own_joint():
@@ -254,7 +267,7 @@ def test_decoupled_residual_moves_only_its_own_joint():
     qd, torques = [], []
     for action in (np.zeros(3), a):
         env = FaraAT2Env()
-        w = ControllerActionWrapper(env, base_factory=AFxTSMC.from_env, action_repeat=1, scale=5.0,
+        w = ControllerActionWrapper(env, action_repeat=1, scale=5.0,
                                     residual_space="decoupled", hide_residual=True)
         w.reset(seed=0)
         info = w.step(action)[4]

@@ -1,5 +1,10 @@
-residual:
+# PPO hyperparameters in RL Baselines3 Zoo's own format (see sac.yml for the keys).
+FaraAT2Residual-v0:
+  n_timesteps: 60000
+  policy: agents.policies.ResidualPPOPolicy   # MlpPolicy with a zero action head
   n_envs: 2
+  normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
+  env_kwargs: {scenario: payload, base: A4, action_repeat: 10, scale: 10.0, gate_error: 0.001, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, episode_length_s: 6.0}
   learning_rate: 0.0003
   n_steps: 512
   batch_size: 128
@@ -7,11 +12,12 @@ residual:
   gamma: 0.98
   gae_lambda: 0.95
   policy_kwargs: {net_arch: [64, 64], log_std_init: -2.0}
-  normalize_obs: true
-  wrapper: {action_repeat: 10, scale: 10.0, gate_error: 0.001, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled}
-  env: {episode_length_s: 6.0}
-pure:
+FaraAT2Pure-v0:
+  n_timesteps: 60000
+  policy: MlpPolicy
   n_envs: 2
+  normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
+  env_kwargs: {scenario: payload, action_repeat: 10, scale: [100.0, 300.0, 150.0], action_penalty: 0.0, episode_length_s: 6.0}
   learning_rate: 0.0003
   n_steps: 512
   batch_size: 128
@@ -19,6 +25,3 @@ pure:
   gamma: 0.98
   gae_lambda: 0.95
   policy_kwargs: {net_arch: [64, 64]}
-  normalize_obs: true
-  wrapper: {action_repeat: 10, scale: [100.0, 300.0, 150.0], action_penalty: 0.0}
-  env: {episode_length_s: 6.0}

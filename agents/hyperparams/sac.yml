@@ -1,8 +1,17 @@
-# SAC hyperparameters, RL-Zoo style: one block per mode, overridable with
-# `fara-gym train --set key=value`. Keys under `policy_kwargs` go to the policy;
-# `wrapper` to agents.wrappers.ControllerActionWrapper; `env` to the training env.
-residual:
+# SAC hyperparameters in RL Baselines3 Zoo's own format: one block per env id, read as is by
+#   fara-gym train --mode residual --algo sac ...            (FaraAT2Residual-v0)
+#   python -m rl_zoo3.train --algo sac --env FaraAT2Residual-v0 --gym-packages fara_gym \
+#       --conf-file agents/hyperparams/sac.yml
+# Zoo keys: n_timesteps, policy, n_envs, normalize (VecNormalize arguments), env_kwargs
+# (scenario, the wrapper's ResidualConfig fields and FaraAT2-v0 options, one mapping);
+# every other key is an argument of stable_baselines3.SAC. `--set key=value` (fara-gym) or
+# `--hyperparams key:value` (Zoo) override them; dotted keys reach into env_kwargs.
+FaraAT2Residual-v0:
+  n_timesteps: 60000
+  policy: agents.policies.ResidualSACPolicy   # MlpPolicy with a zero mean head
   n_envs: 1
+  normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
+  env_kwargs: {scenario: payload, base: A4, action_repeat: 10, scale: 10.0, gate_error: 0.001, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, episode_length_s: 6.0}
   learning_rate: 0.0003
   buffer_size: 100000
   learning_starts: 1000
@@ -13,11 +22,12 @@ residual:
   gradient_steps: 1
   ent_coef: auto
   policy_kwargs: {net_arch: [64, 64], log_std_init: -3.0}
-  normalize_obs: true
-  wrapper: {action_repeat: 10, scale: 10.0, gate_error: 0.001, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled}
-  env: {episode_length_s: 6.0}
-pure:
+FaraAT2Pure-v0:
+  n_timesteps: 60000
+  policy: MlpPolicy
   n_envs: 1
+  normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
+  env_kwargs: {scenario: payload, action_repeat: 10, scale: [100.0, 300.0, 150.0], action_penalty: 0.0, episode_length_s: 6.0}
   learning_rate: 0.0003
   buffer_size: 100000
   learning_starts: 1000
@@ -28,6 +38,3 @@ pure:
   gradient_steps: 1
   ent_coef: auto
   policy_kwargs: {net_arch: [64, 64]}
-  normalize_obs: true
-  wrapper: {action_repeat: 10, scale: [100.0, 300.0, 150.0], action_penalty: 0.0}
-  env: {episode_length_s: 6.0}
