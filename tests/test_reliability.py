@@ -112,7 +112,7 @@ def test_killed_training_resumes_from_its_latest_checkpoint(tmp_path):
     out = tmp_path / "agent"
     base = [sys.executable, "-m", "fara_gym", "train", "--mode", "residual", "--algo", "sac",
             "--scenario", "paper", "--timesteps", "400", "--out", str(out), "--checkpoint-freq", "100",
-            "--eval-freq", "10000", "--no-progress", "--set", "env.episode_length_s=0.3",
+            "--eval-freq", "10000", "--no-progress", "--set", "env_kwargs.episode_length_s=0.3",
             "--set", "learning_starts=50", "--set", "policy_kwargs.net_arch=[16, 16]"]
     proc = subprocess.Popen(base, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
