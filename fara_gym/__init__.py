@@ -14,10 +14,20 @@ __all__ = ["ArmParameters", "RobotModel", "OBS", "OBS_DIM", "action_to_torque",
 __version__ = "0.1.0"
 
 EPISODE_STEPS = 30_000  # 30 s at the paper's 1 ms step
+EPISODE_S = 30.0
 
 if "FaraAT2-v0" not in registry:
+    # The 30 s episode is the env's own `episode_length_s`, not a TimeLimit: a TimeLimit
+    # would silently win over `gym.make(..., episode_length_s=31)`. `max_episode_steps=n`
+    # still adds one (and so can only shorten an episode).
     register(id="FaraAT2-v0", entry_point="fara_gym.env:FaraAT2Env",
-             max_episode_steps=EPISODE_STEPS)
+             kwargs={"episode_length_s": EPISODE_S})
+# The agents' tasks (residual RL on top of a base controller, pure RL). Entry points are
+# strings, so this does not import `agents` (a layer above): Gymnasium imports it on make.
+for _id, _entry in (("FaraAT2Residual-v0", "agents.envs:make_residual"),
+                    ("FaraAT2Pure-v0", "agents.envs:make_pure")):
+    if _id not in registry:
+        register(id=_id, entry_point=_entry)
 
 
 def __getattr__(name: str):

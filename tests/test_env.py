@@ -83,7 +83,7 @@ def test_make_by_module_path_in_fresh_interpreter(tmp_path):
         "obs, info = env.reset(seed=0)\n"
         "env.step(env.action_space.sample())\n"
         "assert obs.shape == (19,), obs.shape\n"
-        "assert env.spec.max_episode_steps == 30000, env.spec\n"
+        "assert env.spec.kwargs['episode_length_s'] == 30.0, env.spec\n"
         "env.close()\n"
         "print('ok')\n"
     )
