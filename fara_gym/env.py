@@ -82,11 +82,17 @@ class FaraAT2Env(gym.Env):
     rad drawn from the env's seeded generator), q̇(0) = 0, t = 0.
 
     ## Episode End
-    Truncation: the registered time limit (30 000 steps = 30 s; pass
-    ``max_episode_steps`` to ``gym.make`` to change it), or ``episode_length_s`` if given.
-    Termination: a non-finite state, |q̇| > ``max_velocity`` or |q| > ``max_position``;
-    ``info["termination_reason"]`` says which, and the last finite observation is
-    returned.
+    Truncation: at ``episode_length_s`` (registered default 30 s, so
+    ``gym.make("FaraAT2-v0", episode_length_s=31)`` runs 31 s; ``FaraAT2Env()`` built
+    directly has none), or earlier by a ``TimeLimit`` if ``max_episode_steps`` is passed to
+    ``gym.make``. Termination: a non-finite state, |q̇| > ``max_velocity`` or
+    |q| > ``max_position``; ``info["termination_reason"]`` says which, and the last finite
+    observation, clipped into ``observation_space``, is returned.
+
+    ## Copies
+    ``copy.deepcopy(env)`` and ``pickle`` rebuild the env from its arguments with its own
+    PyBullet client and restore the episode's state (same next steps, bit for bit);
+    ``render_mode="human"`` refuses (one GUI per process).
 
     ## Arguments
     reference: ``"paper"`` or ``"random"`` (a seeded sum of cosines per joint, new at
@@ -109,7 +115,9 @@ class FaraAT2Env(gym.Env):
     * v0: initial version.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
+    # One frame per step of 1 ms: what Gymnasium's RecordVideo needs to play in real time
+    # (fara_gym.video.RealTimeVideo renders every k-th step instead).
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 1000}
     dt = 0.001  # s, the paper's fixed step
 
     def __init__(
@@ -132,6 +140,8 @@ class FaraAT2Env(gym.Env):
         max_position: float = 2.0 * np.pi,
         render_mode: str | None = None,
     ) -> None:
+        # What a copy or an unpickled env is rebuilt from (``__getstate__``).
+        self._init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         self.reference_kind = _choice("reference", reference, REFERENCES)
         self.reference_derivatives = _choice("reference_derivatives", reference_derivatives,
                                              DERIVATIVE_MODES)
@@ -237,12 +247,46 @@ class FaraAT2Env(gym.Env):
         }
         if self.render_mode == "human":
             self.render()
+        if reason:
+            # A run-away arm overshoots the bound it is stopped at (q̇ = 50.36 > 50 rad/s):
+            # the last observation is clipped into observation_space (info keeps the truth).
+            obs = np.clip(obs, self.observation_space.low, self.observation_space.high)
         return obs, float(sum(terms.values())), bool(reason), bool(truncated), info
+
+    render_width, render_height = 480, 360  # px of an "rgb_array" frame
 
     def render(self):
         if self.render_mode == "rgb_array":
-            return self._sim.render()
+            return self._sim.render(self.render_width, self.render_height)
         return None
+
+    # ------------------------------------------------------------------ copies
+    def __getstate__(self) -> dict[str, Any]:
+        """Constructor arguments and the episode's state; ``copy.deepcopy`` and ``pickle``
+        rebuild the env from them with its own PyBullet client (never a shared one)."""
+        if self.render_mode == "human":
+            raise TypeError("a FaraAT2Env with render_mode='human' cannot be copied or pickled "
+                            "(PyBullet allows one GUI per process); make a new env instead")
+        return {"init_kwargs": self._init_kwargs, "spec": self.spec,
+                "np_random": self._np_random, "np_random_seed": self._np_random_seed,
+                "reference": self._reference, "step_count": self._step_count, "q": self._q,
+                "qd": self._qd, "prev_tau": self._prev_tau, "obs": self._obs,
+                "render_size": (self.render_width, self.render_height)}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        import copy
+
+        self.__init__(**state["init_kwargs"])
+        self.spec = state["spec"]
+        self._np_random = copy.deepcopy(state["np_random"])
+        self._np_random_seed = state["np_random_seed"]
+        self._reference = state["reference"]
+        self._table = ReferenceTable(self._reference, self.dt, self.reference_derivatives)
+        self._step_count = state["step_count"]
+        self._q, self._qd = state["q"].copy(), state["qd"].copy()
+        self._prev_tau, self._obs = state["prev_tau"].copy(), state["obs"].copy()
+        self.render_width, self.render_height = state["render_size"]
+        self._sim.reset(self._q, self._qd)
 
     def close(self) -> None:
         self._sim.close()
