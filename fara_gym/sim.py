@@ -54,7 +54,8 @@ class BulletArm:
         if gui and not os.environ.get("DISPLAY"):
             # PyBullet's GUI calls exit() when it finds no X server; fail politely instead.
             raise RuntimeError("render_mode='human' needs a display (DISPLAY is not set); "
-                               "use render_mode='rgb_array' for headless frames")
+                               "use render_mode='rgb_array' for headless frames (Gymnasium's "
+                               "check_env: pass skip_render_check=True, or run under xvfb-run)")
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.client < 0:
             raise RuntimeError("could not connect to PyBullet")
