@@ -1,0 +1,188 @@
+"""RL Zoo as a way to train: the shipped hyperparameter files in the Zoo's own format,
+the registered agent env ids, the zero-initialised residual under ``rl_zoo3.train``, and
+the configuration dataclasses that read the same files for ``fara-gym train``."""
+
+from __future__ import annotations
+
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("stable_baselines3")
+
+import fara_gym  # noqa: E402,F401  (registers the ids)
+from agents.config import MODES, ResidualConfig, TrainConfig  # noqa: E402
+from agents.train import load_hyperparams  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+HP = ROOT / "agents" / "hyperparams"
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+def test_shipped_files_are_zoo_format_and_load(algo):
+    data = yaml.safe_load((HP / f"{algo}.yml").read_text())
+    assert set(data) == set(MODES.values())  # top-level keys are env ids, as the Zoo reads them
+    for mode, env_id in MODES.items():
+        block = data[env_id]
+        assert {"n_timesteps", "policy", "env_kwargs", "normalize"} <= set(block)
+        assert not {"wrapper", "env", "normalize_obs"} & set(block)  # the old, non-Zoo keys
+        cfg = load_hyperparams(algo, mode)
+        assert cfg.n_timesteps == block["n_timesteps"] and cfg.mode == mode
+        # The residual blocks name the zero-initialised policy; pure ones the plain MlpPolicy.
+        assert cfg.policy.startswith("agents.policies.Residual") == (mode == "residual")
+
+
+@pytest.mark.parametrize("override, match", [
+    ("learning_rate=abc", "learning_rate must be a finite number"),
+    ("bogus_key=1", "unknown hyperparameter 'bogus_key'"),
+    ("batch_size=2.5", "batch_size must be an integer"),
+    ("n_envs=0", "n_envs must be an integer >= 1"),
+    ("n_timesteps=ten", "n_timesteps must be an integer"),
+    ("normalize=maybe", "normalize must be true/false"),
+    ("normalize.colour=1", "unknown normalize key"),
+    ("env_kwargs.bogus=1", "unknown env_kwargs key"),
+    ("env_kwargs.hide_residual=1", "hide_residual must be true or false"),
+    ("env_kwargs.hide_residual='False'", "hide_residual must be true or false"),
+    ("env_kwargs.action_repeat=0", "action_repeat must be an integer >= 1"),
+    ("env_kwargs.base=A9", "base must be one of"),
+    ("env_kwargs.residual_space=jerk", "residual_space must be one of"),
+    ("env_kwargs.scale=[1, 2]", "scale must be a number or 3 numbers"),
+    ("noise_type=pink", "noise_type must be one of"),
+    ("env=1", "unknown hyperparameter 'env'"),  # SAC's own argument, set by the trainer
+])
+def test_bad_keys_and_values_are_refused_with_their_name(override, match):
+    with pytest.raises(ValueError, match=match):
+        load_hyperparams("sac", "residual", overrides=[override])
+
+
+def test_unknown_yaml_key_is_refused(tmp_path):
+    block = yaml.safe_load((HP / "sac.yml").read_text())
+    block["FaraAT2Residual-v0"]["colour"] = "red"
+    path = tmp_path / "hp.yml"
+    path.write_text(yaml.safe_dump(block))
+    with pytest.raises(ValueError, match="unknown hyperparameter 'colour'"):
+        load_hyperparams("sac", "residual", path=path)
+
+
+def test_pure_mode_refuses_residual_only_options():
+    with pytest.raises(ValueError, match="only apply to mode 'residual'"):
+        load_hyperparams("sac", "pure", overrides=["env_kwargs.gate_error=0.001"])
+
+
+def test_config_keys_are_the_dataclass_fields():
+    # The wrapper options accepted in env_kwargs are exactly ResidualConfig's fields: a new
+    # field is a new key without a second list to update.
+    import dataclasses
+
+    assert ResidualConfig.keys() == tuple(f.name for f in dataclasses.fields(ResidualConfig))
+    cfg = load_hyperparams("sac", "residual", overrides=["env_kwargs.scale=[1.0, 2.0, 3.0]"])
+    assert TrainConfig.from_block("sac", "residual", cfg.to_block()).to_block() == cfg.to_block()
+
+
+@pytest.mark.parametrize("env_id, kwargs", [
+    ("FaraAT2Residual-v0", {}),
+    ("FaraAT2Residual-v0", {"action_penalty": 0.01, "log_error_weight": 0.1, "gate_error": 1e-3,
+                            "residual_space": "decoupled", "hide_residual": True, "scale": [5.0, 5.0, 10.0]}),
+    ("FaraAT2Pure-v0", {"scale": [100.0, 300.0, 150.0], "scenario": "payload"})])
+def test_registered_agent_env_ids_pass_gymnasium_check_env(env_id, kwargs):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(env_id, episode_length_s=0.05, **kwargs)
+    try:
+        # The wrappers are recreatable from env.spec (RecordConstructorArgs); the render
+        # check is skipped for the reason of test_env.py (no display for "human").
+        check_env(env.unwrapped, skip_render_check=True)
+        check_env(env, skip_render_check=True)
+        remade = env.spec.make()
+        assert [type(w).__name__ for w in _stack(remade)] == [type(w).__name__ for w in _stack(env)]
+        remade.close()
+    finally:
+        env.close()
+
+
+def _stack(env):
+    out = []
+    while isinstance(env, gym.Wrapper):
+        out.append(env)
+        env = env.env
+    return out
+
+
+def test_importing_fara_gym_does_not_import_agents():
+    code = "import sys, fara_gym, gymnasium as gym; gym.spec('FaraAT2Residual-v0'); print('agents' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def _zoo(tmp_path: Path, env_id: str, extra: list[str]) -> Path:
+    block = yaml.safe_load((HP / "sac.yml").read_text())[env_id]
+    env_kwargs = {**block["env_kwargs"], "scenario": "paper", "episode_length_s": 0.3}
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "sac", "--env", env_id,
+           "--gym-packages", "fara_gym", "--conf-file", str(HP / "sac.yml"), "-n", "200",
+           "--eval-freq", "-1", "--log-folder", str(tmp_path), "--seed", "0", "--device", "cpu",
+           "-params", f"env_kwargs:{env_kwargs!r}", *extra]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    folder = tmp_path / "sac" / f"{env_id}_1"
+    assert (folder / f"{env_id}.zip").is_file() and (folder / env_id / "vecnormalize.pkl").is_file()
+    return folder
+
+
+@pytest.mark.slow  # two Zoo processes, ~30 s each on the shared 2-core machine
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_rl_zoo_trains_residual_and_the_untrained_residual_is_afxtsmc(tmp_path):
+    """``python -m rl_zoo3.train`` with the shipped file, as the README prints it. With
+    learning_starts above the run's 200 steps the network is never updated: the policy the
+    Zoo built from the file's ``policy:`` name must then apply zero residual, so the agent's
+    episode is AFxTSMC's, bit for bit."""
+    pytest.importorskip("rl_zoo3")
+    from stable_baselines3 import SAC
+
+    from agents.evaluate import run_episode
+    from agents.policies import ResidualSACPolicy
+    from controllers import AFxTSMC
+    from fara_gym.env import FaraAT2Env
+
+    env_id = MODES["residual"]
+    folder = _zoo(tmp_path, env_id, ["learning_starts:1000"])
+    model = SAC.load(str(folder / f"{env_id}.zip"), device="cpu")
+    assert isinstance(model.policy, ResidualSACPolicy)
+    with open(folder / env_id / "vecnormalize.pkl", "rb") as f:
+        norm = pickle.load(f)
+    norm.training = False
+    actions = []
+
+    class Agent:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            action, _ = model.predict(norm.normalize_obs(obs), deterministic=True)
+            actions.append(action)
+            return action, None
+
+    block = yaml.safe_load((HP / "sac.yml").read_text())[env_id]
+    env = gym.make(env_id, **{**block["env_kwargs"], "scenario": "paper", "episode_length_s": 0.3})
+    agent = run_episode(env, Agent(), seed=0)
+    env.close()
+    bare = FaraAT2Env(episode_length_s=0.3)
+    base = run_episode(bare, AFxTSMC.from_env(bare), seed=0)
+    bare.close()
+    assert np.all(np.concatenate(actions) == 0.0)
+    for key in ("rmse_transient", "chattering", "max_abs_error_steady", "simulated_s"):
+        np.testing.assert_array_equal(agent[key], base[key])  # bit for bit
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_rl_zoo_trains_pure_mode(tmp_path):
+    pytest.importorskip("rl_zoo3")
+    from stable_baselines3 import SAC
+
+    env_id = MODES["pure"]
+    folder = _zoo(tmp_path, env_id, ["learning_starts:50"])
+    model = SAC.load(str(folder / f"{env_id}.zip"), device="cpu")
+    assert model.num_timesteps == 200 and model._n_updates > 0  # it trained, after step 50
