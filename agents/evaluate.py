@@ -58,22 +58,74 @@ def _candidates(controllers: list[str], agents: list[str]):
         yield agent.name, (lambda env, a=agent: (a.wrap(env), a))
 
 
-def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes: int, out: str | Path,
-             duration_s: float = 30.0, seed: int = 0, initial_noise: float = 0.0,
-             progress: bool = True) -> dict:
-    """Every candidate on episodes seeded seed..seed+episodes−1; writes evaluation.json/.md/.png."""
+def parse_env_kwargs(items: list[str]) -> dict[str, Any]:
+    """``["payload_mass=5", "reference=random"]`` → a dict (YAML values: numbers, booleans,
+    lists such as ``[0.1, 0, 0]``); ``ValueError`` on a malformed item. Keys and values are
+    validated by the env itself (``evaluate``)."""
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = str(item).partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--env-kwargs takes key=value, got {item!r}")
+        try:
+            out[key.strip()] = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"--env-kwargs {key}: cannot parse {text!r}: {exc}") from None
+    return out
+
+
+def _env_options(scenario: str, env_kwargs: dict[str, Any], duration_s: float,
+                 initial_noise: float) -> dict[str, Any]:
+    """The scenario's options, then ``env_kwargs``; unknown keys and the two options the
+    command sets itself are refused, and one env is built to validate the values."""
+    import inspect
+
     from fara_gym.env import FaraAT2Env
 
-    kwargs = scenario_kwargs(scenario)
+    valid = set(inspect.signature(FaraAT2Env.__init__).parameters) - {"self", "render_mode"}
+    own = {"episode_length_s": "--duration", "initial_position_noise": "--initial-noise"}
+    for key in env_kwargs:
+        if key in own:
+            raise ValueError(f"--env-kwargs {key}: set it with {own[key]}")
+        if key not in valid:
+            raise ValueError(f"--env-kwargs: unknown env option {key!r}; valid: {sorted(valid - set(own))}")
+    options = {**scenario_kwargs(scenario), **env_kwargs, "episode_length_s": duration_s,
+               "initial_position_noise": initial_noise}
+    FaraAT2Env(**options).close()  # a bad value fails here, before any episode or file
+    return options
+
+
+def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes: int, out: str | Path,
+             duration_s: float = 30.0, seed: int = 0, initial_noise: float = 0.0,
+             progress: bool = True, env_kwargs: dict[str, Any] | None = None,
+             video: bool = False, video_fps: float = 25.0) -> dict:
+    """Every candidate on episodes seeded seed..seed+episodes−1; writes evaluation.json/.md/.png.
+
+    ``env_kwargs``: ``FaraAT2-v0`` options on top of the scenario's. ``video``: each
+    candidate's first episode is also written to ``out/videos/<candidate>.mp4`` in real
+    time (``fara_gym.video.RealTimeVideo``; the 'video' extra).
+    """
+    from fara_gym.env import FaraAT2Env
+
+    env_kwargs = dict(env_kwargs or {})
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     if not (duration_s > 0):
         raise ValueError(f"duration must be > 0 s, got {duration_s}")
     if not controllers and not agents:
         raise ValueError("nothing to evaluate: give --controllers and/or --agent")
+    kwargs = _env_options(scenario, env_kwargs, duration_s, initial_noise)
+    if video:
+        from fara_gym.video import check_video_support
+
+        check_video_support()
     candidates = list(_candidates(controllers, agents))
     results: dict[str, Any] = {"scenario": scenario, "episodes": episodes, "duration_s": duration_s,
                                "seed": seed, "initial_noise": initial_noise, "candidates": {}}
+    if env_kwargs:
+        results["env_kwargs"] = env_kwargs
     bar = None
     if progress:
         try:
@@ -84,8 +136,14 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
     for label, build in candidates:
         per_episode = []
         for i in range(episodes):
-            env, policy = build(FaraAT2Env(**kwargs, episode_length_s=duration_s,
-                                           initial_position_noise=initial_noise))
+            if video and i == 0:
+                from fara_gym.video import RealTimeVideo
+
+                base = RealTimeVideo(FaraAT2Env(**kwargs, render_mode="rgb_array"),
+                                     Path(out) / "videos" / f"{_file_label(label)}.mp4", fps=video_fps)
+            else:
+                base = FaraAT2Env(**kwargs)
+            env, policy = build(base)
             try:
                 per_episode.append(run_episode(env, policy, seed + i))
             finally:
@@ -103,6 +161,10 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
     except ImportError:
         pass
     return results
+
+
+def _file_label(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
 
 
 def _aggregate(per_episode: list[dict]) -> dict:
@@ -126,10 +188,23 @@ def markdown(results: dict) -> str:
              "", "Mean ± std over episodes, per joint (J1, J2, J3).", "",
              "| candidate | RMSE 0–1.5 s [rad] | RMSE 1.5 s–end [rad] | chattering Σ\\|Δτ\\| [N·m] | max \\|e\\| after 1.5 s [rad] | diverged |",
              "|---|---|---|---|---|---|"]
+    empty = False
     for label, c in results["candidates"].items():
-        cells = [", ".join(f"{m:.3g}±{s:.2g}" for m, s in zip(c[k]["mean"], c[k]["std"])) for k in METRICS]
+        cells = []
+        for k in METRICS:
+            parts = []
+            for m, s in zip(c[k]["mean"], c[k]["std"]):
+                if np.isfinite(m):
+                    parts.append(f"{m:.3g}±{s:.2g}")
+                else:  # no sample in the window (an episode shorter than 1.5 s, or diverged)
+                    parts.append("–")
+                    empty = True
+            cells.append(", ".join(parts))
         div = f"{c['terminated']} ({'; '.join(c['termination_reasons'])})" if c["terminated"] else "0"
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {div} |")
+    if empty:
+        lines += ["", "– : no sample in that window (the steady-state window starts at 1.5 s: "
+                  "use --duration > 1.5, or the episode ended before it)."]
     return "\n".join(lines) + "\n"
 
 

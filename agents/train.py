@@ -160,8 +160,8 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
           scenario: str | None = None, hyperparams: str | Path | None = None,
           overrides: list[str] | None = None, eval_freq: int = 5000, eval_episodes: int = 1,
           checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True,
-          log=print) -> Path:
-    """Train one agent; return the output folder.
+          log=print) -> Path | None:
+    """Train one agent; return the output folder (None if there was nothing to train).
 
     ``timesteps`` (default: the file's ``n_timesteps``) is the total number of agent steps:
     on ``resume`` training continues up to it, and a folder that already has that many
@@ -200,7 +200,7 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
     if source is not None and source["steps"] >= timesteps:
         log(f"fara-gym train: {out} already has {source['steps']} agent steps >= --timesteps "
             f"{timesteps} (a total, not an increment); nothing to train, nothing rewritten")
-        return out
+        return None
 
     block = cfg.to_block()
     if scenario != cfg.env_kwargs.get("scenario"):

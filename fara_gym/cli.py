@@ -6,6 +6,9 @@ import argparse
 import os
 import sys
 
+DESCRIPTION = ("fara-gym: the FARA-AT2 arm of Vo et al. (2025) as a Gymnasium env; reproduce the "
+               "paper, train and evaluate RL agents, benchmark.")
+
 
 def _positive_float(text: str) -> float:
     try:
@@ -29,7 +32,11 @@ def _experiments(text: str) -> tuple[str, ...]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fara-gym", description=__doc__)
+    from fara_gym import __version__
+
+    # Plain text, not the module docstring: argparse prints RST markup as it is.
+    parser = argparse.ArgumentParser(prog="fara-gym", description=DESCRIPTION)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     rep = sub.add_parser("reproduce", help="run the paper's Examples 1 and 2, write tables and figures")
     rep.add_argument("--out", default="results", help="output folder (default: %(default)s)")
@@ -44,16 +51,25 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train a Stable-Baselines3 agent (needs the 'rl' extra)")
     tr.add_argument("--mode", choices=("residual", "pure"), default="residual")
     tr.add_argument("--algo", choices=("sac", "td3", "ppo"), default="sac")
-    tr.add_argument("--timesteps", type=_positive_int, default=30_000, help="agent steps")
+    tr.add_argument("--timesteps", type=_positive_int, default=None,
+                    help="total agent steps (default: the file's n_timesteps). With --resume, "
+                         "training continues up to this total; a folder that already has it is "
+                         "reported and left unchanged")
     tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--scenario", default="payload", help="paper, payload, heavy_mismatch")
+    tr.add_argument("--scenario", default=None,
+                    help="paper, payload, heavy_mismatch or a mix such as paper+payload "
+                         "(default: the file's env_kwargs.scenario)")
     tr.add_argument("--out", required=True, help="output folder")
-    tr.add_argument("--hyperparams", default=None, help="YAML file (default: agents/hyperparams/<algo>.yml)")
+    tr.add_argument("--hyperparams", default=None,
+                    help="RL-Zoo format YAML file (default: agents/hyperparams/<algo>.yml)")
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a hyperparameter (dotted keys for nested ones); repeatable")
+                    help="override a hyperparameter (dotted keys for nested ones, e.g. "
+                         "env_kwargs.scale=20); repeatable")
     tr.add_argument("--eval-freq", type=_positive_int, default=5000)
     tr.add_argument("--checkpoint-freq", type=_positive_int, default=5000)
-    tr.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    tr.add_argument("--resume", action="store_true",
+                    help="continue from the latest checkpoint in --out, or from its model.zip "
+                         "if the run was shorter than --checkpoint-freq")
     tr.add_argument("--no-progress", action="store_true")
 
     be = sub.add_parser("bench", help="benchmark the simulation loop (figures and ratios to the PyBullet floor)")
@@ -70,6 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--initial-noise", type=float, default=0.0,
                     help="half-width of a uniform offset on q(0) [rad], drawn per seed")
+    ev.add_argument("--env-kwargs", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                    help="FaraAT2-v0 options on top of the scenario (e.g. payload_mass=5 "
+                         "reference=random), validated like the env's")
+    ev.add_argument("--video", action="store_true",
+                    help="write videos/<candidate>.mp4 of each candidate's first episode, in real "
+                         "time (needs the 'video' extra)")
     ev.add_argument("--out", default="evaluation")
     return parser
 
@@ -93,14 +115,16 @@ def _run(args: argparse.Namespace) -> int:
         out = train(args.mode, args.algo, args.timesteps, args.seed, args.out, args.scenario,
                     args.hyperparams, args.set, args.eval_freq, checkpoint_freq=args.checkpoint_freq,
                     resume=args.resume, progress_bar=not args.no_progress)
-        print(f"wrote {out}/model.zip, vecnormalize.pkl, config.json")
+        if out is not None:
+            print(f"wrote {out}/model.zip, vecnormalize.pkl, config.json")
         return 0
     if args.command == "evaluate":
-        from agents.evaluate import evaluate
+        from agents.evaluate import evaluate, parse_env_kwargs
 
         names = [c.strip() for c in args.controllers.split(",") if c.strip()]
         evaluate(args.scenario, names, args.agent, args.episodes, args.out, args.duration,
-                 args.seed, args.initial_noise)
+                 args.seed, args.initial_noise, env_kwargs=parse_env_kwargs(args.env_kwargs),
+                 video=args.video)
         from pathlib import Path
 
         print((Path(args.out) / "evaluation.md").read_text())

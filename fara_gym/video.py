@@ -18,6 +18,14 @@ import numpy as np
 from gymnasium.utils import RecordConstructorArgs
 
 
+def check_video_support() -> None:
+    """``ValueError`` naming the extra if moviepy is missing."""
+    try:
+        import moviepy  # noqa: F401
+    except ImportError:
+        raise ValueError("video needs the 'video' extra: pip install 'fara-gym[video]'") from None
+
+
 class RealTimeVideo(gym.Wrapper, RecordConstructorArgs):
     """Record the first episode of ``env`` (a ``FaraAT2-v0`` env, or a wrapper of one that
     steps it once per call) to ``path`` (.mp4), written when the episode ends or on
@@ -37,10 +45,7 @@ class RealTimeVideo(gym.Wrapper, RecordConstructorArgs):
         if env.unwrapped.render_mode != "rgb_array":
             raise ValueError("RealTimeVideo needs an env made with render_mode='rgb_array', "
                              f"got render_mode={env.unwrapped.render_mode!r}")
-        try:
-            import moviepy  # noqa: F401
-        except ImportError:
-            raise ValueError("video needs the 'video' extra: pip install 'fara-gym[video]'") from None
+        check_video_support()
         dt = float(env.unwrapped.dt)
         if not (isinstance(fps, (int, float)) and 0 < fps <= 1.0 / dt):
             raise ValueError(f"fps must be in (0, {1.0 / dt:g}], got {fps!r}")
