@@ -48,9 +48,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
     rep.add_argument("--force", action="store_true", help="rerun runs already finished in --out")
     rep.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    from agents.config import ALGOS, MODES  # defined once there (no SB3 import)
+
     tr = sub.add_parser("train", help="train a Stable-Baselines3 agent (needs the 'rl' extra)")
-    tr.add_argument("--mode", choices=("residual", "pure"), default="residual")
-    tr.add_argument("--algo", choices=("sac", "td3", "ppo"), default="sac")
+    tr.add_argument("--mode", choices=tuple(MODES), default="residual")
+    tr.add_argument("--algo", choices=ALGOS, default="sac")
     tr.add_argument("--timesteps", type=_positive_int, default=None,
                     help="total agent steps (default: the file's n_timesteps). With --resume, "
                          "training continues up to this total; a folder that already has it is "
