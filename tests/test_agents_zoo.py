@@ -186,3 +186,32 @@ def test_rl_zoo_trains_pure_mode(tmp_path):
     folder = _zoo(tmp_path, env_id, ["learning_starts:50"])
     model = SAC.load(str(folder / f"{env_id}.zip"), device="cpu")
     assert model.num_timesteps == 200 and model._n_updates > 0  # it trained, after step 50
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.parametrize("base", ["CT", "A1"])
+def test_config_json_rebuilds_the_agent_with_its_base_controller(tmp_path, base):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.policy import AgentPolicy
+    from agents.train import train
+    from agents.wrappers import ResidualAction
+    from controllers import METHODS
+    from fara_gym.env import FaraAT2Env
+
+    out = tmp_path / "agent"
+    train("residual", "sac", 60, seed=0, out=out, scenario="paper",
+          overrides=["env_kwargs.episode_length_s=0.1", "learning_starts=1000", f"env_kwargs.base={base}",
+                     "policy_kwargs.net_arch=[8]"], eval_freq=1000, checkpoint_freq=1000, progress_bar=False)
+    import json
+
+    config = json.loads((out / "config.json").read_text())
+    assert config["env_id"] == "FaraAT2Residual-v0" and config["hyperparams"]["env_kwargs"]["base"] == base
+    agent = AgentPolicy(out)
+    assert isinstance(agent.normalizer, VecNormalize)  # SB3's own, not a re-implementation
+    env = agent.wrap(FaraAT2Env())
+    layer = env
+    while not isinstance(layer, ResidualAction):
+        layer = layer.env
+    assert type(layer.base) is METHODS[base]
+    env.close()
