@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.config import ALGOS, ResidualConfig, algo_class, split_env_kwargs
+from agents.config import ALGOS, RESIDUAL_ONLY, ResidualConfig, algo_class, split_env_kwargs
 from agents.envs import make_agent_env
 from agents.train import load_config
 from agents.wrappers import wrap_agent_env
@@ -82,7 +82,7 @@ class AgentPolicy:
         first = self.scenario.split("+")[0]
         kw = self.wrapper_config.to_dict()
         if self.mode == "pure":
-            kw = {k: v for k, v in kw.items() if k not in ("base", "gate_error", "hide_residual", "residual_space")}
+            kw = {k: v for k, v in kw.items() if k not in RESIDUAL_ONLY}
         return make_agent_env(self.mode, scenario=first, **kw, **self.env_options)
 
     def predict(self, observation: NDArray, state: Any = None, episode_start: NDArray | None = None,

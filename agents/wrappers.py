@@ -31,7 +31,7 @@ import numpy as np
 from gymnasium.utils import RecordConstructorArgs
 from numpy.typing import ArrayLike, NDArray
 
-from agents.config import ResidualConfig, check_choice, RESIDUAL_SPACES
+from agents.config import MODES, RESIDUAL_SPACES, ResidualConfig, check_bool, check_choice, check_number
 from fara_gym.spaces import OBS, torque_to_action
 
 OBS_DIM_AGENT = 20
@@ -57,10 +57,8 @@ def _agent_action(action: ArrayLike) -> NDArray:
 
 
 def _scale_vector(scale: Any) -> NDArray:
-    s = np.broadcast_to(np.asarray(scale, dtype=np.float64), (3,)).copy()
-    if not (np.all(np.isfinite(s)) and np.all(s > 0)):
-        raise ValueError(f"scale must be finite and > 0 N·m, got {scale!r}")
-    return s
+    """``scale`` (a number or 3) as (3,) [N·m], each finite and > 0 (``ResidualConfig``'s rule)."""
+    return ResidualConfig(scale=scale).scale_vector
 
 
 def _unit_box() -> gym.spaces.Box:
@@ -121,11 +119,10 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
 
         check_choice("base", base, METHODS)
         check_choice("residual_space", residual_space, RESIDUAL_SPACES)
-        if gate_error is not None and not (np.isfinite(gate_error) and gate_error > 0):
-            raise ValueError(f"gate_error must be None or > 0 rad, got {gate_error!r}")
         self.scale = _scale_vector(scale)
-        self.gate_error = gate_error
-        self.hide_residual = bool(hide_residual)
+        self.gate_error = None if gate_error is None else check_number("gate_error", gate_error, 0.0,
+                                                                       strict_low=True)
+        self.hide_residual = check_bool("hide_residual", hide_residual)
         self.residual_space = residual_space
         self.base = METHODS[base].from_env(env)
         self._nominal = env.unwrapped.nominal_model
@@ -192,11 +189,8 @@ class RewardShaping(gym.Wrapper, RecordConstructorArgs):
     def __init__(self, env: gym.Env, action_penalty: float = 0.0, log_error_weight: float = 0.0) -> None:
         RecordConstructorArgs.__init__(self, action_penalty=action_penalty, log_error_weight=log_error_weight)
         gym.Wrapper.__init__(self, env)
-        for name, w in (("action_penalty", action_penalty), ("log_error_weight", log_error_weight)):
-            if not (np.isfinite(w) and w >= 0):
-                raise ValueError(f"{name} must be >= 0, got {w!r}")
-        self.action_penalty = float(action_penalty)
-        self.log_error_weight = float(log_error_weight)
+        self.action_penalty = check_number("action_penalty", action_penalty, 0.0)
+        self.log_error_weight = check_number("log_error_weight", log_error_weight, 0.0)
 
     def step(self, action: ArrayLike):
         a = _agent_action(action)
@@ -216,10 +210,7 @@ class ActionRepeat(gym.Wrapper, RecordConstructorArgs):
     def __init__(self, env: gym.Env, action_repeat: int = 10) -> None:
         RecordConstructorArgs.__init__(self, action_repeat=action_repeat)
         gym.Wrapper.__init__(self, env)
-        if not (isinstance(action_repeat, (int, np.integer)) and not isinstance(action_repeat, bool)
-                and action_repeat >= 1):
-            raise ValueError(f"action_repeat must be an integer >= 1, got {action_repeat!r}")
-        self.action_repeat = int(action_repeat)
+        self.action_repeat = check_number("action_repeat", action_repeat, 1, integer=True)
 
     def step(self, action: ArrayLike):
         total, errors, torques = 0.0, [], []
@@ -252,7 +243,7 @@ class AgentObservation(gym.ObservationWrapper, RecordConstructorArgs):
 def wrap_agent_env(env: gym.Env, mode: str, config: ResidualConfig | None = None) -> gym.Env:
     """The agent's stack on ``env`` (a ``FaraAT2-v0`` env) for ``mode`` ("residual"/"pure")."""
     config = config or ResidualConfig()
-    check_choice("mode", mode, ("residual", "pure"))
+    check_choice("mode", mode, MODES)
     scale = config.to_dict()["scale"]
     if mode == "residual":
         env = ResidualAction(env, base=config.base, scale=scale, gate_error=config.gate_error,

@@ -85,6 +85,7 @@ def test_config_keys_are_the_dataclass_fields():
     assert TrainConfig.from_block("sac", "residual", cfg.to_block()).to_block() == cfg.to_block()
 
 
+@pytest.mark.filterwarnings("ignore:.*different from the unwrapped version")  # checked on purpose
 @pytest.mark.parametrize("env_id, kwargs", [
     ("FaraAT2Residual-v0", {}),
     ("FaraAT2Residual-v0", {"action_penalty": 0.01, "log_error_weight": 0.1, "gate_error": 1e-3,
@@ -189,7 +190,7 @@ def test_rl_zoo_trains_pure_mode(tmp_path):
 
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
-@pytest.mark.parametrize("base", ["CT", "A1"])
+@pytest.mark.parametrize("base", ["CT"])  # not the default A4: the name must travel
 def test_config_json_rebuilds_the_agent_with_its_base_controller(tmp_path, base):
     from stable_baselines3.common.vec_env import VecNormalize
 
