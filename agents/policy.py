@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.config import ALGOS, RESIDUAL_ONLY, ResidualConfig, algo_class, split_env_kwargs
+from agents.config import ALGOS, ENV_IDS, RESIDUAL_ONLY, ResidualConfig, algo_class, split_env_kwargs
 from agents.envs import make_agent_env
 from agents.train import load_config
 from agents.wrappers import wrap_agent_env
@@ -32,8 +32,43 @@ def agent_env_config(config: dict) -> tuple[str, str, ResidualConfig, dict[str, 
     return mode, config.get("scenario") or scenario or "paper", wrapper, env_options
 
 
+def _zoo_yaml(path: Path) -> dict:
+    """A Zoo ``config.yml``/``args.yml``: YAML whose only non-safe tag is an OrderedDict
+    (a list of key/value pairs), read without executing anything."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def ordered(loader, node):
+        return {k: v for k, v in loader.construct_sequence(node.value[0], deep=True)} if node.value else {}
+
+    Loader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", ordered)
+    try:
+        return yaml.load(path.read_text(), Loader=Loader)
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f"cannot read {path}: {exc}") from None
+
+
+def zoo_run(folder: Path) -> tuple[dict, Path, Path] | None:
+    """(config, model, vecnormalize) of an RL-Zoo run folder (``logs/sac/FaraAT2Residual-v0_1``),
+    None if ``folder`` is not one."""
+    for env_id in ENV_IDS:
+        model = folder / f"{env_id}.zip"
+        if model.is_file() and (folder / env_id / "config.yml").is_file():
+            block = _zoo_yaml(folder / env_id / "config.yml")
+            args = _zoo_yaml(folder / env_id / "args.yml") if (folder / env_id / "args.yml").is_file() else {}
+            env_kwargs = args.get("env_kwargs") or block.get("env_kwargs") or {}  # the CLI's win
+            config = {"mode": ENV_IDS[env_id], "algo": args.get("algo"), "env_id": env_id,
+                      "scenario": env_kwargs.get("scenario"),
+                      "hyperparams": {**block, "env_kwargs": env_kwargs}}
+            return config, model, folder / env_id / "vecnormalize.pkl"
+    return None
+
+
 class AgentPolicy:
-    """Load ``model.zip``, ``vecnormalize.pkl`` and ``config.json`` from ``folder``.
+    """Load ``model.zip``, ``vecnormalize.pkl`` and ``config.json`` from ``folder`` (made by
+    ``fara-gym train``), or an RL-Zoo run folder (``<env id>.zip``, ``<env id>/config.yml``).
 
     ``wrap(env)`` puts a ``FaraAT2-v0`` env in the wrappers the agent was trained with
     (same mode, base controller, rate, scale, gate); ``predict`` normalises the wrappers'
@@ -43,8 +78,12 @@ class AgentPolicy:
     def __init__(self, folder: str | Path) -> None:
         folder = Path(folder)
         self.folder = folder
-        self.config = load_config(folder)
-        model_path = folder / "model.zip"
+        zoo = zoo_run(folder)
+        if zoo is not None:  # trained by python -m rl_zoo3.train
+            self.config, model_path, norm_path = zoo
+        else:
+            self.config = load_config(folder)
+            model_path, norm_path = folder / "model.zip", folder / "vecnormalize.pkl"
         if not model_path.is_file():
             raise ValueError(f"{folder} has no model.zip")
         if self.config.get("algo") not in ALGOS:
@@ -58,7 +97,6 @@ class AgentPolicy:
         normalized = hp.get("normalize", False) is not False if "env_kwargs" in hp else hp.get("normalize_obs", True)
         self.normalizer = None  # stable_baselines3's VecNormalize, statistics frozen
         if normalized:
-            norm_path = folder / "vecnormalize.pkl"
             if not norm_path.is_file():
                 raise ValueError(f"{folder} was trained with observation normalisation but has no vecnormalize.pkl")
             with open(norm_path, "rb") as f:

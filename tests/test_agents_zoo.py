@@ -176,6 +176,17 @@ def test_rl_zoo_trains_residual_and_the_untrained_residual_is_afxtsmc(tmp_path):
     for key in ("rmse_transient", "chattering", "max_abs_error_steady", "simulated_s"):
         np.testing.assert_array_equal(agent[key], base[key])  # bit for bit
 
+    # fara-gym evaluate reads the Zoo's run folder as it is (model, config.yml, normaliser).
+    from agents.policy import AgentPolicy
+
+    loaded = AgentPolicy(folder)
+    assert loaded.mode == "residual" and loaded.wrapper_config.base == "A4"
+    wrapped = loaded.wrap(FaraAT2Env(episode_length_s=0.3))
+    again = run_episode(wrapped, loaded, seed=0)
+    wrapped.close()
+    for key in ("rmse_transient", "chattering", "max_abs_error_steady"):
+        np.testing.assert_array_equal(again[key], base[key])
+
 
 @pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -187,6 +198,10 @@ def test_rl_zoo_trains_pure_mode(tmp_path):
     folder = _zoo(tmp_path, env_id, ["learning_starts:50"])
     model = SAC.load(str(folder / f"{env_id}.zip"), device="cpu")
     assert model.num_timesteps == 200 and model._n_updates > 0  # it trained, after step 50
+    from agents.policy import AgentPolicy
+
+    agent = AgentPolicy(folder)
+    assert agent.mode == "pure" and agent.wrapper_config.scale == (100.0, 300.0, 150.0)
 
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
