@@ -50,6 +50,9 @@ def agent_features(obs: NDArray, base_torque: NDArray, scale: NDArray) -> NDArra
 
 def _agent_action(action: ArrayLike) -> NDArray:
     """A finite (3,) action clipped to [-1, 1] (float64); ``ValueError`` otherwise."""
+    if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == (3,) \
+            and np.abs(action).max() <= 1.0:  # already an agent action (NaN fails the test)
+        return action
     a = np.asarray(action, dtype=np.float64)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
         raise ValueError(f"action must be a finite array of shape (3,), got {action!r}")
@@ -214,6 +217,9 @@ class ActionRepeat(gym.Wrapper, RecordConstructorArgs):
 
     def step(self, action: ArrayLike):
         total, errors, torques = 0.0, [], []
+        if isinstance(action, np.ndarray) and action.dtype == np.float32:
+            # SB3's float32 action, widened once (exactly) rather than at every repeated step.
+            action = action.astype(np.float64)
         for _ in range(self.action_repeat):
             obs, reward, terminated, truncated, info = self.env.step(action)
             total += reward
