@@ -195,9 +195,9 @@ def test_rl_zoo_trains_pure_mode(tmp_path):
     from stable_baselines3 import SAC
 
     env_id = MODES["pure"]
-    folder = _zoo(tmp_path, env_id, ["learning_starts:50"])
+    folder = _zoo(tmp_path, env_id, ["learning_starts:180", "batch_size:16"])  # 20 small updates
     model = SAC.load(str(folder / f"{env_id}.zip"), device="cpu")
-    assert model.num_timesteps == 200 and model._n_updates > 0  # it trained, after step 50
+    assert model.num_timesteps == 200 and model._n_updates > 0  # it trained, after step 180
     from agents.policy import AgentPolicy
 
     agent = AgentPolicy(folder)
