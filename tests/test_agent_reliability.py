@@ -21,7 +21,7 @@ from agents.evaluate import agent_labels, evaluate  # noqa: E402
 from agents.train import train  # noqa: E402
 from fara_gym.cli import main  # noqa: E402
 
-FAST = ["env.episode_length_s=0.3", "learning_starts=50", "policy_kwargs.net_arch=[16, 16]"]
+FAST = ["env_kwargs.episode_length_s=0.3", "learning_starts=50", "policy_kwargs.net_arch=[16, 16]"]
 
 
 def _train(out, steps=100, **kw):
@@ -156,12 +156,12 @@ TRAIN_CASES = [
     ("gamma 2", ["--set", "gamma=2"], "gamma"),
     ("gamma text", ["--set", "gamma=high"], "gamma"),
     ("batch_size float", ["--set", "batch_size=2.5"], "batch_size"),
-    ("normalize_obs text", ["--set", "normalize_obs=no thanks"], "normalize_obs"),
-    ("normalize_obs int", ["--set", "normalize_obs=1"], "normalize_obs"),
-    ("friction none", ["--set", "env.friction=none"], "friction"),
-    ("disturbance text", ["--set", "env.disturbance=maybe"], "disturbance"),
-    ("disturbance nan", ["--set", "env.disturbance=.nan"], "disturbance"),
-    ("disturbance list", ["--set", "env.disturbance=[0, 0, 0]"], "disturbance"),
+    ("normalize text", ["--set", "normalize=no thanks"], "normalize"),
+    ("normalize int", ["--set", "normalize=1"], "normalize"),
+    ("friction none", ["--set", "env_kwargs.friction=none"], "friction"),
+    ("disturbance text", ["--set", "env_kwargs.disturbance=maybe"], "disturbance"),
+    ("disturbance nan", ["--set", "env_kwargs.disturbance=.nan"], "disturbance"),
+    ("disturbance list", ["--set", "env_kwargs.disturbance=[0, 0, 0]"], "disturbance"),
     ("bogus key", ["--set", "bogus_key=1"], "bogus_key"),
     ("seed -1", ["--seed", "-1"], "--seed"),
     ("resume nothing", ["--resume"], "no checkpoint"),
@@ -389,11 +389,11 @@ def test_a_kill_inside_a_checkpoint_write_leaves_the_previous_one_to_resume_from
 
 
 @pytest.mark.parametrize("block, match", [
-    ("residual:\n  learning_rate: 0.001\n  bogus_key: 1\n", "bogus_key"),
-    ("residual:\n  gamma: 2\n", "gamma"),
-    ("residual:\n  normalize_obs: no thanks\n", "normalize_obs"),
-    ("residual:\n  env: {friction: none}\n", "friction"),
-    ("residual:\n  env: {initial_position: [100, 0, 0]}\n", "max_position"),
+    ("FaraAT2Residual-v0:\n  n_timesteps: 100\n  policy: MlpPolicy\n  learning_rate: 0.001\n  bogus_key: 1\n", "bogus_key"),
+    ("FaraAT2Residual-v0:\n  n_timesteps: 100\n  policy: MlpPolicy\n  gamma: 2\n", "gamma"),
+    ("FaraAT2Residual-v0:\n  n_timesteps: 100\n  policy: MlpPolicy\n  normalize: no thanks\n", "normalize"),
+    ("FaraAT2Residual-v0:\n  n_timesteps: 100\n  policy: MlpPolicy\n  env_kwargs: {friction: none}\n", "friction"),
+    ("FaraAT2Residual-v0:\n  n_timesteps: 100\n  policy: MlpPolicy\n  env_kwargs: {initial_position: [100, 0, 0]}\n", "max_position"),
 ])
 def test_a_hyperparameter_file_with_a_bad_key_or_value_is_refused(block, match, tmp_path, capsys,
                                                                  monkeypatch):
@@ -422,7 +422,7 @@ def test_evaluate_removes_stale_temporaries_of_a_killed_run(tmp_path):
 def test_ppo_resumes_from_a_checkpoint_taken_between_rollouts(tmp_path, monkeypatch):
     # PPO's checkpoints fall between rollouts, rarely on an episode boundary: the manifest
     # says so (exact: false) and the resumed run continues from fresh episodes.
-    fast_ppo = ["env.episode_length_s=0.3", "n_steps=64", "batch_size=32", "n_epochs=2",
+    fast_ppo = ["env_kwargs.episode_length_s=0.3", "n_steps=64", "batch_size=32", "n_epochs=2",
                 "policy_kwargs.net_arch=[16, 16]"]
 
     class Stop(Exception):
