@@ -10,9 +10,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from controllers._math import floored_abs, spow
 from controllers.base import ControllerPolicy, StepModel
 from controllers.config import NON_NEGATIVE, POSITIVE, check_fields
+from controllers.laws import afxtsmc_adapt, afxtsmc_law, afxtsmc_step, as_record, as_struct, record_type
 from controllers.observers import TOSMO, TOSMOGains
 
 GAMMA_READINGS = ("psi2_squared", "psi2_half")
@@ -102,34 +102,43 @@ class AFxTSMCConfig:
         return replace(cls(), observer=TOSMOGains.from_bound(bound))
 
 
+# What the laws read (``controllers.laws.afxtsmc_law``/``afxtsmc_adapt``): every numeric
+# field of the config by name, plus the values the string readings select and the
+# surface's constant k = (1/κ1)^(1/ρ1) (computed once, not per element and step).
+AFxTSMCParams = record_type(AFxTSMCConfig, "AFxTSMCParams", derived=("c_gamma", "decay_product", "k"))
+
+
+def afxtsmc_params(config: AFxTSMCConfig) -> AFxTSMCParams:
+    """The record of ``config`` for the laws."""
+    return as_record(AFxTSMCParams, config, c_gamma=config.c_gamma,
+                     decay_product=config.decay_reading == "product",
+                     k=(1.0 / config.kappa1) ** (1.0 / config.rho1))
+
+
 class AFxTSMC(ControllerPolicy):
-    """A4. With numba installed (``fara_gym.kernels.backend() == "numba"``) each call runs
-    as one compiled kernel (``controllers._kernels.afxtsmc_step``), which mirrors the numpy
-    code below operation for operation; ``FARA_GYM_BACKEND=numpy`` forces the reference."""
+    """A4. The laws are ``controllers.laws.tosmo_advance`` (Observer 3),
+    ``afxtsmc_law`` and ``afxtsmc_adapt`` (eq. 19). With a numba-backed nominal model
+    (``nominal_model.backend == "numba"``) each call runs as one compiled step
+    (``controllers.laws.afxtsmc_step``) that calls the same law functions;
+    ``FARA_GYM_BACKEND=numpy`` forces the numpy reference."""
 
     config_class = AFxTSMCConfig
 
     def __init__(self, nominal_model, dt, torque_limit, config: AFxTSMCConfig | None = None):
         super().__init__(nominal_model, dt, torque_limit, config)
         self.observer = TOSMO(self.dt, self.config.observer)
-        self._use_kernel = getattr(nominal_model, "backend", None) == "numba"
-        c, g = self.config, self.config.observer
-        self._kernel_params = np.array([
-            c.psi1, c.kappa1, c.mu1, c.rho1, c.kappa2, c.rho2, c.c_gamma,
-            c.kappa3_sign * c.kappa3, c.rho3, c.lam, c.beta, c.rho_res, c.theta_bar, c.theta0,
-            c.upsilon_floor, float(c.decay_reading == "product"), g.pi1, g.pi2, g.pi3, g.rho,
-            self.dt])
+        self.params = afxtsmc_params(self.config)
+        self._structs = (as_struct(self.params), as_struct(self.observer.params))  # compiled step's copy
 
-    def compute_torque(self, obs, reset):
-        if not self._use_kernel:
-            return super().compute_torque(obs, reset)
-        from controllers._kernels import afxtsmc_step
-
-        n, o, model = obs.shape[0], self.observer, self.nominal_model
-        tau, s, ups, gain, d_hat, u_eq, u_r = (np.empty((n, 3)) for _ in range(7))
+    def _compute_torque(self, obs, reset):
+        if self.nominal_model.backend != "numba":
+            return super()._compute_torque(obs, reset)
+        o, model = self.observer, self.nominal_model
+        out = np.empty((7, obs.shape[0], 3))
         afxtsmc_step(np.ascontiguousarray(obs), np.ascontiguousarray(reset, dtype=np.bool_),
-                     *model.basis_coefficients, model.scale, self._kernel_params, o.v1, o.v2, o.d_hat,
-                     o._q, o._qd, o._w, o._h, self.theta, tau, s, ups, gain, d_hat, u_eq, u_r)
+                     *model.basis_coefficients, model.scale, *self._structs, self.dt,
+                     o.v1, o.v2, o.d_hat, o.q_prev, o.qd_prev, o.w_prev, o.h_prev, self.theta, out)
+        tau, s, ups, gain, d_hat, u_eq, u_r = out
         self.internals = {"s": s, "upsilon": ups, "gain": gain, "d_hat": d_hat, "u_eq": u_eq,
                           "u_r": u_r, "torque": tau}
         return tau
@@ -142,34 +151,13 @@ class AFxTSMC(ControllerPolicy):
         self.theta[mask] = self.config.theta0
 
     def _control(self, m: StepModel, reset):
-        c = self.config
         d_hat = self.observer.step(m, reset)
-        e1, e2 = m.e1, m.e2
-        k = (1.0 / c.kappa1) ** (1.0 / c.rho1)
-        upsilon = c.psi1 * spow(e1, c.mu1) + e2
-        s = e1 + k * spow(upsilon, 1.0 / c.rho1)
-        ups = floored_abs(upsilon, c.upsilon_floor)
-        s_gain = k / c.rho1 * ups ** (1.0 / c.rho1 - 1.0)  # S_i
-        s_inv = c.rho1 / k * ups ** (1.0 - 1.0 / c.rho1)  # S_i⁻¹
-        a_eq = m.qdd_ref - c.psi1 * c.mu1 * np.abs(e1) ** (c.mu1 - 1.0) * e2 - d_hat - s_inv * e2
-        gamma = 1.0 + c.c_gamma * np.abs(s) ** (2.0 * (1.0 - c.rho2))
-        a_r = -(c.kappa2 * gamma * spow(s, c.rho2) + self.theta * np.sign(s))
+        s, upsilon, s_gain, a_eq, a_r = afxtsmc_law(m.e1, m.e2, m.qdd_ref, d_hat, self.theta, self.params)
         u_eq = m.torque(a_eq)
         u_r = (m.w @ a_r[..., None])[..., 0]
         tau = u_eq + u_r
         self.internals = {"s": s, "upsilon": upsilon, "gain": self.theta.copy(),
                           "d_hat": d_hat.copy(), "u_eq": u_eq, "u_r": u_r, "torque": tau}
-        self._adapt(s, s_gain)
+        # Eq. 19, applied after the torque of this step used the current θ̂.
+        self.theta = afxtsmc_adapt(self.theta, s, s_gain, self.params, self.dt)
         return tau
-
-    def _adapt(self, s, s_gain):
-        """Eq. 19, applied after the torque of this step used the current θ̂."""
-        c, dt = self.config, self.dt
-        abs_s = np.abs(s)
-        growth = s_gain * (abs_s + c.kappa3_sign * c.kappa3 * spow(self.theta - c.theta_bar, c.rho3)) / c.lam
-        if c.decay_reading == "product":
-            rate = (c.rho_res * abs_s + c.beta * np.exp(-abs_s)) / c.lam
-        else:
-            rate = ((c.rho_res - abs_s) + c.beta * np.exp(-abs_s)) / c.lam
-        self.theta = np.where(abs_s >= c.rho_res, self.theta + dt * growth,
-                              self.theta * np.exp(-rate * dt))

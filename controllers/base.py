@@ -6,16 +6,25 @@ returns normalised actions of the matching shape, so that
 ``stable_baselines3.common.evaluation.evaluate_policy(controller, vec_env)`` runs it
 unchanged. Everything a controller remembers between steps (observer states, adaptive
 gains, integrals, the previous step's model terms) lives in this object, one slot per
-environment; ``episode_start`` resets exactly the slots it marks. The returned ``state``
-is always ``None``, as for SB3's feed-forward policies.
+environment. The returned ``state`` is always ``None``, as for SB3's feed-forward policies.
 
-Subclasses implement ``_reset(mask, obs)`` and ``_control(obs, model) -> τ``.
+Episode boundaries: a slot starts a new episode when ``episode_start`` marks it *or* when
+its observation's time is 0 or lower than at the slot's previous call (every episode of
+``FaraAT2-v0`` starts at t = 0). So a plain ``predict(obs)`` loop, SB3's same-step
+auto-reset and Gymnasium's next-step auto-reset (with ``episode_start=done``) all give the
+same episodes, bit for bit. The first call after construction or ``reset()`` fixes the
+number of environments; a call with another batch size is refused until ``reset()``.
+
+The public methods (``predict``, ``reset``, ``compute_torque``, ``from_env``) are final: a
+subclass implements ``_control(m, reset) -> τ`` and, as needed, the hooks ``_allocate(n)``,
+``_reset(mask, m)`` and ``_compute_torque(obs, reset)`` (a compiled backend).
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +57,20 @@ class StepModel:
         return self.h + (self.w @ acceleration[..., None])[..., 0]
 
 
+def _episode_flags(episode_start: Any, n: int) -> NDArray:
+    """``episode_start`` as (n,) bool, or a ``ValueError`` naming it and the shape expected."""
+    if episode_start is None:
+        return np.zeros(n, dtype=bool)
+    flags = np.asarray(episode_start)
+    expected = "() or (1,)" if n == 1 else f"({n},)"
+    if flags.shape not in (((), (1,)) if n == 1 else ((n,),)):
+        raise ValueError(f"episode_start must have shape {expected} (one flag per environment "
+                         f"of the observation), got shape {flags.shape}")
+    if flags.dtype != np.bool_ and not np.all(np.isin(flags, (0, 1))):
+        raise ValueError(f"episode_start must hold booleans (or 0/1), got {episode_start!r}")
+    return flags.astype(bool).reshape(n)
+
+
 def _env_attr(env: Any, name: str) -> Any:
     """``name`` of a Gymnasium env, or of the first env of an SB3/Gymnasium vector env."""
     if hasattr(env, "get_attr"):  # SB3 VecEnv or Gymnasium VectorEnv
@@ -56,8 +79,12 @@ def _env_attr(env: Any, name: str) -> Any:
     return getattr(env.unwrapped, name)
 
 
-class ControllerPolicy:
-    """Base of the model-based controllers.
+# The template methods: never overridden (checked when a subclass is defined).
+PUBLIC_METHODS = ("predict", "reset", "compute_torque", "from_env")
+
+
+class ControllerPolicy(ABC):
+    """Base of the model-based controllers; satisfies ``fara_gym.protocols.PolicyWithInternals``.
 
     Args:
         nominal_model: the controller's model of the arm (Ŵ, Q̂, ĝ).
@@ -67,6 +94,14 @@ class ControllerPolicy:
     """
 
     config_class: type | None = None  # the subclass's frozen config dataclass
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        overridden = [name for name in PUBLIC_METHODS if name in vars(cls)]
+        if overridden:
+            raise TypeError(f"{cls.__name__} overrides ControllerPolicy.{overridden[0]}, a final "
+                            "method; implement the hooks _control, _compute_torque, _allocate "
+                            "or _reset instead")
 
     def __init__(self, nominal_model: RobotModel, dt: float, torque_limit: NDArray,
                  config: Any = None) -> None:
@@ -78,7 +113,8 @@ class ControllerPolicy:
         self.nominal_model = nominal_model
         self.dt = float(dt)
         self.torque_limit = limit.copy()
-        self.n_envs = 0
+        self.n_envs = 0  # 0: no episode running; the next call fixes the batch size
+        self._time = np.zeros(0)  # each slot's observation time at the previous call [s]
         self.internals: dict[str, NDArray] = {}
         if self.config_class is not None:
             if config is not None and not isinstance(config, self.config_class):
@@ -86,6 +122,7 @@ class ControllerPolicy:
                                  f"got {type(config).__name__}")
             self.config = config if config is not None else self.config_class()
 
+    @final
     @classmethod
     def from_env(cls, env: Any, **kwargs: Any) -> ControllerPolicy:
         """Build from a Gymnasium env or a vectorised env (SB3 or Gymnasium), reading its
@@ -94,41 +131,57 @@ class ControllerPolicy:
                    np.asarray(_env_attr(env, "torque_limit")), **kwargs)
 
     # ------------------------------------------------------------------ SB3 interface
+    @final
     def predict(self, observation: NDArray, state: Any = None, episode_start: NDArray | None = None,
                 deterministic: bool = True) -> tuple[NDArray, None]:
-        """Normalised actions for one observation (19,) or a batch (n_envs, 19)."""
+        """Normalised actions for one observation (19,) or a batch (n_envs, 19).
+
+        ``episode_start``: None, or one flag per environment ((n_envs,), or a single flag
+        for a single observation); a slot also restarts when its time goes back (see the
+        module docstring). Raises ``ValueError`` for a wrong shape, NaN/inf, an empty batch
+        or a batch size other than the running one (call ``reset()`` first).
+        """
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         obs = obs.reshape(1, -1) if single else obs
         if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
             raise ValueError(f"observation must have shape ({OBS_DIM},) or (n_envs, {OBS_DIM}), "
                              f"got {np.shape(observation)}")
+        n = obs.shape[0]
+        if n == 0:
+            raise ValueError(f"observation is an empty batch (shape (0, {OBS_DIM})): pass the "
+                             f"observations of at least one environment")
         if not np.all(np.isfinite(obs)):
             raise ValueError("observation contains NaN or inf")
-        n = obs.shape[0]
-        if n != self.n_envs:
+        if self.n_envs not in (0, n):
+            raise ValueError(f"observation holds {n} environments but this controller is running "
+                             f"{self.n_envs}; call reset() before changing the batch size")
+        start = _episode_flags(episode_start, n)
+        time = obs[:, OBS.time][:, 0]
+        if self.n_envs == 0:
             self.n_envs = n
             self._allocate(n)
             reset = np.ones(n, dtype=bool)
-        elif episode_start is None:
-            reset = np.zeros(n, dtype=bool)
         else:
-            reset = np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
+            # A new episode shows in the observation itself: its time restarts at 0.
+            reset = start | (time == 0.0) | (time < self._time)
+        self._time = time.copy()
         tau = self.compute_torque(obs, reset)
         action = torque_to_action(tau, self.torque_limit)
         return (action[0] if single else action), None
 
+    @final
     def reset(self) -> None:
-        """Forget every environment's state; the next call starts fresh episodes."""
+        """Forget every environment's state; the next call starts fresh episodes (and may
+        change the batch size)."""
         self.n_envs = 0
 
+    @final
     def compute_torque(self, obs: NDArray, reset: NDArray) -> NDArray:
         """Torques (n, 3) [N·m] for a batch of observations (n, 19); ``reset`` (n,) marks
-        the slots whose episode starts with this observation."""
-        m = self._step_model(obs)
-        if np.any(reset):
-            self._reset(reset, m)
-        return self._control(m, reset)
+        the slots whose episode starts with this observation. The state must already be
+        allocated for n environments (``predict`` does it)."""
+        return self._compute_torque(obs, reset)
 
     # ------------------------------------------------------------------ hooks
     def _allocate(self, n: int) -> None:
@@ -137,8 +190,17 @@ class ControllerPolicy:
     def _reset(self, mask: NDArray, m: StepModel) -> None:
         """Initialise the slots in ``mask`` (n,) from the episode's first observation."""
 
+    def _compute_torque(self, obs: NDArray, reset: NDArray) -> NDArray:
+        """The numpy path: the nominal model at this step, ``_reset`` of the new episodes,
+        then ``_control``. A subclass with a compiled step overrides this hook."""
+        m = self._step_model(obs)
+        if np.any(reset):
+            self._reset(reset, m)
+        return self._control(m, reset)
+
+    @abstractmethod
     def _control(self, m: StepModel, reset: NDArray) -> NDArray:
-        raise NotImplementedError
+        """The control law: torques (n, 3) [N·m] at this step; sets ``self.internals``."""
 
     # ------------------------------------------------------------------ helpers
     def _step_model(self, obs: NDArray) -> StepModel:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers._math import floored_abs, spow
+from controllers.laws import floored_abs, spow
 from controllers.base import ControllerPolicy, StepModel
 from controllers.config import POSITIVE, check_fields
 

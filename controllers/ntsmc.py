@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers._math import spow
+from controllers.laws import spow
 from controllers.base import ControllerPolicy, StepModel
 from controllers.config import POSITIVE, check_fields
 

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers._math import spow
 from controllers.base import StepModel
 from controllers.config import NON_NEGATIVE, POSITIVE, check_fields, check_range
+from controllers.laws import as_record, fxtdo_advance, record_type, tosmo_advance
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,10 @@ class TOSMOGains:
         return cls(2.0 * bound ** (1 / 3), 1.5 * (2.0 * bound) ** 0.5, 1.1 * bound, rho)
 
 
+# The gains as the record the laws read (``controllers.laws.record_type``): pi1, pi2, pi3, rho.
+TOSMOParams = record_type(TOSMOGains, "TOSMOParams")
+
+
 @dataclass(frozen=True)
 class FxTDOGains:
     """Gains of the fixed-time disturbance observer (Observer 2, eq. 30).
@@ -68,8 +72,18 @@ class FxTDOGains:
         check_fields(self, {"xi1": POSITIVE, "xi2": POSITIVE, "gamma": NON_NEGATIVE})
 
 
+FxTDOParams = record_type(FxTDOGains, "FxTDOParams")  # xi1, xi2, gamma
+
+
 class _Observer:
-    """Per-environment state and the zero-order-hold bookkeeping shared by the observers."""
+    """Per-environment state and the zero-order-hold bookkeeping shared by the observers.
+
+    Public state, one row per environment (``allocate(n)``): the estimates ``v1`` [rad],
+    ``v2`` [rad/s], ``d_hat`` [rad/s²] (n, 3), and what was measured at the previous step,
+    held for this one: ``q_prev`` [rad], ``qd_prev`` [rad/s] (n, 3), ``w_prev`` = Ŵ
+    (n, 3, 3) [kg·m²], ``h_prev`` = ĥ (n, 3) [N·m]. A compiled step (A4's) may update
+    these arrays in place; they are float64 and C-contiguous.
+    """
 
     def __init__(self, dt: float) -> None:
         self.dt = dt
@@ -80,10 +94,10 @@ class _Observer:
         self.v1 = np.zeros((n, 3))  # estimated positions [rad]
         self.v2 = np.zeros((n, 3))  # estimated velocities [rad/s]
         self.d_hat = np.zeros((n, 3))  # estimated lumped disturbance [rad/s²]
-        self._q = np.zeros((n, 3))
-        self._qd = np.zeros((n, 3))
-        self._w = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-        self._h = np.zeros((n, 3))
+        self.q_prev = np.zeros((n, 3))
+        self.qd_prev = np.zeros((n, 3))
+        self.w_prev = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+        self.h_prev = np.zeros((n, 3))
 
     def step(self, m: StepModel, reset: NDArray, nominal: NDArray | None = None) -> NDArray:
         """Advance every slot from the previous step to this one, re-initialise the slots
@@ -103,13 +117,13 @@ class _Observer:
             self.d_hat = np.where(r, 0.0, self.d_hat)
         # Copies: m.q and m.qd are views of the caller's observation array, which a caller
         # may reuse for the next step.
-        self._q, self._qd, self._w, self._h = m.q.copy(), m.qd.copy(), m.w, m.h
+        self.q_prev, self.qd_prev, self.w_prev, self.h_prev = m.q.copy(), m.qd.copy(), m.w, m.h
         return self.d_hat
 
     def nominal_acceleration(self, m: StepModel) -> NDArray:
         """Z u + B of the previous step, Ŵ⁻¹(u_{k−1} − ĥ_{k−1}) (n, 3) [rad/s²]: the same
         for every observer watching the same loop, so they can share one solve."""
-        return np.linalg.solve(self._w, (m.tau_prev - self._h)[..., None])[..., 0]
+        return np.linalg.solve(self.w_prev, (m.tau_prev - self.h_prev)[..., None])[..., 0]
 
     def _advance(self, nominal: NDArray) -> None:
         raise NotImplementedError
@@ -117,47 +131,30 @@ class _Observer:
 
 class TOSMO(_Observer):
     """Third-order sliding-mode observer on positions only (eq. 7; ϱ = 0 gives eq. 29).
-
-    With v̄1 = p − v̂1:
-        v̂̇1 = π1 [v̄1]^(2/3) + ϱ v̄1 + v̂2
-        v̂̇2 = Z u + B + π2 [v̄1]^(1/3) + ϱ (v̂̇1 − v̂2) + D̂
-        D̂̇  = π3 sign(v̄1)
-    """
+    The law: ``controllers.laws.tosmo_advance``."""
 
     def __init__(self, dt: float, gains: TOSMOGains | None = None) -> None:
         super().__init__(dt)
         self.gains = gains or TOSMOGains()
+        self.params = as_record(TOSMOParams, self.gains)
 
     def _advance(self, nominal: NDArray) -> None:
-        g, dt = self.gains, self.dt
-        err = self._q - self.v1
-        v1_dot = g.pi1 * spow(err, 2.0 / 3.0) + g.rho * err + self.v2
-        v2_dot = nominal + g.pi2 * spow(err, 1.0 / 3.0) + g.rho * (v1_dot - self.v2) + self.d_hat
-        d_dot = g.pi3 * np.sign(err)
-        self.v1 = self.v1 + dt * v1_dot
-        self.v2 = self.v2 + dt * v2_dot
-        self.d_hat = self.d_hat + dt * d_dot
+        self.v1, self.v2, self.d_hat = tosmo_advance(self.q_prev, self.v1, self.v2, self.d_hat,
+                                                     nominal, self.params, self.dt)
 
 
 class FxTDO(_Observer):
-    """Fixed-time disturbance observer on velocities (eq. 30), v̄2 = ṗ − v̂2:
-
-        v̂̇2 = Z u + B + D̂ + ξ1 Ψ1(v̄2),  D̂̇ = ξ2 Ψ2(v̄2)
-        Ψ1(x) = [x]^(1/2) + γ [x]^(3/2),  Ψ2(x) = ½ [x]^0 + 2γ x + (3/2) γ² [x]^2
-    """
+    """Fixed-time disturbance observer on velocities (Observer 2, eq. 30).
+    The law: ``controllers.laws.fxtdo_advance``."""
 
     def __init__(self, dt: float, gains: FxTDOGains | None = None) -> None:
         super().__init__(dt)
         self.gains = gains or FxTDOGains()
+        self.params = as_record(FxTDOParams, self.gains)
 
     def _advance(self, nominal: NDArray) -> None:
-        g, dt = self.gains, self.dt
-        err = self._qd - self.v2
-        psi1 = spow(err, 0.5) + g.gamma * spow(err, 1.5)
-        psi2 = 0.5 * np.sign(err) + 2.0 * g.gamma * err + 1.5 * g.gamma**2 * spow(err, 2.0)
-        self.v1 = self._q + dt * self._qd  # not part of eq. 30; kept for a uniform interface
-        self.v2 = self.v2 + dt * (nominal + self.d_hat + g.xi1 * psi1)
-        self.d_hat = self.d_hat + dt * g.xi2 * psi2
+        self.v1, self.v2, self.d_hat = fxtdo_advance(self.q_prev, self.qd_prev, self.v2, self.d_hat,
+                                                     nominal, self.params, self.dt)
 
 
 def make_observer(kind: str, dt: float, gains: TOSMOGains | FxTDOGains | None = None) -> _Observer:

@@ -24,7 +24,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controllers import ATDC, FTSMC, NTSMC, AFxTSMC, AFxTSMCConfig, ComputedTorque
-from controllers._math import spow
+from controllers.laws import spow
 from fara_gym.kernels import HAVE_NUMBA
 from fara_gym.model import ArmParameters, RobotModel
 from fara_gym.spaces import OBS, OBS_DIM

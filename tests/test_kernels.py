@@ -67,7 +67,7 @@ def _closed_loop(backend, name, seconds=3.0):
     backend(name)
     env = FaraAT2Env()
     policy = AFxTSMC.from_env(env)
-    assert policy._use_kernel == (name == "numba") and env.model._numba == (name == "numba")
+    assert policy.nominal_model.backend == env.model.backend == name
     trace = rollout(env, policy, seconds, internals=("s", "gain", "d_hat"))
     env.close()
     return trace
