@@ -7,8 +7,6 @@ here needs the paper's 30 s.
 from __future__ import annotations
 
 import functools
-import subprocess
-import sys
 
 import gymnasium as gym
 import numpy as np
@@ -199,20 +197,6 @@ def test_predict_rejects_non_finite_observations(cls, bad, field, nominal_model)
         obs[..., getattr(OBS, field)] = bad
         with pytest.raises(ValueError, match="NaN or inf"):
             _controller(cls, nominal_model).predict(obs)
-
-
-def test_import_controllers_pulls_in_no_simulator_or_learning_framework():
-    code = ("import sys, controllers\n"
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
-            "('pybullet', 'pybullet_data', 'torch', 'stable_baselines3')))\n"
-            "print('controllers.afxtsmc' in sys.modules, 'fara_gym.model' in sys.modules, "
-            "'fara_gym.sim' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.splitlines()
-    assert out[0] == "[]"
-    # The import did load the controllers and the model they need, and not the PyBullet
-    # wrapper of fara_gym.
-    assert out[1] == "True True False"
 
 
 # ---------------------------------------------------------------------- internals

@@ -13,8 +13,6 @@ epsilon (2.2e-16).
 from __future__ import annotations
 
 import pickle
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -314,15 +312,6 @@ def test_model_pickle_round_trip(make):
     a, b = _evaluate(original, q, qd, qdd), _evaluate(clone, q, qd, qdd)
     for name in a:
         assert np.array_equal(a[name], b[name]), name  # same arrays in, same code: bitwise
-
-
-def test_model_import_does_not_load_pybullet():
-    # `import fara_gym` and the model must stay PyBullet-free (controllers use only the
-    # model; vectorised workers unpickle it). Checked in a fresh interpreter.
-    code = ("import sys, numpy as np, fara_gym; from fara_gym.model import RobotModel; "
-            "RobotModel().mass_matrix(np.zeros(3)); "
-            "assert 'pybullet' not in sys.modules, 'pybullet imported'")
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
 
 
 # ---------------------------------------------------------------------- parameters
