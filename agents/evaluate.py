@@ -15,11 +15,12 @@ import numpy as np
 from agents.scenarios import scenario_kwargs
 from fara_gym.experiments.io import atomic_write, write_json, write_text
 from fara_gym.experiments.metrics import tracking_metrics
+from fara_gym.protocols import PolicyPredictor
 
 METRICS = ("rmse_transient", "rmse_steady", "chattering", "max_abs_error_steady")
 
 
-def run_episode(env: Any, policy: Any, seed: int) -> dict:
+def run_episode(env: Any, policy: PolicyPredictor, seed: int) -> dict:
     """One episode until truncation or termination; errors and torques at every physics step."""
     obs, _ = env.reset(seed=seed)
     errors, torques = [env.unwrapped.tracking_error[None]], []

@@ -134,3 +134,23 @@ def test_accepted_episode_start_forms(cls, model):
         outs.append(np.reshape(action, 3))
     for out in outs[1:]:
         np.testing.assert_array_equal(out, outs[0])
+
+
+def test_rollout_is_typed_against_the_protocols(model):
+    from fara_gym.env import FaraAT2Env
+    from fara_gym.experiments.rollout import rollout
+
+    class Zero:  # a PolicyPredictor without internals
+        def predict(self, observation, state=None, episode_start=None, deterministic=False):
+            return np.zeros((len(observation), 3)), None
+
+    env = FaraAT2Env()
+    try:
+        assert isinstance(Zero(), PolicyPredictor) and not isinstance(Zero(), PolicyWithInternals)
+        assert rollout(env, Zero(), 0.003)["steps"] == 3
+        with pytest.raises(ValueError, match="exposes no internals"):
+            rollout(env, Zero(), 0.003, internals=("s",))
+        trace = rollout(env, AFxTSMC.from_env(env), 0.003, internals=("s",))
+        assert trace["s"].shape == (3, 3)
+    finally:
+        env.close()

@@ -8,13 +8,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fara_gym.env import FaraAT2Env
+from fara_gym.protocols import PolicyPredictor, PolicyWithInternals
 from fara_gym.spaces import OBS
 
 
-def rollout(env: FaraAT2Env, policy: Any, duration_s: float, seed: int | None = 0,
-            internals: tuple[str, ...] = (), on_step: Callable[[int], None] | None = None
-            ) -> dict[str, Any]:
-    """Roll ``policy`` (anything with SB3's ``predict``) for ``duration_s`` seconds.
+def rollout(env: FaraAT2Env, policy: PolicyPredictor | PolicyWithInternals, duration_s: float,
+            seed: int | None = 0, internals: tuple[str, ...] = (),
+            on_step: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Roll ``policy`` (a ``PolicyPredictor``; a ``PolicyWithInternals`` if ``internals``
+    are requested) for ``duration_s`` seconds.
 
     Returns arrays sampled at every step, index k = state at t_k = k·dt (k = 0..N):
     ``t`` (N+1,), ``q``, ``q_ref``, ``e`` (N+1, 3); per control step k = 0..N−1:
@@ -22,6 +24,9 @@ def rollout(env: FaraAT2Env, policy: Any, duration_s: float, seed: int | None = 
     requested policy internal (``policy.internals[name]`` after the call of step k).
     ``terminated``/``reason``/``steps`` describe how the run ended.
     """
+    if internals and not isinstance(policy, PolicyWithInternals):
+        raise ValueError(f"internals {internals} requested but the policy "
+                         f"({type(policy).__name__}) exposes no internals")
     n = int(round(duration_s / env.dt))
     obs, _ = env.reset(seed=seed)
     q = np.empty((n + 1, 3))
