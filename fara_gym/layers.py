@@ -120,3 +120,28 @@ def check(root: str | Path) -> list[Violation]:
             elif top in FORBIDDEN.get(layer, ()):
                 found.append(Violation(module, line, imported, f"{layer} may not import {top}"))
     return found
+
+
+# Underscored names that are public API of the standard library (namedtuple, sys).
+_PUBLIC_UNDERSCORED = {"_fields", "_asdict", "_replace", "_make", "_field_defaults", "_getframe", "_exit"}
+
+
+def _is_super_call(node: ast.AST) -> bool:
+    return (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+            and node.func.id == "super")
+
+
+def private_reads(root: str | Path) -> list[Violation]:
+    """Every ``x._name`` in the source where ``x`` is not ``self`` or ``cls``: a module
+    reading another object's private attribute instead of a public contract."""
+    found = []
+    for module, path in source_modules(root).items():
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Attribute) and node.attr.startswith("_")
+                    and not node.attr.startswith("__") and node.attr not in _PUBLIC_UNDERSCORED
+                    and not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"))
+                    and not _is_super_call(node.value)):
+                found.append(Violation(module, node.lineno, f"{ast.unparse(node)}",
+                                       "reads a private attribute of another object"))
+    return found

@@ -76,3 +76,11 @@ def test_importing_controllers_or_the_model_loads_no_simulator_or_learning_libra
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.splitlines()
     assert out == ["[]", "True False"], out
+
+
+def test_no_module_reads_another_objects_private_attribute(tree):
+    violations = layers.private_reads(ROOT)
+    assert not violations, "\n".join(map(str, violations))
+    _append(tree / "agents/wrappers.py", "def _peek(policy):\n    return policy.observer._q")
+    assert [(v.module, v.imported) for v in layers.private_reads(tree)] == [
+        ("agents.wrappers", "policy.observer._q")]
