@@ -88,6 +88,9 @@ def _observations(batch: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     out = np.repeat(obs[None], batch, axis=0)
     out[:, :6] += rng.normal(0, 0.01, size=(batch, 6))
+    # Mid-episode: a controller restarts a slot's episode whenever its time is 0 (the
+    # reset observation's), so repeated calls at t = 0 would time the restart path.
+    out[:, -1] = 0.5
     return out
 
 
