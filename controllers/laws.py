@@ -32,7 +32,12 @@ from fara_gym.spaces import OBS
 if HAVE_NUMBA:  # pragma: no cover - depends on the install
     from numba import types as _nb_types
     from numba.extending import overload as _overload
-    from numba.extending import register_jitable as jitable
+    from numba.extending import register_jitable
+
+    def jitable(fn):
+        """Plain Python for numpy; inlined into the compiled step, where it runs per element
+        (inlined, the loop-invariant parameter arithmetic is hoisted out of the loop)."""
+        return register_jitable(inline="always")(fn)
 else:  # pragma: no cover
     def jitable(fn):
         return fn
@@ -165,18 +170,39 @@ def afxtsmc_law(e1, e2, qdd_ref, d_hat, theta, p):
 
 
 @jitable
-def afxtsmc_adapt(theta, s, s_gain, p, dt):
-    """Eq. 19, θ̂ of the next step from this step's s and S (all (..., 3)):
-    growth θ̇ = S (|s| + sign·κ3 [θ̂ − θ̄]^ρ3)/λ where |s| ≥ ρ_res, else the decay branch
-    (``p.decay_product``: −(θ/λ)(ρ_res |s| + β e^(−|s|)), or −(θ/λ)((ρ_res − |s|) +
-    β e^(−|s|))), integrated exactly (θ ← θ·exp(−rate·dt)) so θ keeps its sign."""
-    abs_s = np.abs(s)
-    growth = s_gain * (abs_s + p.kappa3_sign * p.kappa3 * spow(theta - p.theta_bar, p.rho3)) / p.lam
+def afxtsmc_growth(theta, abs_s, s_gain, p):
+    """θ̇ of eq. 19's growth branch (|s| ≥ ρ_res): S (|s| + sign·κ3 [θ̂ − θ̄]^ρ3)/λ [rad/s³]."""
+    return s_gain * (abs_s + p.kappa3_sign * p.kappa3 * spow(theta - p.theta_bar, p.rho3)) / p.lam
+
+
+@jitable
+def afxtsmc_decay_rate(abs_s, p):
+    """Rate [1/s] of eq. 19's decay branch θ̇ = −rate·θ (|s| < ρ_res): (ρ_res |s| +
+    β e^(−|s|))/λ as printed (``p.decay_product``), or ((ρ_res − |s|) + β e^(−|s|))/λ."""
     if p.decay_product:
-        rate = (p.rho_res * abs_s + p.beta * np.exp(-abs_s)) / p.lam
-    else:
-        rate = ((p.rho_res - abs_s) + p.beta * np.exp(-abs_s)) / p.lam
-    return select(abs_s >= p.rho_res, theta + dt * growth, theta * np.exp(-rate * dt))
+        return (p.rho_res * abs_s + p.beta * np.exp(-abs_s)) / p.lam
+    return ((p.rho_res - abs_s) + p.beta * np.exp(-abs_s)) / p.lam
+
+
+@jitable
+def afxtsmc_adapt(theta, s, s_gain, p, dt):
+    """Eq. 19: θ̂ of the next step from this step's s and S (all (..., 3)), one explicit
+    step of the growth branch where |s| ≥ ρ_res, else the decay branch integrated exactly
+    (θ ← θ·exp(−rate·dt)), so θ keeps its sign."""
+    abs_s = np.abs(s)
+    return select(abs_s >= p.rho_res, theta + dt * afxtsmc_growth(theta, abs_s, s_gain, p),
+                  theta * np.exp(-afxtsmc_decay_rate(abs_s, p) * dt))
+
+
+@jitable
+def afxtsmc_adapt_one(theta, s, s_gain, p, dt):
+    """``afxtsmc_adapt`` for one element, evaluating only the branch it takes (the compiled
+    step's form: the other branch's pow and exp would cost ~30% of the step at large
+    batches). Same laws; the kernel tests compare the two on both branches."""
+    abs_s = abs(s)
+    if abs_s >= p.rho_res:
+        return theta + dt * afxtsmc_growth(theta, abs_s, s_gain, p)
+    return theta * np.exp(-afxtsmc_decay_rate(abs_s, p) * dt)
 
 
 # Observation offsets for the compiled step (numba freezes module-level ints at compile time).
@@ -237,8 +263,9 @@ def afxtsmc_step(obs, reset, cw, cg, scale, p_struct, g_struct, dt, v1, v2, d_ha
             out[0, b, i], out[5, b, i], out[6, b, i] = ue + ur, ue, ur
         # Eq. 19, after the torque used the current θ̂.
         for i in range(3):
-            theta[b, i] = afxtsmc_adapt(theta[b, i], out[1, b, i], s_gain[i], p, dt)
+            theta[b, i] = afxtsmc_adapt_one(theta[b, i], out[1, b, i], s_gain[i], p, dt)
 
 
 __all__ = ["record_type", "as_record", "spow", "floored_abs", "select", "tosmo_advance", "fxtdo_advance",
-           "afxtsmc_law", "afxtsmc_adapt", "afxtsmc_step"]
+           "afxtsmc_law", "afxtsmc_growth", "afxtsmc_decay_rate", "afxtsmc_adapt",
+           "afxtsmc_adapt_one", "afxtsmc_step"]
