@@ -4,15 +4,16 @@ Every function here is ``(state, inputs, params) -> new state / outputs`` on arr
 shape ``(..., 3)`` (one row per environment, one column per joint), with no side effect.
 The numpy path of the controllers calls them as plain Python on ``(n_envs, 3)`` arrays
 (the numerical reference); with numba installed they are also marked jitable
-(``numba.extending.register_jitable``), so the compiled A4 step at the bottom of this file
-calls *the same functions* on the same arrays. Only the batch loop over the nominal
-model (``fara_gym.kernels``: Ŵ, ĥ by the 13-term basis, Ŵ⁻¹ by cofactors) and the
-3×3 products are compiled separately; they differ from numpy's by floating-point
-reordering only.
+(``numba.extending.register_jitable``, inlined), so the compiled A4 step at the bottom of
+this file calls *the same functions*, one element (environment, joint) at a time. Only
+the batch loop over the nominal model (``fara_gym.kernels``: Ŵ, ĥ by the 13-term basis,
+Ŵ⁻¹ by cofactors) and the 3×3 products are compiled separately; they differ from
+numpy's by floating-point reordering only (bounded in ``tests/test_controllers_kernel.py``).
 
 Parameters are passed as a record (a ``typing.NamedTuple`` class made by ``record_type``
-from a config dataclass's fields, plus named derived values), never as positions in a
-vector. Observation fields are read through offsets derived from ``fara_gym.spaces.OBS``.
+from a config dataclass's fields, plus named derived values; the compiled step gets the
+same record as a structured array, ``as_struct``), never as positions in a vector.
+Observation fields are read through offsets derived from ``fara_gym.spaces.OBS``.
 
 The compiled A4 step lives in this file on purpose: numba's on-disk cache is keyed on the
 source file of the compiled function, so an edit of any law below also invalidates it.
@@ -48,8 +49,8 @@ def record_type(config_class: type, name: str, derived: tuple[str, ...] = ()) ->
     """A ``NamedTuple`` class with the numeric fields of ``config_class`` (a dataclass;
     fields typed ``float`` or ``int``), in declaration order, followed by ``derived``.
 
-    Numba accepts NamedTuple instances as arguments and reads their fields by name, so a
-    law reads ``p.kappa1`` in both paths and nothing is packed by position. The class is
+    A law reads ``p.kappa1`` in both paths (a NamedTuple in numpy, the ``as_struct`` record
+    in compiled code), so nothing is packed by position. The class is
     built from the dataclass, so a new config field reaches the laws without retyping.
     Bind the result to ``name`` in the config's module.
     """
