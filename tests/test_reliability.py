@@ -197,7 +197,7 @@ def test_fast_path_equals_reference_path(q, qd):
 
 
 # ---------------------------------------------------------------- divergence
-def _unstable(env):
+def _anti_damping():
     from controllers import ControllerPolicy
 
     class AntiDamping(ControllerPolicy):
@@ -206,7 +206,11 @@ def _unstable(env):
         def _control(self, m, reset):
             return m.torque(m.qdd_ref + 50.0 * m.e2 + 50.0 * m.e1)
 
-    return AntiDamping.from_env(env)
+    return AntiDamping
+
+
+def _unstable(env):
+    return _anti_damping().from_env(env)
 
 
 def test_destabilising_controller_ends_the_episode_with_a_reason():
@@ -229,12 +233,8 @@ def test_evaluate_reports_divergence_instead_of_crashing(tmp_path, monkeypatch):
 
     from agents.evaluate import evaluate
 
-    class Unstable(controllers.ComputedTorque):
-        @classmethod
-        def from_env(cls, env, **kw):
-            return _unstable(env)
-
-    monkeypatch.setitem(controllers.METHODS, "UNSTABLE", Unstable)
+    # ControllerPolicy's public methods are final: register the unstable class itself.
+    monkeypatch.setitem(controllers.METHODS, "UNSTABLE", _anti_damping())
     res = evaluate("paper", ["UNSTABLE", "A4"], [], episodes=1, out=tmp_path, duration_s=2.0,
                    progress=False)
     bad = res["candidates"]["UNSTABLE"]
