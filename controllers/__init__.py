@@ -5,6 +5,11 @@ Imports only numpy and ``fara_gym``'s model (never PyBullet, torch or SB3)::
     from controllers import AFxTSMC
     policy = AFxTSMC.from_env(env)
     action, _ = policy.predict(obs, episode_start=episode_start)
+
+The laws (observers, A4's law and adaptation) are pure functions in ``controllers.laws``;
+every controller is a ``ControllerPolicy`` (an ABC with final public methods) and
+satisfies ``fara_gym.protocols.PolicyWithInternals``. A slot starts a new episode when
+``episode_start`` marks it or when its observation's time goes back to the start.
 """
 
 from controllers.afxtsmc import AFxTSMC, AFxTSMCConfig

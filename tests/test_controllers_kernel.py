@@ -71,3 +71,23 @@ def test_compiled_step_matches_numpy_on_every_branch(name, monkeypatch):
         # parameter or slot differs by orders of magnitude more.
         scale = max(np.abs(ref[key]).max(), 1.0)
         np.testing.assert_allclose(fast[key], ref[key], rtol=0, atol=1e-12 * scale, err_msg=key)
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_per_element_adaptation_is_the_array_adaptation(name):
+    # afxtsmc_adapt_one (the compiled step's form: only the branch taken is evaluated) and
+    # afxtsmc_adapt (numpy: both branches, then select) composed from the same growth and
+    # decay-rate laws, compared in plain Python on both sides of ρ_res.
+    from controllers.laws import afxtsmc_adapt, afxtsmc_adapt_one
+
+    p = afxtsmc_params(CONFIGS[name])
+    rng = np.random.default_rng(5)
+    s = np.concatenate((rng.uniform(-0.3, 0.3, 200), rng.uniform(-2e-3, 2e-3, 200), [0.0, p.rho_res, -p.rho_res]))
+    theta = rng.uniform(0.0, 3.0, s.size)
+    s_gain = rng.uniform(0.1, 400.0, s.size)
+    both = afxtsmc_adapt(theta, s, s_gain, p, 1e-3)
+    one = np.array([afxtsmc_adapt_one(t, x, g, p, 1e-3) for t, x, g in zip(theta, s, s_gain)])
+    assert (np.abs(s) >= p.rho_res).any() and (np.abs(s) < p.rho_res).any()
+    # numpy's array exp may dispatch to SIMD code and its scalar exp not: ≤ 1 ulp apart,
+    # so θ̂ ≤ 3 rad/s² agrees to 2 ulp of its value.
+    np.testing.assert_allclose(one, both, rtol=4.5e-16, atol=0)
