@@ -181,6 +181,9 @@ class ControllerPolicy(ABC):
         """Torques (n, 3) [N·m] for a batch of observations (n, 19); ``reset`` (n,) marks
         the slots whose episode starts with this observation. The state must already be
         allocated for n environments (``predict`` does it)."""
+        if obs.shape[0] != self.n_envs or obs.shape[0] == 0:
+            raise ValueError(f"compute_torque got {obs.shape[0]} environments but the state is "
+                             f"allocated for {self.n_envs}; call predict (which allocates it) first")
         return self._compute_torque(obs, reset)
 
     # ------------------------------------------------------------------ hooks

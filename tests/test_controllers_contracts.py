@@ -154,3 +154,14 @@ def test_rollout_is_typed_against_the_protocols(model):
         assert trace["s"].shape == (3, 3)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("cls", CONTROLLERS, ids=lambda c: c.__name__)
+def test_compute_torque_needs_the_state_predict_allocates(cls, model):
+    ctrl = _make(cls, model)
+    with pytest.raises(ValueError, match="call predict"):
+        ctrl.compute_torque(_obs(2), np.ones(2, dtype=bool))
+    ctrl.predict(_obs(2))
+    assert ctrl.compute_torque(_obs(2), np.zeros(2, dtype=bool)).shape == (2, 3)
+    with pytest.raises(ValueError, match="allocated for 2"):
+        ctrl.compute_torque(_obs(3), np.zeros(3, dtype=bool))
