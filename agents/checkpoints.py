@@ -23,11 +23,10 @@ from typing import Any
 
 import numpy as np
 
+from agents.config import ALGOS, MODES
 from fara_gym.experiments.io import write_json
 from fara_gym.validation import ValidationError, check_choice
 
-ALGOS = ("sac", "td3", "ppo")
-MODES = ("residual", "pure")
 MANIFEST = "manifest.json"
 PREFIX = "step_"
 TMP_PREFIX = ".tmp_step_"
@@ -45,7 +44,7 @@ def validate_agent_config(config: Any, path: Path) -> dict:
     missing = [k for k in ("mode", "algo", "hyperparams") if k not in config]
     if missing:
         raise ValidationError(f"{path} lacks {', '.join(missing)}: not a trained agent's config")
-    check_choice(f"{path}: mode", config["mode"], MODES)
+    check_choice(f"{path}: mode", config["mode"], tuple(MODES))
     check_choice(f"{path}: algo", config["algo"], ALGOS)
     if not isinstance(config["hyperparams"], dict):
         raise ValidationError(f"{path}: hyperparams must be a mapping, got {config['hyperparams']!r}")

@@ -109,21 +109,21 @@ class SampledEpisodeEnv(gym.Env):
     ``factory(options)`` builds the (wrapped) env of one episode; it is rebuilt at each
     reset because the payload and the mismatch change the plant and the base controller's
     nominal model, which are fixed at construction. The episode is drawn from this env's
-    own generator (seeded by ``reset(seed=...)``), so a seeded training run is reproducible.
+    ``np_random`` (seeded by ``reset(seed=...)``), so a seeded training run is reproducible.
     """
 
     def __init__(self, factory: Callable[[dict[str, Any]], gym.Env]) -> None:
         self._factory = factory
-        self._rng = np.random.default_rng(0)
         self._env = factory({})
         self.observation_space = self._env.observation_space
         self.action_space = self._env.action_space
         self.episode: Episode | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        self.episode = sample_training_episode(self._rng)
+        # Drawn from gymnasium's own generator: seeded here, and saved and restored with
+        # the env by the exact resume of agents/checkpoints.py.
+        super().reset(seed=seed)
+        self.episode = sample_training_episode(self.np_random)
         self._env.close()
         self._env = self._factory(dict(self.episode.options))
         obs, info = self._env.reset(seed=self.episode.seed)

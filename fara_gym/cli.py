@@ -6,6 +6,9 @@ import argparse
 import os
 import sys
 
+DESCRIPTION = ("fara-gym: the FARA-AT2 arm of Vo et al. (2025) as a Gymnasium env; reproduce the "
+               "paper, train and evaluate RL agents, benchmark.")
+
 
 def _positive_float(text: str) -> float:
     try:
@@ -29,7 +32,11 @@ def _experiments(text: str) -> tuple[str, ...]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fara-gym", description=__doc__)
+    from fara_gym import __version__
+
+    # Plain text, not the module docstring: argparse prints RST markup as it is.
+    parser = argparse.ArgumentParser(prog="fara-gym", description=DESCRIPTION)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     parser.add_argument("--debug", action="store_true",
                         help="show the full traceback of any error (also: FARA_GYM_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -43,22 +50,31 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
     rep.add_argument("--force", action="store_true", help="rerun runs already finished in --out")
     rep.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    from agents.config import ALGOS, MODES  # defined once there (no SB3 import)
+
     tr = sub.add_parser("train", help="train a Stable-Baselines3 agent (needs the 'rl' extra)")
-    tr.add_argument("--mode", choices=("residual", "pure"), default="residual")
-    tr.add_argument("--algo", choices=("sac", "td3", "ppo"), default="sac")
-    tr.add_argument("--timesteps", type=_positive_int, default=30_000,
-                    help="the run's total agent steps (with --resume: the total to reach, "
-                         "at least the checkpoint's)")
+    tr.add_argument("--mode", choices=tuple(MODES), default="residual")
+    tr.add_argument("--algo", choices=ALGOS, default="sac")
+    tr.add_argument("--timesteps", type=_positive_int, default=None,
+                    help="the run's total agent steps (default: the file's n_timesteps). With "
+                         "--resume, training continues up to this total (at least the "
+                         "checkpoint's); a folder that already has it is reported and left "
+                         "unchanged")
     tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--scenario", default="payload", help="paper, payload, heavy_mismatch")
+    tr.add_argument("--scenario", default=None,
+                    help="paper, payload, heavy_mismatch or a mix such as paper+payload "
+                         "(default: the file's env_kwargs.scenario)")
     tr.add_argument("--out", required=True, help="output folder")
-    tr.add_argument("--hyperparams", default=None, help="YAML file (default: agents/hyperparams/<algo>.yml)")
+    tr.add_argument("--hyperparams", default=None,
+                    help="RL-Zoo format YAML file (default: agents/hyperparams/<algo>.yml)")
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a hyperparameter (dotted keys for nested ones); repeatable")
+                    help="override a hyperparameter (dotted keys for nested ones, e.g. "
+                         "env_kwargs.scale=20); repeatable")
     tr.add_argument("--eval-freq", type=_positive_int, default=5000)
     tr.add_argument("--checkpoint-freq", type=_positive_int, default=5000)
     tr.add_argument("--resume", action="store_true",
-                    help="continue from the newest complete checkpoint in --out (same mode, "
+                    help="continue from the newest complete checkpoint in --out, or from its "
+                         "model.zip if the run was shorter than --checkpoint-freq (same mode, "
                          "algo, scenario, seed and hyperparameters, or it refuses)")
     tr.add_argument("--no-progress", action="store_true")
 
@@ -76,6 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--initial-noise", type=float, default=0.0,
                     help="half-width of a uniform offset on q(0) [rad], drawn per seed")
+    ev.add_argument("--env-kwargs", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                    help="FaraAT2-v0 options on top of the scenario (e.g. payload_mass=5 "
+                         "reference=random), validated like the env's")
+    ev.add_argument("--video", action="store_true",
+                    help="write videos/<candidate>.mp4 of each candidate's first episode, in real "
+                         "time (needs the 'video' extra)")
     ev.add_argument("--suite", default=None,
                     help="a named episode suite (test, train, paper) instead of --scenario/--episodes: "
                          "per-episode, aggregate and harm tables (agents/suite_eval.py)")
@@ -96,11 +118,12 @@ def _positive_int(text: str) -> int:
 # Which extra brings which top-level module, for "install the X extra" messages.
 EXTRA_OF_MODULE = {
     "stable_baselines3": "rl", "torch": "rl", "yaml": "rl", "tensorboard": "rl", "rich": "rl",
-    "matplotlib": "repro", "tqdm": "repro", "numba": "fast",
+    "matplotlib": "repro", "tqdm": "repro", "numba": "fast", "moviepy": "video",
 }
 # What each command needs before it starts (checked without importing anything heavy).
 NEEDS = {"train": ("rl", ("stable_baselines3", "torch", "yaml")),
-         "evaluate_agent": ("rl", ("stable_baselines3", "torch", "yaml"))}
+         "evaluate_agent": ("rl", ("stable_baselines3", "torch", "yaml")),
+         "evaluate_video": ("video", ("moviepy",))}
 
 
 class UsageError(ValueError):
@@ -151,11 +174,14 @@ def _preflight(args: argparse.Namespace) -> None:
             if args.suite not in SUITES:
                 raise UsageError(f"--suite must be one of {', '.join(SUITES)}, got {args.suite!r}")
             if args.duration <= 1.5:
-                raise UsageError(f"--duration must be > 1.5 s with --suite (the steady-state window), got {args.duration:g}")
+                raise UsageError(f"--duration must be > 1.5 s with --suite (the steady-state window), "
+                                 f"got {args.duration:g}")
         for folder in args.agent:
             check_input_path("--agent", folder, kind="folder")
         if args.agent:
             missing_extra(*NEEDS["evaluate_agent"])
+        if args.video:
+            missing_extra(*NEEDS["evaluate_video"])
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -172,10 +198,11 @@ def _run(args: argparse.Namespace) -> int:
         out = train(args.mode, args.algo, args.timesteps, args.seed, args.out, args.scenario,
                     args.hyperparams, args.set, args.eval_freq, checkpoint_freq=args.checkpoint_freq,
                     resume=args.resume, progress_bar=not args.no_progress)
-        print(f"wrote {out}/model.zip, vecnormalize.pkl, config.json")
+        if out is not None:
+            print(f"wrote {out}/model.zip, vecnormalize.pkl, config.json")
         return 0
     if args.command == "evaluate":
-        from agents.evaluate import evaluate
+        from agents.evaluate import evaluate, parse_env_kwargs
 
         names = [c.strip() for c in args.controllers.split(",") if c.strip()]
         if args.suite is not None:
@@ -185,7 +212,8 @@ def _run(args: argparse.Namespace) -> int:
             print((Path(args.out) / "evaluation.md").read_text())
             return 0
         evaluate(args.scenario, names, args.agent, args.episodes, args.out, args.duration,
-                 args.seed, args.initial_noise)
+                 args.seed, args.initial_noise, env_kwargs=parse_env_kwargs(args.env_kwargs),
+                 video=args.video)
         print((Path(args.out) / "evaluation.md").read_text())
         return 0
     if args.command == "reproduce":

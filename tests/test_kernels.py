@@ -32,7 +32,7 @@ def test_model_kernels_match_numpy(backend):
 
     backend("numba")
     fast = RobotModel().scaled(0.85)
-    assert fast._numba
+    assert fast.backend == "numba"
     rng = np.random.default_rng(3)
     q = rng.uniform(-np.pi, np.pi, size=(200, 3))
     qd = rng.uniform(-10, 10, size=(200, 3))
@@ -67,7 +67,7 @@ def _closed_loop(backend, name, seconds=3.0):
     backend(name)
     env = FaraAT2Env()
     policy = AFxTSMC.from_env(env)
-    assert policy._use_kernel == (name == "numba") and env.model._numba == (name == "numba")
+    assert policy.nominal_model.backend == env.model.backend == name
     trace = rollout(env, policy, seconds, internals=("s", "gain", "d_hat"))
     env.close()
     return trace

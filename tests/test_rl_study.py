@@ -17,7 +17,7 @@ from agents.study import DEFAULT_GRID, DESIGNS, Design, gather, grid_specs, run_
 # envs restart together every 100 steps: where off-policy checkpoints are taken), SAC
 # learning from step 50.
 TINY = {"tiny": Design("residual", "sac", (100, 200), 100, overrides=(
-    "n_envs=2", "learning_starts=50", "batch_size=16", "env.episode_length_s=0.5"), curve="tiny")}
+    "n_envs=2", "learning_starts=50", "batch_size=16", "env_kwargs.episode_length_s=0.5"), curve="tiny")}
 STUDY = {"suite": "paper", "duration_s": 2.0}
 
 

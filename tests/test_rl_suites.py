@@ -8,7 +8,8 @@ import pytest
 from agents.suite_eval import harm, relative, summary
 from agents.suites import (TEST_SEED_BASE, TRAIN_DISTRIBUTION, Episode, SampledEpisodeEnv,
                            sample_training_episode, suite)
-from agents.wrappers import ControllerActionWrapper
+from agents.config import ResidualConfig
+from agents.wrappers import ResidualAction, wrap_agent_env
 from controllers import AFxTSMC
 from fara_gym.env import FaraAT2Env
 from fara_gym.spaces import OBS
@@ -75,6 +76,19 @@ def test_sampled_episode_env_builds_each_episodes_plant():
 
 
 # ------------------------------------------------------------------ the gate's bound
+def ControllerActionWrapper(env, mode="residual", **options):  # noqa: N802
+    """The agent's wrapper stack with ``ResidualConfig`` options (the tests' shorthand)."""
+    return wrap_agent_env(env, mode, ResidualConfig(**options))
+
+
+def _ra(stack) -> ResidualAction:
+    """The residual action wrapper inside the agent's stack."""
+    env = stack
+    while not isinstance(env, ResidualAction):
+        env = env.env
+    return env
+
+
 def _a4_alone(options, seconds):
     env = FaraAT2Env(**options, episode_length_s=seconds)
     policy = AFxTSMC.from_env(env)
@@ -92,7 +106,7 @@ def _a4_alone(options, seconds):
 
 
 def _gated(options, seconds, actions, **kw):
-    env = ControllerActionWrapper(FaraAT2Env(**options, episode_length_s=seconds), base_factory=AFxTSMC.from_env,
+    env = ControllerActionWrapper(FaraAT2Env(**options, episode_length_s=seconds),
                                   scale=10.0, gate_error=5e-3, hide_residual=True,
                                   residual_space="decoupled", **kw)
     env.reset(seed=5)
@@ -139,13 +153,13 @@ def test_residual_filter_is_a_first_order_lag_of_the_residual():
     # Torque space, gate off, a constant action: the applied residual after k physics steps
     # is r·(1 − exp(−k·dt/T)) exactly as the discretised lag gives it, on every joint.
     def residuals(filter_s):
-        env = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, action_repeat=1,
+        env = ControllerActionWrapper(FaraAT2Env(), action_repeat=1,
                                       scale=10.0, residual_filter_s=filter_s, hide_residual=True)
         env.reset(seed=0)
         out = []
         for _ in range(50):
             env.step(np.array([1.0, -0.5, 0.25]))
-            out.append(env._last_residual.copy())
+            out.append(_ra(env)._last_residual.copy())
         env.close()
         return np.array(out)
 
@@ -157,22 +171,22 @@ def test_residual_filter_is_a_first_order_lag_of_the_residual():
 
 
 def test_gate_opens_above_the_floor_and_only_after_the_start_time():
-    env = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, scale=10.0,
+    env = ControllerActionWrapper(FaraAT2Env(), scale=10.0,
                                   gate_error=5e-3, **GATED)
     env.reset(seed=0)
     obs = env.unwrapped._obs.copy()
     a = np.ones(3)
     obs[OBS.time] = 2.0
     obs[OBS.q] = obs[OBS.q_ref] + np.array([0.0, 0.0, 4.9e-3])    # every joint inside the floor
-    assert np.all(env._residual(obs, a) == 0.0)
+    assert np.all(_ra(env).residual(obs, a) == 0.0)
     obs[OBS.q] = obs[OBS.q_ref] + np.array([0.0, 0.0, 7.5e-3])    # joint 3 halfway up the ramp
-    res = env._residual(obs, a)
+    res = _ra(env).residual(obs, a)
     assert np.any(res != 0.0)
     # In torque space the halfway gate halves joint 3's residual and leaves the others at 0.
-    env.residual_space = "torque"
-    np.testing.assert_allclose(env._residual(obs, a), [0.0, 0.0, 5.0], rtol=1e-12)
+    _ra(env).residual_space = "torque"
+    np.testing.assert_allclose(_ra(env).residual(obs, a), [0.0, 0.0, 5.0], rtol=1e-12)
     obs[OBS.time] = 1.0                                           # before active_after_s
-    assert np.all(env._residual(obs, a) == 0.0)
+    assert np.all(_ra(env).residual(obs, a) == 0.0)
     env.close()
 
 
@@ -187,11 +201,11 @@ def test_gate_opens_above_the_floor_and_only_after_the_start_time():
 ])
 def test_bad_wrapper_options_are_named(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, **kwargs)
+        ControllerActionWrapper(FaraAT2Env(), **kwargs)
 
 
 def test_no_time_features_do_not_see_the_clock():
-    env = ControllerActionWrapper(FaraAT2Env(), base_factory=AFxTSMC.from_env, features="no_time")
+    env = ControllerActionWrapper(FaraAT2Env(), features="no_time")
     obs, _ = env.reset(seed=0)
     assert obs.shape == env.observation_space.shape == (18,)
     raw = env.unwrapped._obs.copy()
