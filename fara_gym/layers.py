@@ -126,6 +126,20 @@ def check(root: str | Path) -> list[Violation]:
 _PUBLIC_UNDERSCORED = {"_fields", "_asdict", "_replace", "_make", "_field_defaults", "_getframe", "_exit"}
 
 
+# Private attributes of third-party objects that a module must touch because the library
+# offers no public way, each with its reason. Only these (module, attribute) pairs pass;
+# every other read of another object's private attribute is a violation.
+THIRD_PARTY_INTERNALS = {
+    # SB3 keeps the observation and episode starts a rollout continues from in private
+    # fields, and its VecEnv's seeding in _reset_seeds; an exact --resume must set them
+    # (SB3's own load() and the RL Zoo do the same).
+    ("agents.checkpoints", "_last_obs"): "SB3 model: the observation the next rollout starts from",
+    ("agents.checkpoints", "_last_episode_starts"): "SB3 model: which envs start an episode",
+    ("agents.checkpoints", "_last_original_obs"): "SB3 model: the unnormalised observation",
+    ("agents.checkpoints", "_reset_seeds"): "SB3 VecEnv: forget the seeds of the first reset",
+}
+
+
 def _is_super_call(node: ast.AST) -> bool:
     return (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
             and node.func.id == "super")
@@ -141,7 +155,8 @@ def private_reads(root: str | Path) -> list[Violation]:
             if (isinstance(node, ast.Attribute) and node.attr.startswith("_")
                     and not node.attr.startswith("__") and node.attr not in _PUBLIC_UNDERSCORED
                     and not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"))
-                    and not _is_super_call(node.value)):
+                    and not _is_super_call(node.value)
+                    and (module, node.attr) not in THIRD_PARTY_INTERNALS):
                 found.append(Violation(module, node.lineno, f"{ast.unparse(node)}",
                                        "reads a private attribute of another object"))
     return found
