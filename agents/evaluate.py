@@ -60,11 +60,16 @@ def _candidates(controllers: list[str], agents: list[str]):
 
 def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes: int, out: str | Path,
              duration_s: float = 30.0, seed: int = 0, initial_noise: float = 0.0,
-             progress: bool = True) -> dict:
-    """Every candidate on episodes seeded seed..seed+episodes−1; writes evaluation.json/.md/.png."""
+             progress: bool = True, plant: str | None = None) -> dict:
+    """Every candidate on episodes seeded seed..seed+episodes−1; writes evaluation.json/.md/.png.
+
+    ``plant``: a name of ``fara_gym.plants.PLANTS`` (default: the env's default plant);
+    recorded in evaluation.json."""
     from fara_gym.env import FaraAT2Env
+    from fara_gym.plants import DEFAULT_PLANT, get_plant
 
     kwargs = scenario_kwargs(scenario)
+    kwargs["plant"] = get_plant(DEFAULT_PLANT if plant is None else plant).name
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     if not (duration_s > 0):
@@ -72,7 +77,7 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
     if not controllers and not agents:
         raise ValueError("nothing to evaluate: give --controllers and/or --agent")
     candidates = list(_candidates(controllers, agents))
-    results: dict[str, Any] = {"scenario": scenario, "episodes": episodes, "duration_s": duration_s,
+    results: dict[str, Any] = {"scenario": scenario, "plant": kwargs["plant"], "episodes": episodes, "duration_s": duration_s,
                                "seed": seed, "initial_noise": initial_noise, "candidates": {}}
     bar = None
     if progress:

@@ -14,6 +14,8 @@ from controllers.base import ControllerPolicy, StepModel
 from controllers.config import POSITIVE, check_fields
 from controllers.observers import make_observer
 
+REACHING_LAWS = ("saturation", "sign")
+
 
 @dataclass(frozen=True)
 class SMCConfig:
@@ -26,14 +28,22 @@ class SMCConfig:
     (D = W⁻¹((1 − 1/0.85) u − f_r − τ_d) on this setup), D itself would chatter by
     ±5 rad/s²: no observer can follow a square wave at 500 Hz, and the comparison would
     measure that chatter instead of the observers. sat(s/φ) keeps u, hence D, smooth.
+
+    ``reaching``: Example 1's base law is not printed, so it is a choice:
+    ``"saturation"`` (k sat(s/φ), default) or ``"sign"`` (k sign(s), the spec's literal
+    law, ``boundary_layer`` unused). How much the observer numbers move with it, and the
+    rule that picks the default, are in docs/plant_identification.md.
     """
 
     c: float = 5.0
     k: float = 30.0
     boundary_layer: float = 0.05
+    reaching: str = "saturation"
 
     def __post_init__(self) -> None:
         check_fields(self, {"c": POSITIVE, "k": POSITIVE, "boundary_layer": POSITIVE})
+        if self.reaching not in REACHING_LAWS:
+            raise ValueError(f"reaching must be one of {REACHING_LAWS}, got {self.reaching!r}")
 
 
 class ConventionalSMC(ControllerPolicy):
@@ -58,6 +68,8 @@ class ConventionalSMC(ControllerPolicy):
         for name, obs in self.observers.items():
             self.internals[f"d_hat_{name}"] = obs.step(m, reset, nominal).copy()
         s = m.e2 + c.c * m.e1
-        tau = m.torque(m.qdd_ref - c.c * m.e2 - c.k * np.clip(s / c.boundary_layer, -1.0, 1.0))
+        switch = (np.clip(s / c.boundary_layer, -1.0, 1.0) if c.reaching == "saturation"
+                  else np.sign(s))
+        tau = m.torque(m.qdd_ref - c.c * m.e2 - c.k * switch)
         self.internals.update(s=s, torque=tau)
         return tau

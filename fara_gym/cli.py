@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
     rep.add_argument("--force", action="store_true", help="rerun runs already finished in --out")
     rep.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    rep.add_argument("--plant", default=None, help="plant reading, e.g. as_printed (default: the env's)")
     tr = sub.add_parser("train", help="train a Stable-Baselines3 agent (needs the 'rl' extra)")
     tr.add_argument("--mode", choices=("residual", "pure"), default="residual")
     tr.add_argument("--algo", choices=("sac", "td3", "ppo"), default="sac")
@@ -71,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--initial-noise", type=float, default=0.0,
                     help="half-width of a uniform offset on q(0) [rad], drawn per seed")
     ev.add_argument("--out", default="evaluation")
+    ev.add_argument("--plant", default=None, help="plant reading, e.g. as_printed (default: the env's)")
     return parser
 
 
@@ -100,7 +102,7 @@ def _run(args: argparse.Namespace) -> int:
 
         names = [c.strip() for c in args.controllers.split(",") if c.strip()]
         evaluate(args.scenario, names, args.agent, args.episodes, args.out, args.duration,
-                 args.seed, args.initial_noise)
+                 args.seed, args.initial_noise, plant=args.plant)
         from pathlib import Path
 
         print((Path(args.out) / "evaluation.md").read_text())
@@ -130,8 +132,11 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         from fara_gym.experiments.reproduce import reproduce
 
+        from fara_gym.plants import DEFAULT_PLANT
+
         results = reproduce(args.out, args.duration, args.experiments, args.seed, args.jobs,
-                            args.force, figures=not args.no_figures)
+                            args.force, figures=not args.no_figures,
+                            plant=args.plant or DEFAULT_PLANT)
         from pathlib import Path
 
         print((Path(args.out) / "tables.md").read_text())

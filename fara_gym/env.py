@@ -8,14 +8,13 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fara_gym.disturbances import friction_torque, paper_disturbance
-from fara_gym.model import ArmParameters, RobotModel
-from fara_gym.references import (DERIVATIVE_MODES, ReferenceTable, paper_reference,
-                                  random_reference)
+from fara_gym.disturbances import friction_torque
+from fara_gym.model import RobotModel
+from fara_gym.plants import DEFAULT_PLANT, PlantReading, file_arm, get_plant
+from fara_gym.references import DERIVATIVE_MODES, ReferenceTable, random_reference
 from fara_gym.sim import BulletArm
 from fara_gym.spaces import OBS, OBS_DIM
 
-PAPER_INITIAL_POSITION = (0.2, 0.1, 0.15)  # rad; the extraction may have lost minus signs
 REFERENCES = ("paper", "random")
 MAX_TIME_S = 1e5  # s: the observation bound on time (1e8 steps), far beyond any episode
 MAX_REFERENCE_ACCELERATION = 100.0  # rad/s²: the references here stay below ~3
@@ -89,11 +88,16 @@ class FaraAT2Env(gym.Env):
     returned.
 
     ## Arguments
+    plant: which reading of the paper's lost minus signs the robot and task follow, a
+        name of ``fara_gym.plants.PLANTS`` (default ``DEFAULT_PLANT``; ``"as_printed"``
+        is the reading used before issue 11) or a ``PlantReading``. It fixes the CoMs
+        (model and PyBullet plant), the default ``initial_position``, the ``"paper"``
+        reference and the disturbance torques.
     reference: ``"paper"`` or ``"random"`` (a seeded sum of cosines per joint, new at
         every reset; see ``fara_gym.references.random_reference``).
     reference_derivatives: ``"discrete"`` (the finite differences that a semi-implicit
         Euler plant follows exactly) or ``"analytic"``.
-    initial_position: (3,) [rad]. initial_position_noise: half-width [rad].
+    initial_position: (3,) [rad], default the plant's p(0). initial_position_noise: half-width [rad].
     disturbance: apply τ_d(t). disturbance_scale: multiplies τ_d (≥ 0).
     friction: apply f_r(q̇). mismatch: nominal model = (1 − mismatch) × true, in [0, 1).
     payload_mass: a point mass [kg] on link 3 at the tool height l3, above the link's CoM
@@ -116,7 +120,7 @@ class FaraAT2Env(gym.Env):
         self,
         reference: str = "paper",
         reference_derivatives: str = "discrete",
-        initial_position: ArrayLike = PAPER_INITIAL_POSITION,
+        initial_position: ArrayLike | None = None,
         initial_position_noise: float = 0.0,
         disturbance: bool = True,
         disturbance_scale: float = 1.0,
@@ -131,7 +135,11 @@ class FaraAT2Env(gym.Env):
         max_velocity: float = 50.0,
         max_position: float = 2.0 * np.pi,
         render_mode: str | None = None,
+        plant: str | PlantReading = DEFAULT_PLANT,
     ) -> None:
+        self.plant = get_plant(plant)
+        if initial_position is None:
+            initial_position = self.plant.initial_position()
         self.reference_kind = _choice("reference", reference, REFERENCES)
         self.reference_derivatives = _choice("reference_derivatives", reference_derivatives,
                                              DERIVATIVE_MODES)
@@ -157,7 +165,7 @@ class FaraAT2Env(gym.Env):
                              f"{self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
 
-        arm = ArmParameters.from_urdf()
+        arm = self.plant.arm()
         self.model = RobotModel(arm.with_payload(self.payload_mass) if self.payload_mass > 0 else arm)
         self.nominal_model = (RobotModel(arm, scale=1.0 - self.mismatch) if self.payload_mass > 0
                               else self.model.scaled(1.0 - self.mismatch))
@@ -165,9 +173,11 @@ class FaraAT2Env(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float64)
         self.observation_space = gym.spaces.Box(*self._observation_bounds(), dtype=np.float64)
 
+        # The packaged URDF holds the default reading; any other arm is loaded rewritten.
+        custom = self.payload_mass > 0 or not np.array_equal(arm.com, file_arm().com)
         self._sim = BulletArm(self.dt, gui=render_mode == "human",
-                              params=self.model.params if self.payload_mass > 0 else None)
-        self._reference = paper_reference()
+                              params=self.model.params if custom else None)
+        self._reference = self.plant.reference()
         self._table = ReferenceTable(self._reference, self.dt, self.reference_derivatives)
         self._step_count = 0
         self._q = np.zeros(3)
@@ -198,7 +208,7 @@ class FaraAT2Env(gym.Env):
         tau = (np.clip(a, -1.0, 1.0) if clipped.any() else a) * self.torque_limit
         t = self.time
         q, qd = self._q, self._qd
-        tau_d = self.disturbance_scale * paper_disturbance(t) if self.disturbance else np.zeros(3)
+        tau_d = self.disturbance_scale * self.plant.disturbance(t) if self.disturbance else np.zeros(3)
         f_r = friction_torque(qd) if self.friction else np.zeros(3)
         lumped = self._lumped_disturbance(q, qd, tau, f_r + tau_d)
 

@@ -216,8 +216,10 @@ def test_pretrained_agent_loads_and_evaluates(tmp_path):
     folder = Path(__file__).resolve().parent.parent / "agents" / "pretrained" / "residual_sac"
     agent = AgentPolicy(folder)
     assert agent.config["mode"] == "residual" and agent.config["algo"] == "sac"
+    # The agent was trained and its README's numbers measured on the printed reading.
     res = evaluate("paper", ["A4"], [str(folder)], episodes=1, out=tmp_path, duration_s=2.0,
-                   progress=False)
+                   progress=False, plant="as_printed")
+    assert res["plant"] == "as_printed"
     entry = res["candidates"]["residual_sac"]
     assert entry["terminated"] == 0
     # The transient RMSE (0–1.5 s) its README reports from a 30 s run, printed to 4 decimal

@@ -25,6 +25,7 @@ import numpy as np
 from fara_gym.experiments.io import atomic_write, write_json, write_text
 from fara_gym.experiments.metrics import observer_metrics, tracking_metrics
 from fara_gym.experiments.rollout import decimate, rollout
+from fara_gym.plants import DEFAULT_PLANT, get_plant
 
 OBSERVERS = ("observer1", "observer2", "observer3")
 METHOD_NAMES = ("A1", "A2", "A3", "A4")
@@ -69,19 +70,20 @@ def _config_record(policy: Any) -> dict:
             for k, v in (asdict(cfg).items() if cfg is not None else [])}
 
 
-def run_key(name: str, duration_s: float, seed: int) -> dict:
+def run_key(name: str, duration_s: float, seed: int, plant: str = DEFAULT_PLANT) -> dict:
     """What a finished run must match to be reused."""
     from fara_gym import __version__
 
     return {"schema": SCHEMA, "name": name, "duration_s": duration_s, "seed": seed,
-            "version": __version__, "settling_band": SETTLING_BAND}
+            "version": __version__, "settling_band": SETTLING_BAND, "plant": plant}
 
 
-def run_one(name: str, duration_s: float, seed: int, out_dir: str) -> dict:
+def run_one(name: str, duration_s: float, seed: int, out_dir: str,
+            plant: str = DEFAULT_PLANT) -> dict:
     """Simulate one run, write its files, return its record (also in runs/<name>.json)."""
     from fara_gym.env import FaraAT2Env
 
-    env = FaraAT2Env()
+    env = FaraAT2Env(plant=plant)
     try:
         policy = _policy(name, env)
         internals = (tuple(f"d_hat_{o}" for o in OBSERVERS) if name == "example1"
@@ -93,7 +95,7 @@ def run_one(name: str, duration_s: float, seed: int, out_dir: str) -> dict:
         trace["tool_ref"] = env.model.tool_position(trace["q_ref"])
     finally:
         env.close()
-    record = {"key": run_key(name, duration_s, seed), "wall_time_s": wall,
+    record = {"key": run_key(name, duration_s, seed, plant), "wall_time_s": wall,
               "terminated": trace["terminated"], "termination_reason": trace["reason"],
               "simulated_s": trace["steps"] * env.dt, "config": _config_record(policy)}
     if name == "example1":
@@ -112,7 +114,8 @@ def run_one(name: str, duration_s: float, seed: int, out_dir: str) -> dict:
     return record
 
 
-def load_finished(name: str, duration_s: float, seed: int, out_dir: Path) -> dict | None:
+def load_finished(name: str, duration_s: float, seed: int, out_dir: Path,
+                  plant: str = DEFAULT_PLANT) -> dict | None:
     path = out_dir / "runs" / f"{name}.json"
     if not (path.is_file() and (out_dir / "runs" / f"{name}.npz").is_file()):
         return None
@@ -120,7 +123,7 @@ def load_finished(name: str, duration_s: float, seed: int, out_dir: Path) -> dic
         record = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    return record if record.get("key") == run_key(name, duration_s, seed) else None
+    return record if record.get("key") == run_key(name, duration_s, seed, plant) else None
 
 
 def _versions() -> dict[str, str]:
@@ -160,14 +163,17 @@ def _progress(total: int):
 def reproduce(out_dir: str | Path = "results", duration_s: float = 30.0,
               experiments: tuple[str, ...] = ("example1", "example2", "variants"),
               seed: int = 0, jobs: int | None = None, force: bool = False,
-              figures: bool = True) -> dict:
-    """Run the experiments, write results.json, tables.md and figures; return the results."""
+              figures: bool = True, plant: str = DEFAULT_PLANT) -> dict:
+    """Run the experiments, write results.json, tables.md and figures; return the results.
+
+    ``plant``: a name of ``fara_gym.plants.PLANTS``, recorded in every run and results.json."""
+    plant = get_plant(plant).name  # refuse a bad name before any work
     out = Path(out_dir)
     names = [n for e in experiments for n in EXPERIMENTS[e]]
     records: dict[str, dict] = {}
     if not force:
         for n in names:
-            if (rec := load_finished(n, duration_s, seed, out)) is not None:
+            if (rec := load_finished(n, duration_s, seed, out, plant)) is not None:
                 records[n] = rec
     # Longest runs first, so that the pool's two workers finish together.
     todo = sorted((n for n in names if n not in records), key=lambda n: -COST.get(n, 1.0))
@@ -177,19 +183,19 @@ def reproduce(out_dir: str | Path = "results", duration_s: float = 30.0,
     start = time.perf_counter()
     if todo and jobs == 1:
         for n in todo:
-            records[n] = run_one(n, duration_s, seed, str(out))
+            records[n] = run_one(n, duration_s, seed, str(out), plant)
             bar.set_postfix_str(n)
             bar.update()
     elif todo:
         method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
         with ProcessPoolExecutor(jobs, mp_context=mp.get_context(method)) as pool:
-            futures = {pool.submit(run_one, n, duration_s, seed, str(out)): n for n in todo}
+            futures = {pool.submit(run_one, n, duration_s, seed, str(out), plant): n for n in todo}
             for fut in as_completed(futures):
                 records[futures[fut]] = fut.result()
                 bar.set_postfix_str(futures[fut])
                 bar.update()
     bar.close()
-    results = assemble(records, duration_s, seed, time.perf_counter() - start)
+    results = assemble(records, duration_s, seed, time.perf_counter() - start, plant)
     write_json(out / "results.json", results)
     from fara_gym.experiments.report import tables_markdown
 
@@ -205,12 +211,13 @@ def reproduce(out_dir: str | Path = "results", duration_s: float = 30.0,
     return results
 
 
-def assemble(records: dict[str, dict], duration_s: float, seed: int, wall: float) -> dict:
+def assemble(records: dict[str, dict], duration_s: float, seed: int, wall: float,
+             plant: str = DEFAULT_PLANT) -> dict:
     """The results.json document from the per-run records."""
     results: dict[str, Any] = {
         "config": {"duration_s": duration_s, "seed": seed, "dt": 0.001,
-                   "settling_band_rad_s2": SETTLING_BAND,
-                   "env": "FaraAT2-v0 defaults (the paper's setup)"},
+                   "settling_band_rad_s2": SETTLING_BAND, "plant": plant,
+                   "env": f"FaraAT2-v0 defaults (the paper's setup) with plant={plant!r}"},
         "versions": _versions(),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
         "wall_time_s": wall,
