@@ -182,8 +182,17 @@ AS_PRINTED = PlantReading(
     "as_printed", note="every printed number taken as positive, missing operators read as '−' "
                        "(the plant of this project before issue 11)")
 
-PLANTS: dict[str, PlantReading] = {AS_PRINTED.name: AS_PRINTED}
-DEFAULT_PLANT = "as_printed"
+IDENTIFIED = AS_PRINTED.with_flips(("com3.z", "p0.2", "p0.3", "ref2.cos"), name="identified")
+IDENTIFIED = replace(IDENTIFIED, note=(
+    "link 3's CoM z = −80.5 mm, p(0) = (0.2, −0.1, −0.15) rad, p2d = −0.3 cos t − 0.3: "
+    "the best-supported reading of docs/plant_identification.md"))
+DESCENT_OPTIMUM = replace(
+    IDENTIFIED.with_flips(("com2.x", "dist3.2"), name="descent_optimum"),
+    note="the identification's steady-state descent taken to its end (two gains below the "
+         "study's resolution of 0.01, one of them needing a lost '+'); see the report")
+
+PLANTS: dict[str, PlantReading] = {p.name: p for p in (IDENTIFIED, AS_PRINTED, DESCENT_OPTIMUM)}
+DEFAULT_PLANT = "identified"
 
 
 def get_plant(plant: str | PlantReading) -> PlantReading:

@@ -196,6 +196,18 @@ def sensitivity(pool: "Pool", flips: tuple[str, ...]) -> dict:
             "reaching": laws}
 
 
+def adopted_reading(task: tuple[str, ...], start_score: float, path: list[dict]) -> tuple[str, ...]:
+    """The default by the study's resolution rule: the stage-4 descent path up to its first
+    step that gains less than TIE (a tie: the rule then prefers fewer flips)."""
+    flips, prev = list(task), start_score
+    for step in path:
+        if prev - step["score"] < TIE:
+            break
+        flips.append(step["flip"])
+        prev = step["score"]
+    return tuple(sorted(flips))
+
+
 class Pool:
     """A process pool with a progress bar and a cache keyed by the flip set."""
 
@@ -318,6 +330,7 @@ def main(argv: list[str] | None = None) -> int:
         cur, cur_score = cands[i], scores[i]
         path4.append({"flip": PLANT_FLIPS[i], "score": cur_score})
     margins4 = {f: s - cur_score for f, s in zip(PLANT_FLIPS, scores)}
+    adopted = adopted_reading(task, stage4_start := steady_score(pool.cache[("steady", task)]), path4)
 
     # Stage 5: the finalists in full (Example 1 too) and the paper's qualitative claims:
     # the chosen reading, the same plant with each tied task reading, the task reading on
@@ -345,7 +358,7 @@ def main(argv: list[str] | None = None) -> int:
                        "transient": pool.cache[("transient", k)]} for s_, k in ranked],
            "stage4_start_score": steady_score(pool.cache[("steady", task)]),
            "stage4_path": path4, "chosen": list(cur), "chosen_steady_score": cur_score,
-           "stage4_margins": margins4,
+           "stage4_margins": margins4, "adopted": list(adopted),
            "stage4_steady": {"+".join(k) or "as_printed": v for (fn, k), v in pool.cache.items()
                              if fn == "steady"},
            "stage5": stage5, "n_transient_readings": len(ranked),
@@ -413,7 +426,9 @@ def markdown(doc: dict) -> str:
     lines += ["", f"### Stage 4: steady-state score (12 numbers, 30 s), coordinate descent from "
               f"{_name(doc['task'])} (score {doc['stage4_start_score']:.3f})", "",
               "Path: " + (", ".join(f"{p['flip']} → {p['score']:.3f}" for p in doc["stage4_path"]) or "none")
-              + f". Chosen: **{_name(doc['chosen'])}** ({doc['chosen_steady_score']:.3f}).", "",
+              + f". Descent optimum: {_name(doc['chosen'])} ({doc['chosen_steady_score']:.3f}). "
+              f"Adopted by the resolution rule (stop at the first step gaining < {doc['tie']}): "
+              f"**{_name(doc.get('adopted', doc['chosen']))}**.", "",
               "| character | Δ steady score from the chosen reading |", "|---|---|"]
     for k, v in sorted(doc["stage4_margins"].items(), key=lambda kv: kv[1]):
         lines.append(f"| {k} | {v:+.3f} |")

@@ -137,3 +137,15 @@ def test_bad_reading_fields_are_named(kwargs, field):
 def test_bad_flip_is_named(bad):
     with pytest.raises(ValueError, match="flip must be one of"):
         AS_PRINTED.with_flips([bad])
+
+
+@pytest.mark.parametrize("command", ["reproduce", "evaluate"])
+def test_cli_refuses_a_bad_plant_before_any_work(tmp_path, capsys, command):
+    from fara_gym.cli import main
+
+    out = tmp_path / "out"
+    extra = ["--controllers", "A4"] if command == "evaluate" else []
+    assert main([command, "--plant", "nope", "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err
+    assert "--plant" in err and "nope" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()

@@ -15,7 +15,11 @@
     (shown as a sphere on link3). It only matters for Cartesian plots.
   - Each link frame coincides with the frame of the joint that drives it, so the paper's
     CoM offsets "relative to each link's coordinate frame" are the <inertial> origins.
-    The extraction lost minus signs; the CoMs are taken as printed (all positive).
+  - The extraction lost every minus sign. The CoMs here are the reading "identified" of
+    fara_gym.plants (docs/plant_identification.md): as printed except link 3's z, read as
+    -80.5 mm (below the elbow axis, on the side away from the tool). Other readings (e.g.
+    "as_printed", every coordinate positive) are loaded by rewriting these <inertial>
+    blocks (fara_gym.sim), so this file holds one reading and the registry all of them.
   - The inertia diagonals are taken about each CoM, axes parallel to the link frame
     (no products of inertia: the paper gives none).
   - Joints are "continuous" with no <limit>: position limits would add constraint forces
@@ -72,7 +76,7 @@
 
   <link name="link3">
     <inertial>
-      <origin xyz="0.0546 0.00001 0.0805"/>
+      <origin xyz="0.0546 0.00001 -0.0805"/>
       <mass value="58.9"/>
       <inertia ixx="0.22" ixy="0" ixz="0" iyy="1.2" iyz="0" izz="1.2"/>
     </inertial>
