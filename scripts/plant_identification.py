@@ -54,6 +54,9 @@ SETTLE_BAND = 0.5  # rad/s², the reproduction's settling band
 TASK_FLIPS = tuple(f for f in ALL_FLIPS if f.startswith(("p0", "ref")))
 # CoM y is 0.001–2.9 mm against 5–157 mm for x and z: stage 1 shows its flips move nothing.
 PLANT_FLIPS = tuple(f for f in ALL_FLIPS if f.startswith("dist") or f[:3] == "com" and f[-1] != "y")
+# The study (stages 1-5, docs/plant_identification/) ran with A4's ρ_res = 1e-3, the default
+# before the sweep that comes after the plant choice; pinned so the command reproduces it.
+STUDY_RHO_RES = 1e-3
 TIE = 0.01  # transient-score differences below this are not resolved (see stage 3)
 
 
@@ -82,6 +85,8 @@ def _run(flips: tuple[str, ...], method: str, duration: float, extra: dict | Non
             internals = ("d_hat_observer1", "d_hat_observer2", "d_hat_observer3")
         else:
             cls = controllers.METHODS[method]
+            if method == "A4" and not extra:
+                extra = {"rho_res": STUDY_RHO_RES}
             cfg = None if not extra else cls.config_class(**extra)
             policy = cls.from_env(env, config=cfg)
             internals = ("gain",) if method == "A4" else ()

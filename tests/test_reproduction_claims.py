@@ -65,6 +65,16 @@ def quoted_numbers(res: dict) -> dict[str, str]:
         "observer3 settling": ", ".join(f"{x:.2f}" for x in obs["observer3"]["settling_time_s"]),
         "observer1 settling": ", ".join(f"{x:.2f}" for x in obs["observer1"]["settling_time_s"]),
         "observer2 settling": ", ".join(f"{x:.2f}" for x in obs["observer2"]["settling_time_s"]),
+        "A4 below A1 in the transient": ", ".join(
+            f"{x:.1g}%" for x in 100 * (1 - tr["A4"] / tr["A1"])[:2]) + f" and {100 * (1 - tr['A4'][2] / tr['A1'][2]):.1g}%",
+        "A3 steady": ", ".join(f"{x:.2g}" for x in ss["A3"]),
+        "A1 transient ratio": ", ".join(f"{x:.1f}" for x in tr["A1"] / np.array([5.56e-2, 1.07e-1, 4.12e-2])),
+        "A2 transient ratio": ", ".join(f"{x:.1f}" for x in tr["A2"] / np.array([6.72e-2, 1.29e-1, 4.59e-2])),
+        "A4 J2 over paper": f"{ss['A4'][1] / 9.5e-8:.1f}×",
+        "A3_paper J3 steady": f"{res['variants']['A3_paper']['rmse_steady'][2]:.1g} rad",
+        "A3_paper J3 chattering": f"{res['variants']['A3_paper']['chattering'][2]:.2g} N·m",
+        "observer RMS after 1 s": "{:.3f}–{:.3f}".format(
+            min(min(o["rms_rest"]) for o in obs.values()), max(max(o["rms_rest"]) for o in obs.values())),
     }
     return out
 
@@ -81,10 +91,26 @@ def test_report_claims_hold_on_the_stored_results():
     res = _stored(DEFAULT_PLANT)
     ss = np.array([_m(res, m, "rmse_steady") for m in METHODS])
     ch = np.array([_m(res, m, "chattering") for m in METHODS])
-    assert np.all(ss[3] <= 1e-6), ss[3]  # done-when: A4 ≤ 1e-6 rad on every joint
-    assert np.all(ss[3] == ss.min(axis=0))  # A4 the lowest on every joint
+    tr = np.array([_m(res, m, "rmse_transient") for m in METHODS])
+    obs = res["example1"]["observers"]
+    # ≤ 1e-6 rad: joints 1 and 2 yes, joint 3 no (the report says 1.4× over)
+    assert np.all(ss[3, :2] <= 1e-6) and ss[3, 2] > 1e-6, ss[3]
+    assert np.all(ss[3] == ss.min(axis=0))  # A4 the lowest on every joint ...
+    ratio = ss[:3].min(axis=0) / ss[3]
+    assert np.all((ratio > 10) & (ratio < 100)), ratio  # ... but not by two orders
     assert np.all(np.minimum(ch[0], ch[1]) >= 100 * ch[3])  # A1/A2 chatter ≥ 100× A4
-    assert all(res["example1"]["observers"]["observer3"]["settled"])
+    assert np.all(ch[2] == ch.min(axis=0))  # A3 the smoothest
+    assert np.all(ss[2] == ss.max(axis=0))  # A3 the highest steady state on all joints
+    assert all(obs["observer3"]["settled"])  # Observer 3 settles on every joint
+    t1, t2, t3 = (np.asarray(obs[o]["settling_time_s"]) for o in ("observer1", "observer2", "observer3"))
+    assert np.all(t3 < t1) and np.all(t2 < t3)  # 3 beats 1 everywhere, 2 beats 3
+    assert np.all(np.sort(tr, axis=0)[:2] == np.sort(tr[[0, 3]], axis=0))  # A1, A4 the two best
+    assert np.all(tr[2] == tr.max(axis=0))  # A3 slowest
+    assert np.all(tr[3] <= tr[0])  # A4 ≤ A1
+    paper_tr = np.array([[5.56e-2, 1.07e-1, 4.12e-2], [6.72e-2, 1.29e-1, 4.59e-2], [5.55e-2, 1.08e-1, 4.34e-2]])
+    within = np.abs(np.log(tr[[0, 1, 3]] / paper_tr)) <= np.log(1.3)
+    assert np.all(within[:, [0, 2]]) and not np.any(within[:, 1])  # J1, J3 yes; J2 no
+    assert not res["variants"]["A3_paper"]["terminated"]
 
 
 @pytest.mark.parametrize("plant", sorted(STORED))
