@@ -18,7 +18,11 @@ def friction_torque(qd: NDArray, coulomb: float = COULOMB, viscous: float = VISC
 
 
 def paper_disturbance(t: NDArray | float) -> NDArray:
-    """External torques τ_d(t) (..., 3) [N·m] at times ``t`` (...,) [s].
+    """External torques τ_d(t) (..., 3) [N·m] at times ``t`` (...,) [s], as printed.
+
+    The env applies its plant's reading (``fara_gym.plants.PlantReading.disturbance``);
+    this is the printed one (``plant="as_printed"``), kept as the reference it is tested
+    against bit for bit.
 
     τ_d1 = 4.5 sin t + 1.5 sin 2t; τ_d2 = 6.5 sin(t − π) − 1.7 cos(2t − π/2);
     τ_d3 = 5.5 sin(3t/2) + 3.2 cos(2t − π/2).

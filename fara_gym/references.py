@@ -101,7 +101,9 @@ class ReferenceTable:
 
 
 def paper_reference() -> SinusoidReference:
-    """p1d = 0.5 cos(t/2) − 0.5, p2d = 0.3 cos t − 0.3, p3d = 0.2 cos t − 0.2 [rad]."""
+    """p1d = 0.5 cos(t/2) − 0.5, p2d = 0.3 cos t − 0.3, p3d = 0.2 cos t − 0.2 [rad], as
+    printed. The env uses its plant's reading (``fara_gym.plants.PlantReading.reference``);
+    the default reads p2d = −0.3 cos t − 0.3."""
     return SinusoidReference(amplitude=[[0.5], [0.3], [0.2]], frequency=[[0.5], [1.0], [1.0]],
                              phase=np.zeros((3, 1)))
 

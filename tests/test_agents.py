@@ -72,14 +72,19 @@ def test_rewards_are_summed_over_repeated_steps():
 
 
 def test_gate_fades_the_residual_where_tracking_is_precise():
-    env = FaraAT2Env(initial_position=(0.0, 0.0, 0.0))  # start on the reference: e = 0
+    from fara_gym.plants import DEFAULT_PLANT, PLANTS
+    from fara_gym.spaces import OBS
+
+    q0 = PLANTS[DEFAULT_PLANT].reference().position(0.0)  # start on the reference: e = 0
+    env = FaraAT2Env(initial_position=q0)
     wrapped = ControllerActionWrapper(env, base_factory=AFxTSMC.from_env, action_repeat=1, gate_error=1e-3)
     wrapped.reset(seed=0)
-    base = AFxTSMC.from_env(FaraAT2Env(initial_position=(0.0, 0.0, 0.0)))
+    base = AFxTSMC.from_env(FaraAT2Env(initial_position=q0))
     # With e1 = 0 exactly, the gate is 0 and a full residual of 1 adds nothing.
     _, _, _, _, info = wrapped.step(np.ones(3))
-    env2 = FaraAT2Env(initial_position=(0.0, 0.0, 0.0))
+    env2 = FaraAT2Env(initial_position=q0)
     obs, _ = env2.reset(seed=0)
+    assert np.array_equal(obs[OBS.q], obs[OBS.q_ref])
     action, _ = base.predict(obs, episode_start=np.array([True]))
     np.testing.assert_array_equal(info["applied_torque"], action * env2.torque_limit)
 

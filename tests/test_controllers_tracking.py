@@ -79,7 +79,9 @@ def _paper_run(label: str) -> Run:
     return _rollout(cls, record=record)
 
 
-# Steady-state RMSE of e1 over 1.5–5 s [rad], measured:
+# Steady-state RMSE of e1 over 1.5–5 s [rad], measured on the printed plant
+# (plant="as_printed"); on the default plant ("identified") every label but A3 stays inside
+# these bounds (measured), and A3 is [1.33e-2, 3.16e-2, 1.01e-2], hence A3's joint-2 bound:
 #   CT [1.03e-2, 5.19e-2, 1.00e-1]   A1 [1.04e-4, 3.69e-4, 8.13e-4]
 #   A2 [3.81e-5, 8.19e-5, 2.47e-4]   A3 [1.36e-2, 7.90e-3, 1.02e-2]
 #   A4 [1.12e-7, 2.35e-7, 3.53e-5]
@@ -90,7 +92,7 @@ STEADY_BOUND = {
     "CT": [3.1e-2, 1.6e-1, 3.1e-1],
     "A1": [3.2e-4, 1.2e-3, 2.5e-3],
     "A2": [1.2e-4, 2.5e-4, 7.5e-4],
-    "A3": [4.1e-2, 2.4e-2, 3.1e-2],
+    "A3": [4.1e-2, 9.5e-2, 3.1e-2],  # joint 2: 3x the default plant's 3.16e-2
     "A4": [3.4e-7, 7.1e-7, 1.1e-4],
 }
 
@@ -135,10 +137,13 @@ def test_atdc_with_the_paper_w_bar_diverges():
     arm: with the default bounds the env terminates at ~7.1 s (|q| > 2π); with
     max_velocity = 5 rad/s it terminates at 0.222 s (measured). The default W̄ = 1 peaks at
     0.47 rad/s over 8 s (measured), 10x below that bound, and does not terminate."""
-    paper = _rollout(ATDC, ATDCConfig.paper(), duration=2.0, max_velocity=5.0)
+    # On the printed plant, where 2 λ_min(W) is 1.3–1.6. On the default plant it is 3.0–3.2
+    # and W̄ = 4 does not diverge within 30 s (0.3 rad of joint-3 error instead: checked in
+    # tests/test_reproduction_claims.py on the stored reproduction).
+    paper = _rollout(ATDC, ATDCConfig.paper(), duration=2.0, max_velocity=5.0, plant="as_printed")
     assert "max_velocity" in paper.termination_reason
     assert paper.terminated_at_s <= 1.0  # measured 0.222 s; 4.5x
-    default = _rollout(ATDC, ATDCConfig(), duration=2.0, max_velocity=5.0)
+    default = _rollout(ATDC, ATDCConfig(), duration=2.0, max_velocity=5.0, plant="as_printed")
     assert default.termination_reason == ""
 
 
@@ -159,10 +164,12 @@ def test_afxtsmc_upsilon_floor_barely_changes_the_steady_state():
 
 
 def test_ftsmc_e_floor_changes_nothing():
-    """|e1| never comes near the floor (measured min |e1| seen by the controller ≥ 3.1e-8
-    rad over 5 s, 31x above 1e-9), so 1e-9 and 1e-12 give bitwise identical runs."""
-    base = _paper_run("A1")
+    """On the printed plant |e1| never comes near the floor (measured min |e1| seen by the
+    controller ≥ 3.1e-8 rad over 5 s, 31x above 1e-9), so 1e-9 and 1e-12 give bitwise
+    identical runs. (On the default plant one step passes within 9.1e-10 rad of
+    the reference, measured, so the floor acts there once: not tested for identity.)"""
+    base = _rollout(FTSMC, plant="as_printed")
     assert np.abs(base.e1_seen).min() > 1e-9
-    lower = _rollout(FTSMC, FTSMCConfig(e_floor=1e-12))
+    lower = _rollout(FTSMC, FTSMCConfig(e_floor=1e-12), plant="as_printed")
     np.testing.assert_array_equal(lower.torque, base.torque)
     np.testing.assert_array_equal(lower.error, base.error)

@@ -18,7 +18,7 @@ from gymnasium.utils.env_checker import check_env
 
 import fara_gym
 from fara_gym import OBS, OBS_DIM
-from fara_gym.disturbances import friction_torque, paper_disturbance
+from fara_gym.disturbances import friction_torque
 from fara_gym.env import FaraAT2Env
 
 DT = FaraAT2Env.dt
@@ -176,7 +176,8 @@ def test_observation_layout(make_env):
     obs, info = env.reset(seed=0)
     assert obs.dtype == np.float64 and obs.shape == (OBS_DIM,) == (19,)
     assert env.observation_space.contains(obs)
-    assert np.array_equal(obs[OBS.q], [0.2, 0.1, 0.15])  # the paper's initial position
+    # the default plant's reading of the paper's p(0) = [0.2 0.1 0.15] (signs lost)
+    assert np.array_equal(obs[OBS.q], [0.2, -0.1, -0.15])
     assert np.array_equal(obs[OBS.qd], np.zeros(3))
     assert np.array_equal(obs[OBS.torque], np.zeros(3))
     assert obs[OBS.time][0] == 0.0 and info["time"] == 0.0
@@ -373,7 +374,7 @@ def test_friction_and_disturbance_switches(make_env):
         assert np.array_equal(i_off["friction_torque"], np.zeros(3))
         assert np.array_equal(i_off["disturbance_torque"], np.zeros(3))
         # τ_d is evaluated at the pre-step time k·dt (the env's own expression for it)
-        assert np.array_equal(i_on["disturbance_torque"], paper_disturbance(k * DT))
+        assert np.array_equal(i_on["disturbance_torque"], on.plant.disturbance(k * DT))
         # ×2 is exact in binary floating point
         assert np.array_equal(i_double["disturbance_torque"], 2.0 * i_on["disturbance_torque"])
     assert np.abs(i_on["friction_torque"]).max() > 0 and np.abs(i_on["disturbance_torque"]).max() > 0

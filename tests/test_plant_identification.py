@@ -61,3 +61,46 @@ def test_registry_default_is_the_studys_adopted_reading():
     assert PLANTS["as_printed"].flips() == ()
     # the ranking's best transient reading beats the printed one by the margin the report cites
     assert study["ranked"][0]["score"] < study["as_printed_score"] / 2
+
+
+REPORT = ROOT / "docs" / "plant_identification.md"
+SENS = ROOT / "docs" / "plant_identification" / "sensitivity.json"
+FULL = ROOT / "docs" / "plant_identification" / "identified_full.json"
+
+
+def test_report_tables_are_the_stored_studys(pi):
+    # The report pastes what the script prints; regenerated from the stored JSON they
+    # must be in the report verbatim.
+    text = REPORT.read_text()
+    for block in (pi.markdown(json.loads(STUDY.read_text())),
+                  pi.sensitivity_markdown(json.loads(SENS.read_text()))):
+        missing = [line for line in block.splitlines() if line.strip() and line not in text]
+        assert not missing, missing[:3]
+
+
+def test_report_text_quotes_the_stored_numbers(pi):
+    study, sens, full = (json.loads(p.read_text()) for p in (STUDY, SENS, FULL))
+    text = REPORT.read_text()
+    path = study["stage4_path"]
+    rows = {r["rho_res"]: r for r in sens["rho_res"]}
+    chat = {k: np.max(np.asarray(r["chattering"]) / pi.PAPER_CH[3]) for k, r in rows.items()}
+    tied = sorted(r["score"] for r in study["ranked"] if r["score"] <= study["ranked"][0]["score"] + pi.TIE)
+    quoted = [
+        f"{study['as_printed_score']:.3f}",
+        f"{path[0]['score']:.3f}",  # com3.z's step
+        f"for {path[0]['score'] - path[1]['score']:.3f}", f"for {path[1]['score'] - path[2]['score']:.3f} more",
+        f"{tied[0]:.4f} vs {[s for s in tied if s > tied[0] + 1e-3][0]:.4f}",
+        f"{study['stage4_margins']['com3.x']:+.3f} if flipped",
+        "**ρ_res = 1e-6**",
+        f"≤ {chat[1e-6]:.2f}× the paper's", f"{chat[1e-7]:.2f}× the paper's chattering on joint 2",
+        ", ".join(f"{x:.1e}" for x in rows[1e-7]["rmse_steady"]).replace("e-0", "e-"),
+        f"{max(full['max_abs_Ddot_after_1s']):.1f} rad/s³",
+    ]
+    missing = [q for q in quoted if q not in text]
+    assert not missing, missing
+    assert sens["rho_res_chosen"] == 1e-6  # the config default the README and the docstring cite
+    from controllers import AFxTSMCConfig
+
+    assert AFxTSMCConfig().rho_res == sens["rho_res_chosen"]
+    assert full["claims"]["observer3_settles"] and full["claims"]["Ddot_within_pi3"]
+    assert full["claims"]["D_within_kappa_A1_A2"]
