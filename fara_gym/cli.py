@@ -47,7 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train a Stable-Baselines3 agent (needs the 'rl' extra)")
     tr.add_argument("--mode", choices=("residual", "pure"), default="residual")
     tr.add_argument("--algo", choices=("sac", "td3", "ppo"), default="sac")
-    tr.add_argument("--timesteps", type=_positive_int, default=30_000, help="agent steps")
+    tr.add_argument("--timesteps", type=_positive_int, default=30_000,
+                    help="the run's total agent steps (with --resume: the total to reach, "
+                         "at least the checkpoint's)")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--scenario", default="payload", help="paper, payload, heavy_mismatch")
     tr.add_argument("--out", required=True, help="output folder")
@@ -56,7 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override a hyperparameter (dotted keys for nested ones); repeatable")
     tr.add_argument("--eval-freq", type=_positive_int, default=5000)
     tr.add_argument("--checkpoint-freq", type=_positive_int, default=5000)
-    tr.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    tr.add_argument("--resume", action="store_true",
+                    help="continue from the newest complete checkpoint in --out (same mode, "
+                         "algo, scenario, seed and hyperparameters, or it refuses)")
     tr.add_argument("--no-progress", action="store_true")
 
     be = sub.add_parser("bench", help="benchmark the simulation loop (figures and ratios to the PyBullet floor)")
@@ -113,31 +117,11 @@ def missing_extra(extra: str, modules: tuple[str, ...]) -> None:
 
 
 def check_output_dir(option: str, path: str) -> None:
-    """Refuse an output folder that cannot be written, before any work, creating nothing.
+    """Refuse an output folder that cannot be written, before any work, creating nothing
+    (``fara_gym.validation.check_output_dir``, the one check every command uses)."""
+    from fara_gym.validation import check_output_dir as check
 
-    An existing folder must be writable; a missing one must be creatable, i.e. its nearest
-    existing ancestor must be a writable folder. Probed with a temporary file that is
-    removed at once, so a refused command leaves no file behind.
-    """
-    import tempfile
-    from pathlib import Path
-
-    if not path or not path.strip():
-        raise UsageError(f"{option} must be a folder path, got {path!r}")
-    target = Path(path).expanduser()
-    probe = target
-    while not probe.exists():
-        if probe.parent == probe:
-            break
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        what = "is" if probe == target else f"is inside {probe}, which is"
-        raise UsageError(f"{option} {path!r} {what} a file, not a folder")
-    try:
-        with tempfile.NamedTemporaryFile(dir=probe, prefix=".fara-gym-probe-"):
-            pass
-    except OSError as exc:
-        raise UsageError(f"{option} {path!r} is not writable ({exc.strerror or exc})") from None
+    check(option, path)
 
 
 def check_input_path(option: str, path: str, kind: str = "file") -> None:
