@@ -3,8 +3,9 @@
 docs/reproduction_results.json (default plant) and docs/reproduction_results_as_printed.json
 are results.json of ``fara-gym reproduce`` (regenerate: see docs/reproduction.md). Two checks
 keep the report from drifting again:
-1. a fresh 1.5 s reproduction gives exactly the stored transient RMSE of A1–A4 (the
-   simulation is deterministic, and the 0–1.5 s metric of a 1.5 s run uses the same
+1. a fresh 2 s reproduction (the shortest reproduce allows) gives exactly the stored
+   transient RMSE of A1–A4 (the
+   simulation is deterministic, and the 0–1.5 s metric of a 2 s run uses the same
    samples as that of a 30 s run), so the stored file is this code's output;
 2. every number the report's text quotes is recomputed from the stored file and must
    appear in the report as written, and every table row of the stored results must be in
@@ -42,7 +43,7 @@ def _m(res: dict, name: str, key: str) -> np.ndarray:
 def test_stored_results_are_this_codes_output(tmp_path, plant):
     stored = _stored(plant)
     assert stored["config"]["plant"] == plant
-    fresh = reproduce(tmp_path, duration_s=1.5, experiments=("example2",), jobs=1,
+    fresh = reproduce(tmp_path, duration_s=2.0, experiments=("example2",), jobs=1,
                       figures=False, plant=plant)
     assert fresh["config"]["plant"] == plant
     for m in METHODS:
