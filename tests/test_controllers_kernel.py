@@ -22,11 +22,16 @@ from test_controllers_reference import OBS_FILE, nominal_model, replay
 # Every field of AFxTSMCConfig that selects a branch of a law, with every value it takes.
 BRANCHES = {"gamma_reading": GAMMA_READINGS, "decay_reading": DECAY_READINGS,
             "kappa3_sign": (-1.0, 1.0)}
-CONFIGS = {f"{field}={value}": AFxTSMCConfig(**{field: value})
+# The replay is two transients (0.6 s and 0.15 s from reset): |s| crosses 1e-3 on every
+# joint, but on some joint never falls below the default ρ_res = 1e-6 (measured: the
+# both-branches check below fails with it), so ρ_res = 1e-3 makes both branches run.
+RHO_RES = 1e-3
+CONFIGS = {f"{field}={value}": AFxTSMCConfig(**{field: value}, rho_res=RHO_RES)
            for field, values in BRANCHES.items() for value in values}
-CONFIGS["preset=fast_observer"] = AFxTSMCConfig.fast_observer()
+CONFIGS["preset=fast_observer"] = dataclasses.replace(AFxTSMCConfig.fast_observer(), rho_res=RHO_RES)
 CONFIGS["all_non_default"] = AFxTSMCConfig(gamma_reading="psi2_half", decay_reading="difference",
-                                           kappa3_sign=1.0, observer=AFxTSMCConfig.fast_observer().observer)
+                                           kappa3_sign=1.0, observer=AFxTSMCConfig.fast_observer().observer,
+                                           rho_res=RHO_RES)
 
 
 def test_every_branching_field_is_covered():

@@ -34,6 +34,8 @@ EPISODE_STARTS = (0, 600)
 
 
 def _cases():
+    from dataclasses import replace
+
     from controllers import (AFxTSMC, AFxTSMCConfig, ATDC, ATDCConfig, ComputedTorque,
                              ConventionalSMC, FTSMC, NTSMC)
 
@@ -41,11 +43,14 @@ def _cases():
         "A1": (FTSMC, None), "A2": (NTSMC, None), "CT": (ComputedTorque, None),
         "A3": (ATDC, None), "A3_exponential": (ATDC, ATDCConfig(decay="exponential")),
         "A3_paper": (ATDC, ATDCConfig.paper()),
-        "A4": (AFxTSMC, None),
-        "A4_difference": (AFxTSMC, AFxTSMCConfig(decay_reading="difference")),
-        "A4_kappa3_plus": (AFxTSMC, AFxTSMCConfig(kappa3_sign=1.0)),
-        "A4_psi2_half": (AFxTSMC, AFxTSMCConfig(gamma_reading="psi2_half")),
-        "A4_fast_observer": (AFxTSMC, AFxTSMCConfig.fast_observer()),
+        # Recorded with ρ_res = 1e-3, the default until issue 11 moved it to 1e-6 (a
+        # deliberate change of a free parameter, docs/plant_identification.md): pinned so
+        # the recorded hashes keep guarding the law itself.
+        "A4": (AFxTSMC, AFxTSMCConfig(rho_res=1e-3)),
+        "A4_difference": (AFxTSMC, AFxTSMCConfig(decay_reading="difference", rho_res=1e-3)),
+        "A4_kappa3_plus": (AFxTSMC, AFxTSMCConfig(kappa3_sign=1.0, rho_res=1e-3)),
+        "A4_psi2_half": (AFxTSMC, AFxTSMCConfig(gamma_reading="psi2_half", rho_res=1e-3)),
+        "A4_fast_observer": (AFxTSMC, replace(AFxTSMCConfig.fast_observer(), rho_res=1e-3)),
         "SMC": (ConventionalSMC, None),
     }
 
