@@ -50,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
     rep.add_argument("--force", action="store_true", help="rerun runs already finished in --out")
     rep.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    rep.add_argument("--plant", default=None, help="plant reading, e.g. as_printed (default: the env's)")
     from agents.config import ALGOS, MODES  # defined once there (no SB3 import)
 
     tr = sub.add_parser("train", help="train a Stable-Baselines3 agent (needs the 'rl' extra)")
@@ -99,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="write videos/<candidate>.mp4 of each candidate's first episode, in real "
                          "time (needs the 'video' extra)")
     ev.add_argument("--out", default="evaluation")
+    ev.add_argument("--plant", default=None, help="plant reading, e.g. as_printed (default: the env's)")
     return parser
 
 
@@ -157,6 +159,11 @@ def check_input_path(option: str, path: str, kind: str = "file") -> None:
 
 def _preflight(args: argparse.Namespace) -> None:
     """Every check that can be made before a command starts working."""
+    if getattr(args, "plant", None) is not None:
+        from fara_gym.plants import PLANTS
+
+        if args.plant not in PLANTS:
+            raise UsageError(f"--plant must be one of {tuple(PLANTS)}, got {args.plant!r}")
     check_output_dir("--out", args.out)
     if args.command == "reproduce" and args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
@@ -196,14 +203,17 @@ def _run(args: argparse.Namespace) -> int:
         names = [c.strip() for c in args.controllers.split(",") if c.strip()]
         evaluate(args.scenario, names, args.agent, args.episodes, args.out, args.duration,
                  args.seed, args.initial_noise, env_kwargs=parse_env_kwargs(args.env_kwargs),
-                 video=args.video)
+                 video=args.video, plant=args.plant)
         print((Path(args.out) / "evaluation.md").read_text())
         return 0
     if args.command == "reproduce":
         from fara_gym.experiments.reproduce import reproduce
 
+        from fara_gym.plants import DEFAULT_PLANT
+
         results = reproduce(args.out, args.duration, args.experiments, args.seed, args.jobs,
-                            args.force, figures=not args.no_figures)
+                            args.force, figures=not args.no_figures,
+                            plant=args.plant or DEFAULT_PLANT)
         print((Path(args.out) / "tables.md").read_text())
         print(f"wrote {args.out}/results.json, tables.md"
               + (f", {', '.join(results.get('figures', []))}" if results.get("figures") else ""))

@@ -34,6 +34,7 @@ from fara_gym.experiments.io import (folder_lock, json_digest, remove_stale_temp
                                      sha256, write_bytes, write_json, write_text)
 from fara_gym.experiments.metrics import observer_metrics, tracking_metrics
 from fara_gym.experiments.rollout import decimate, rollout
+from fara_gym.plants import DEFAULT_PLANT, PLANTS
 
 OBSERVERS = ("observer1", "observer2", "observer3")
 METHOD_NAMES = ("A1", "A2", "A3", "A4")
@@ -86,19 +87,20 @@ def _config_record(policy: Any) -> dict:
             for k, v in (asdict(cfg).items() if cfg is not None else [])}
 
 
-def run_key(name: str, duration_s: float, seed: int) -> dict:
-    """What a finished run must match to be reused."""
+def run_key(name: str, duration_s: float, seed: int, plant: str = DEFAULT_PLANT) -> dict:
+    """What a finished run must match to be reused (the plant reading included)."""
     from fara_gym import __version__
 
     return {"schema": SCHEMA, "name": name, "duration_s": duration_s, "seed": seed,
-            "version": __version__, "settling_band": SETTLING_BAND}
+            "version": __version__, "settling_band": SETTLING_BAND, "plant": plant}
 
 
-def run_one(name: str, duration_s: float, seed: int, out_dir: str) -> dict:
+def run_one(name: str, duration_s: float, seed: int, out_dir: str,
+            plant: str = DEFAULT_PLANT) -> dict:
     """Simulate one run, write its files, return its record (also in runs/<name>.json)."""
     from fara_gym.env import FaraAT2Env
 
-    env = FaraAT2Env()
+    env = FaraAT2Env(plant=plant)
     try:
         policy = _policy(name, env)
         internals = (tuple(f"d_hat_{o}" for o in OBSERVERS) if name == "example1"
@@ -110,7 +112,7 @@ def run_one(name: str, duration_s: float, seed: int, out_dir: str) -> dict:
         trace["tool_ref"] = env.model.tool_position(trace["q_ref"])
     finally:
         env.close()
-    record = {"key": run_key(name, duration_s, seed), "wall_time_s": wall,
+    record = {"key": run_key(name, duration_s, seed, plant), "wall_time_s": wall,
               "terminated": trace["terminated"], "termination_reason": trace["reason"],
               "simulated_s": trace["steps"] * env.dt, "config": _config_record(policy)}
     if name == "example1":
@@ -146,8 +148,8 @@ def _clear(path: Path) -> None:
         os.rename(path, bad)
 
 
-def verify_run(name: str, duration_s: float, seed: int, out_dir: Path
-               ) -> tuple[dict | None, bytes | None, str]:
+def verify_run(name: str, duration_s: float, seed: int, out_dir: Path,
+               plant: str = DEFAULT_PLANT) -> tuple[dict | None, bytes | None, str]:
     """``(record, trace_bytes, "")`` for a finished run that verifies, else
     ``(None, None, why)``; ``why`` is "" when the run simply is not there."""
     runs = Path(out_dir) / "runs"
@@ -168,9 +170,9 @@ def verify_run(name: str, duration_s: float, seed: int, out_dir: Path
     body = {k: v for k, v in record.items() if k != "record_sha256"}
     if json_digest(body) != record["record_sha256"]:
         return None, None, f"{path.name} was changed after it was written (its hash does not match)"
-    if record["key"] != run_key(name, duration_s, seed):
+    if record["key"] != run_key(name, duration_s, seed, plant):
         return None, None, (f"{path.name} has other settings ({_key_text(record['key'])}) "
-                            f"than this reproduction ({_key_text(run_key(name, duration_s, seed))})")
+                            f"than this reproduction ({_key_text(run_key(name, duration_s, seed, plant))})")
     if not npz.is_file():
         return None, None, f"{npz.name} is {'a folder' if npz.is_dir() else 'missing'}"
     data = npz.read_bytes()
@@ -183,12 +185,13 @@ def verify_run(name: str, duration_s: float, seed: int, out_dir: Path
 def _key_text(key: Any) -> str:
     if not isinstance(key, dict):
         return repr(key)
-    return ", ".join(f"{k}={key.get(k)!r}" for k in ("duration_s", "seed", "version", "schema"))
+    return ", ".join(f"{k}={key.get(k)!r}" for k in ("duration_s", "seed", "plant", "version", "schema"))
 
 
-def load_finished(name: str, duration_s: float, seed: int, out_dir: Path) -> dict | None:
+def load_finished(name: str, duration_s: float, seed: int, out_dir: Path,
+                  plant: str = DEFAULT_PLANT) -> dict | None:
     """The record of a finished run that verifies (see ``verify_run``), else None."""
-    return verify_run(name, duration_s, seed, Path(out_dir))[0]
+    return verify_run(name, duration_s, seed, Path(out_dir), plant)[0]
 
 
 def validate(out_dir: Any, duration_s: Any, experiments: Any, seed: Any, jobs: Any) -> Path:
@@ -267,27 +270,31 @@ def _progress(total: int):
 def reproduce(out_dir: str | Path = "results", duration_s: float = 30.0,
               experiments: tuple[str, ...] = ("example1", "example2", "variants"),
               seed: int = 0, jobs: int | None = None, force: bool = False,
-              figures: bool = True) -> dict:
+              figures: bool = True, plant: str = DEFAULT_PLANT) -> dict:
     """Run the experiments, write tables.md, the figures and results.json; return the results.
 
     Every argument is checked first (``ValueError``, nothing written); the output folder
-    is then locked against a second reproduction writing into it.
+    is then locked against a second reproduction writing into it. ``plant``: a name of
+    ``fara_gym.plants.PLANTS``, recorded in every run's key and in results.json.
     """
+    if not isinstance(plant, str) or plant not in PLANTS:
+        raise ValueError(f"--plant must be one of {tuple(PLANTS)}, got {plant!r}")
     out = validate(out_dir, duration_s, experiments, seed, jobs)
     names = [n for e in experiments for n in EXPERIMENTS[e]]
     with folder_lock(out, "reproduction"):
         for folder in (out, out / "runs"):
             for name in remove_stale_temporaries(folder):
                 _note(f"removed {name}, left by an interrupted write")
-        return _reproduce_locked(out, names, duration_s, seed, jobs, force, figures)
+        return _reproduce_locked(out, names, duration_s, seed, jobs, force, figures, plant)
 
 
 def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
-                      jobs: int | None, force: bool, figures: bool) -> dict:
+                      jobs: int | None, force: bool, figures: bool,
+                      plant: str = DEFAULT_PLANT) -> dict:
     records: dict[str, dict] = {}
     if not force:
         for n in names:
-            rec, _, why = verify_run(n, duration_s, seed, out)
+            rec, _, why = verify_run(n, duration_s, seed, out, plant)
             if rec is not None:
                 records[n] = rec
             elif why:
@@ -300,14 +307,14 @@ def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
     start = time.perf_counter()
     if todo and jobs == 1:
         for n in todo:
-            records[n] = run_one(n, duration_s, seed, str(out))
+            records[n] = run_one(n, duration_s, seed, str(out), plant)
             bar.set_postfix_str(n)
             bar.update()
     elif todo:
         method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
         with ProcessPoolExecutor(jobs, mp_context=mp.get_context(method),
                                  initializer=_watch_parent, initargs=(os.getpid(),)) as pool:
-            futures = {pool.submit(run_one, n, duration_s, seed, str(out)): n for n in todo}
+            futures = {pool.submit(run_one, n, duration_s, seed, str(out), plant): n for n in todo}
             for fut in as_completed(futures):
                 records[futures[fut]] = fut.result()
                 bar.set_postfix_str(futures[fut])
@@ -317,13 +324,13 @@ def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
     # bytes, so tables and figures describe the same runs.
     traces = {}
     for n in names:
-        rec, data, why = verify_run(n, duration_s, seed, out)
+        rec, data, why = verify_run(n, duration_s, seed, out, plant)
         if rec is None or rec["record_sha256"] != records[n]["record_sha256"]:
             raise RuntimeError(f"runs/{n} changed while this reproduction ran ({why or 'replaced'}); "
                                f"is another process writing to {out}?")
         traces[n] = dict(np.load(io.BytesIO(data)))
     results = assemble({n: records[n] for n in names}, duration_s, seed,
-                       time.perf_counter() - start)
+                       time.perf_counter() - start, plant)
     from fara_gym.experiments.report import tables_markdown
 
     write_text(out / "tables.md", tables_markdown(results))
@@ -342,12 +349,13 @@ def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
     return results
 
 
-def assemble(records: dict[str, dict], duration_s: float, seed: int, wall: float) -> dict:
+def assemble(records: dict[str, dict], duration_s: float, seed: int, wall: float,
+             plant: str = DEFAULT_PLANT) -> dict:
     """The results.json document from the per-run records."""
     results: dict[str, Any] = {
         "config": {"duration_s": duration_s, "seed": seed, "dt": 0.001,
-                   "settling_band_rad_s2": SETTLING_BAND,
-                   "env": "FaraAT2-v0 defaults (the paper's setup)"},
+                   "settling_band_rad_s2": SETTLING_BAND, "plant": plant,
+                   "env": f"FaraAT2-v0 defaults (the paper's setup) with plant={plant!r}"},
         "versions": _versions(),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
         "wall_time_s": wall,
