@@ -127,19 +127,26 @@ def _env_options(scenario: str, env_kwargs: dict[str, Any], duration_s: float,
 def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes: int, out: str | Path,
              duration_s: float = 30.0, seed: int = 0, initial_noise: float = 0.0,
              progress: bool = True, env_kwargs: dict[str, Any] | None = None,
-             video: bool = False, video_fps: float = 25.0) -> dict:
+             video: bool = False, video_fps: float = 25.0, plant: str | None = None) -> dict:
     """Every candidate on episodes seeded seed..seed+episodes−1; writes evaluation.json/.md/.png.
 
     ``env_kwargs``: ``FaraAT2-v0`` options on top of the scenario's. ``video``: each
     candidate's first episode is also written to ``out/videos/<candidate>.mp4`` in real
-    time (``fara_gym.video.RealTimeVideo``; the 'video' extra).
+    time (``fara_gym.video.RealTimeVideo``; the 'video' extra). ``plant``: a name of
+    ``fara_gym.plants.PLANTS`` (default: the env's default, or ``env_kwargs["plant"]``);
+    recorded in evaluation.json.
     """
     from fara_gym.env import FaraAT2Env
+    from fara_gym.plants import DEFAULT_PLANT, get_plant
 
     from fara_gym.env import MAX_TIME_S
     from fara_gym.validation import check_int, check_number, check_output_dir, check_seed
 
     env_kwargs = dict(env_kwargs or {})
+    if plant is not None:
+        if "plant" in env_kwargs and env_kwargs["plant"] != plant:
+            raise ValueError(f"--plant {plant!r} and --env-kwargs plant={env_kwargs['plant']!r} disagree")
+        env_kwargs["plant"] = get_plant(plant).name
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     check_number("duration", duration_s, 0.0, MAX_TIME_S, low_open=True)
@@ -157,7 +164,7 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
         check_video_support()
     # Every candidate (and every agent folder's files) loaded before the first episode.
     candidates = list(_candidates(controllers, agents))
-    results: dict[str, Any] = {"scenario": scenario, "episodes": episodes, "duration_s": duration_s,
+    results: dict[str, Any] = {"scenario": scenario, "plant": get_plant(kwargs.get("plant", DEFAULT_PLANT)).name, "episodes": episodes, "duration_s": duration_s,
                                "seed": seed, "initial_noise": initial_noise, "candidates": {}}
     if env_kwargs:
         results["env_kwargs"] = env_kwargs

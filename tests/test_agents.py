@@ -78,14 +78,19 @@ def test_rewards_are_summed_over_repeated_steps():
 
 
 def test_gate_fades_the_residual_where_tracking_is_precise():
-    env = FaraAT2Env(initial_position=(0.0, 0.0, 0.0))  # start on the reference: e = 0
+    from fara_gym.plants import DEFAULT_PLANT, PLANTS
+    from fara_gym.spaces import OBS
+
+    q0 = PLANTS[DEFAULT_PLANT].reference().position(0.0)  # start on the reference: e = 0
+    env = FaraAT2Env(initial_position=q0)
     wrapped = ControllerActionWrapper(env, action_repeat=1, gate_error=1e-3)
     wrapped.reset(seed=0)
-    base = AFxTSMC.from_env(FaraAT2Env(initial_position=(0.0, 0.0, 0.0)))
+    base = AFxTSMC.from_env(FaraAT2Env(initial_position=q0))
     # With e1 = 0 exactly, the gate is 0 and a full residual of 1 adds nothing.
     _, _, _, _, info = wrapped.step(np.ones(3))
-    env2 = FaraAT2Env(initial_position=(0.0, 0.0, 0.0))
+    env2 = FaraAT2Env(initial_position=q0)
     obs, _ = env2.reset(seed=0)
+    assert np.array_equal(obs[OBS.q], obs[OBS.q_ref])
     action, _ = base.predict(obs, episode_start=np.array([True]))
     np.testing.assert_array_equal(info["applied_torque"], action * env2.torque_limit)
 
@@ -226,20 +231,24 @@ def test_scenario_mix_cycles_through_the_vector_env_slots():
 def test_pretrained_agent_reproduces_its_readme_numbers():
     from pathlib import Path
 
+    from dataclasses import replace
+
     from agents.suite_eval import run_suite
     from agents.suites import suite
 
     folder = Path(__file__).resolve().parent.parent / "agents" / "pretrained" / "residual_sac"
     agent = AgentPolicy(folder)
+
     assert agent.config["mode"] == "residual" and agent.config["scenario"] == "suite:train"
-    episodes = {e.name: e for e in suite("test")}
+    # Trained and measured on the printed reading of the plant (the default before issue 11).
+    episodes = {e.name: replace(e, options={**e.options, "plant": "as_printed"}) for e in suite("test")}
     # The held-out payload episode of the README (13 s): the simulation is deterministic,
     # so only the README's rounding to 4 significant digits (half a unit: 5e-4 relative) differs.
     res = run_suite([episodes["payload10_paper"]], [("agent", lambda env: (agent.wrap(env), agent))],
                     13.0, progress=False)["agent"]["payload10_paper"]
     assert not res["terminated"]
-    np.testing.assert_allclose(res["rmse_steady"], [4.701e-07, 2.353e-06, 0.05629], rtol=5e-4)
-    np.testing.assert_allclose(res["max_abs_error_steady"], [1.075e-06, 6.994e-06, 0.1845], rtol=5e-4)
+    np.testing.assert_allclose(res["rmse_steady"], [4.655e-07, 1.340e-06, 0.05613], rtol=5e-4)
+    np.testing.assert_allclose(res["max_abs_error_steady"], [1.067e-06, 4.351e-06, 0.1844], rtol=5e-4)
     # On the paper's setup A4 stays inside the gate's dead band after 1.5 s, so the agent is
     # AFxTSMC bit for bit (3 s suffice: the bound is per step).
     runs = run_suite([episodes["paper"]], [("agent", lambda env: (agent.wrap(env), agent)),
