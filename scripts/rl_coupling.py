@@ -44,9 +44,12 @@ def main() -> None:
     ap.add_argument("agents", nargs="+", help="trained agent folders (residual mode)")
     ap.add_argument("--scenario", default="paper")
     ap.add_argument("--duration", type=float, default=30.0, help="episode length [s]")
+    ap.add_argument("--plant", default=None, help="a name of fara_gym.plants.PLANTS (default: the env's)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     kwargs = scenario_kwargs(args.scenario)
+    if args.plant is not None:  # e.g. the agent's own: "as_printed" for the pretrained one
+        kwargs["plant"] = args.plant
 
     env = FaraAT2Env(**kwargs, episode_length_s=args.duration)
     base = run_episode(env, AFxTSMC.from_env(env), 0)

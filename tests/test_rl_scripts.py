@@ -47,16 +47,17 @@ def test_coupling_replay_of_the_agents_own_space_matches_evaluate(tmp_path, monk
     from agents.evaluate import evaluate
 
     # Trained in decoupled space; its residual is 0 before 1.5 s and below 5e-3 rad, so the
-    # replay runs the payload episode to 3 s, where joint 3 is off by more than that.
+    # replay runs the payload episode of its own plant (as printed) to 3 s, where joint 3 is
+    # off by more than that.
     folder = ROOT / "agents" / "pretrained" / "residual_sac"
-    monkeypatch.setattr(sys, "argv", ["rl_coupling", str(folder), "--scenario", "payload",
+    monkeypatch.setattr(sys, "argv", ["rl_coupling", str(folder), "--scenario", "payload", "--plant", "as_printed",
                                       "--duration", "3.0", "--out", str(tmp_path)])
     _load("rl_coupling").main()
     rows = json.loads((tmp_path / "coupling.json").read_text())["rows"]
     assert len(rows) == 6 and (tmp_path / "coupling.md").is_file()
     own = next(r for r in rows if r["space"] == "decoupled" and r["mask"] == "all")
     res = evaluate("payload", [], [str(folder)], episodes=1, out=tmp_path / "eval", duration_s=3.0,
-                   progress=False)
+                   progress=False, plant="as_printed")
     # Unmasked, in the space it was trained in, the replay is the agent itself: same code
     # path, same floats.
     np.testing.assert_array_equal(own["rmse_steady"], res["candidates"]["residual_sac"]["rmse_steady"]["mean"])
