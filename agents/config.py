@@ -85,6 +85,11 @@ class ResidualConfig:
     action_penalty: −w Σa² per physics step (≥ 0). log_error_weight: −w Σ log10(1+|e|/1e-7).
     hide_residual: the base controller is told its own torque was applied.
     residual_space: "torque", "acceleration" (Ŵ·r) or "decoupled" (Ŵ·diag(Ŵ⁻¹)·r).
+    gate_floor: [rad] ≥ 0, a dead band below the gate (needs gate_error, the ramp's width):
+        g_i = clip((|e1_i| − gate_floor)/gate_error, 0, 1). active_after_s: [s] ≥ 0, the
+        residual is exactly 0 before. residual_filter_s: [s] ≥ 0, first-order lag on the
+        residual (0: none). features: "full" or "no_time" (no clock in the observation).
+    termination_penalty: ≥ 0, subtracted once when the env terminates on divergence.
     """
 
     base: str = "A4"
@@ -95,6 +100,11 @@ class ResidualConfig:
     log_error_weight: float = 0.0
     hide_residual: bool = False
     residual_space: str = "torque"
+    gate_floor: float = 0.0
+    active_after_s: float = 0.0
+    residual_filter_s: float = 0.0
+    features: str = "full"
+    termination_penalty: float = 0.0
 
     def __post_init__(self) -> None:
         from controllers import METHODS
@@ -116,6 +126,11 @@ class ResidualConfig:
         object.__setattr__(self, "log_error_weight", check_number("log_error_weight", self.log_error_weight, 0.0))
         object.__setattr__(self, "hide_residual", check_bool("hide_residual", self.hide_residual))
         check_choice("residual_space", self.residual_space, RESIDUAL_SPACES)
+        for name in ("gate_floor", "active_after_s", "residual_filter_s", "termination_penalty"):
+            object.__setattr__(self, name, check_number(name, getattr(self, name), 0.0))
+        if self.gate_floor > 0 and self.gate_error is None:
+            raise ValueError("gate_floor > 0 needs gate_error (the width of the gate's ramp)")
+        check_choice("features", self.features, FEATURES)
 
     @classmethod
     def keys(cls) -> tuple[str, ...]:
@@ -140,7 +155,9 @@ class ResidualConfig:
 
 # Options that only mean something on top of a base controller: given in pure mode they
 # would be silently ignored, so they are refused there.
-RESIDUAL_ONLY = ("base", "gate_error", "hide_residual", "residual_space")
+RESIDUAL_ONLY = ("base", "gate_error", "hide_residual", "residual_space", "gate_floor", "active_after_s",
+                 "residual_filter_s")
+FEATURES = ("full", "no_time")  # the agent's observation: 20 values, or 18 without the clock
 
 
 def split_env_kwargs(env_kwargs: dict[str, Any], mode: str) -> tuple[str | None, ResidualConfig, dict[str, Any]]:

@@ -3,7 +3,8 @@
 ``gym.make("FaraAT2Residual-v0", scenario="payload", base="A4", scale=10.0, episode_length_s=6)``
 builds a ``FaraAT2-v0`` env of the named scenario and stacks the agent's wrappers on it
 (``agents.wrappers.wrap_agent_env``). Keyword arguments are ``scenario`` (a name of
-``agents.scenarios.SCENARIOS``, default "paper"), the fields of
+``agents.scenarios.SCENARIOS``, default "paper"; ``"suite:train"``: a new episode of the
+training distribution of ``agents.suites`` at every reset), the fields of
 ``agents.config.ResidualConfig`` and the options of ``FaraAT2Env``, one flat mapping: the
 RL Zoo's ``env_kwargs``. ``fara_gym`` registers the ids by these strings, so importing it
 does not import this package (Gymnasium imports it on ``make``).
@@ -20,6 +21,7 @@ import gymnasium as gym
 
 from agents.config import split_env_kwargs
 from agents.scenarios import scenario_kwargs
+from agents.suites import SampledEpisodeEnv, is_suite_scenario
 from agents.wrappers import wrap_agent_env
 
 DEFAULT_EPISODE_S = 30.0
@@ -30,6 +32,13 @@ def make_agent_env(mode: str, **env_kwargs: Any) -> gym.Env:
     from fara_gym.env import FaraAT2Env
 
     scenario, config, env_options = split_env_kwargs(env_kwargs, mode)
+    if is_suite_scenario(scenario or ""):
+        # The training distribution: a new episode (plant, nominal model, reference) at
+        # every reset, each built like any other scenario's env.
+        if scenario != "suite:train":
+            raise ValueError(f"only the training distribution can be trained on, got scenario {scenario!r}")
+        rest = {k: v for k, v in env_kwargs.items() if k != "scenario"}
+        return SampledEpisodeEnv(lambda opts: make_agent_env(mode, scenario="paper", **{**rest, **opts}))
     options = {**scenario_kwargs(scenario or "paper"), **env_options}
     options.setdefault("episode_length_s", DEFAULT_EPISODE_S)
     return wrap_agent_env(FaraAT2Env(**options), mode, config)

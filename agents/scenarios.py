@@ -29,6 +29,8 @@ SCENARIOS: dict[str, dict[str, Any]] = {
 def scenario_names(spec: str) -> list[str]:
     """``"paper+payload"`` → ["paper", "payload"]: a training mix, one scenario per vector-env
     slot in turn; ``ValueError`` names an unknown one."""
+    if str(spec).startswith("suite:"):  # the training distribution (agents/suites.py)
+        return [str(spec)]
     names = [n.strip() for n in str(spec).split("+")]
     for n in names:
         scenario_kwargs(n)

@@ -148,8 +148,11 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
           scenario: str | None = None, hyperparams: str | Path | None = None,
           overrides: list[str] | None = None, eval_freq: int = 5000, eval_episodes: int = 1,
           checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True,
-          log=print) -> Path | None:
+          log=print, snapshot_steps: tuple[int, ...] = ()) -> Path | None:
     """Train one agent; return the output folder (None if there was nothing to train).
+
+    ``snapshot_steps``: agent steps at which the agent is also saved as ``out/budget_<n>/``
+    (``_snapshots``), for a learning curve from one run.
 
     ``timesteps`` (default: the file's ``n_timesteps``) is the total number of agent steps:
     on ``resume`` training continues up to it, and a folder that already has that many
@@ -163,6 +166,8 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
     from fara_gym.validation import check_output_dir, check_seed
 
     check_seed("--seed", seed)
+    if not all(isinstance(n, (int, np.integer)) and n > 0 for n in snapshot_steps):
+        raise ValueError(f"snapshot_steps must be positive agent steps, got {snapshot_steps!r}")
     cfg = load_hyperparams(algo, mode, hyperparams, overrides)
     scenario = scenario or cfg.env_kwargs.get("scenario", "paper")
     names = scenario_names(scenario)
@@ -276,6 +281,7 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
                       start=source["steps"] if source else 0),
         EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // cfg.n_envs, 1),
                      log_path=str(out / "eval"), deterministic=True, verbose=0),
+        _snapshots(BaseCallback, out, snapshot_steps, config),
     ])
     done = source["steps"] if source else 0
     if latest is not None and "rng.pkl" in latest[1]["files"]:
@@ -289,6 +295,28 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
     venv.close()
     eval_env.close()
     return out
+
+
+def _snapshots(base: type, out: Path, steps: tuple[int, ...], config: dict) -> Any:
+    """An SB3 callback that saves the agent as it is at each of ``steps`` agent steps
+    (summed over envs) into ``out/budget_<n>/`` (model.zip, vecnormalize.pkl, config.json
+    with ``timesteps = n``; config last, so its presence marks a complete folder). Taken at
+    the first step at or past each ``n`` (exactly ``n`` when ``n_envs`` divides it); not a
+    resume checkpoint (no replay buffer)."""
+    todo = sorted(set(int(n) for n in steps))
+
+    class Snapshots(base):
+        def _on_step(self) -> bool:
+            while todo and self.model.num_timesteps >= todo[0]:
+                n = todo.pop(0)
+                dest = out / f"budget_{n}"
+                if not (dest / "config.json").is_file():
+                    dest.mkdir(parents=True, exist_ok=True)
+                    _save_atomically(self.model, self.model.get_vec_normalize_env(), dest)
+                    write_json(dest / "config.json", {**config, "timesteps": n})
+            return True
+
+    return Snapshots(verbose=0)
 
 
 def _saved_identity(out: Path) -> dict:

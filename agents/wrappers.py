@@ -14,7 +14,9 @@
 4. ``AgentObservation``: the agent's observation (float32, (OBS_DIM_AGENT,) = 20): the
    tracking error e1 ×100 and its log-scaled magnitude sign(e)·log10(1 + |e|/1e-7)/8
    (which resolves 1e-7 rad as well as 1e-1), ė1 ×10, q, q̇, the base torque / scale
-   (zeros in pure mode), and sin, cos of the time at 1 rad/s.
+   (zeros in pure mode), and sin, cos of the time at 1 rad/s; ``features="no_time"``:
+   (18,) without the two time features, so a policy cannot key on the episode clock (the
+   paper's disturbance and reference are functions of time).
 
 Every wrapper records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``,
 plain values only), so ``env.spec`` recreates the stack and Gymnasium's ``check_env`` runs
@@ -35,17 +37,21 @@ from agents.config import MODES, RESIDUAL_SPACES, ResidualConfig, check_bool, ch
 from fara_gym.spaces import OBS, torque_to_action
 
 OBS_DIM_AGENT = 20
+FEATURE_DIMS = {"full": 20, "no_time": 18}  # feature set -> observation length
 LOG_ERROR_FLOOR = 1e-7  # rad: the log feature is linear below, logarithmic above
 
 
-def agent_features(obs: NDArray, base_torque: NDArray, scale: NDArray) -> NDArray:
-    """The agent's observation (20,) float32 from the env's (19,) and the base torque (3,) [N·m]."""
+def agent_features(obs: NDArray, base_torque: NDArray, scale: NDArray, features: str = "full") -> NDArray:
+    """The agent's observation (20,) float32 (``"no_time"``: (18,)) from the env's (19,) and
+    the base torque (3,) [N·m]."""
     e = obs[OBS.q] - obs[OBS.q_ref]
     ed = obs[OBS.qd] - obs[OBS.qd_ref]
     t = obs[OBS.time][0]
     log_e = np.sign(e) * np.log10(1.0 + np.abs(e) / LOG_ERROR_FLOOR) / 8.0
-    return np.concatenate((100.0 * e, log_e, 10.0 * ed, obs[OBS.q], obs[OBS.qd],
-                           base_torque / scale, [np.sin(t), np.cos(t)])).astype(np.float32)
+    parts = [100.0 * e, log_e, 10.0 * ed, obs[OBS.q], obs[OBS.qd], base_torque / scale]
+    if features == "full":
+        parts.append([np.sin(t), np.cos(t)])
+    return np.concatenate(parts).astype(np.float32)
 
 
 def _agent_action(action: ArrayLike) -> NDArray:
@@ -108,15 +114,32 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
             keeps the torque residual's authority ((W⁻¹)_ii · W_ii is 2.0–2.5 on joints 2–3
             along the paper's reference). In torque space a joint-3 residual that speeds up
             joint 3's transient slows joint 2's through W_23 (docs/rl_results.md).
+        gate_floor: a dead band [rad] below the gate (needs ``gate_error``, the ramp's
+            width): g_i = clip((|e1_i| − gate_floor) / gate_error, 0, 1), so the residual of
+            joint i is exactly 0 while |e1_i| ≤ gate_floor. 0 is the proportional gate.
+        active_after_s: the residual is exactly 0 before this simulated time [s]. With
+            ``gate_floor`` it bounds the residual by construction: in an episode where the
+            base controller alone keeps every joint within ``gate_floor`` from
+            ``active_after_s`` on, the residual is 0 at every step, so the run *is* the
+            base controller's, bit for bit (tested), and cannot be worse on any metric.
+        residual_filter_s: time constant [s] of a first-order low-pass filter on the
+            residual torque (after gate and mapping), at every physics step; 0 = none. The
+            joints are coupled and the nominal model is not the plant, so a residual on one
+            joint leaks into the others; the base controller's observer cancels a slow leak
+            but not the 100 Hz steps of a held action. The filter starts at 0 and stays
+            exactly 0 while the gate is closed, so the bound above still holds.
 
     ``base_torque`` (3,) [N·m] is the base controller's torque for the current observation.
     """
 
     def __init__(self, env: gym.Env, base: str = "A4", scale: float | list[float] = 20.0,
                  gate_error: float | None = None, hide_residual: bool = False,
-                 residual_space: str = "torque") -> None:
+                 residual_space: str = "torque", gate_floor: float = 0.0, active_after_s: float = 0.0,
+                 residual_filter_s: float = 0.0) -> None:
         RecordConstructorArgs.__init__(self, base=base, scale=scale, gate_error=gate_error,
-                                       hide_residual=hide_residual, residual_space=residual_space)
+                                       hide_residual=hide_residual, residual_space=residual_space,
+                                       gate_floor=gate_floor, active_after_s=active_after_s,
+                                       residual_filter_s=residual_filter_s)
         gym.Wrapper.__init__(self, env)
         from controllers import METHODS
 
@@ -127,6 +150,14 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
                                                                        strict_low=True)
         self.hide_residual = check_bool("hide_residual", hide_residual)
         self.residual_space = residual_space
+        self.gate_floor = check_number("gate_floor", gate_floor, 0.0)
+        if self.gate_floor > 0 and self.gate_error is None:
+            raise ValueError("gate_floor > 0 needs gate_error (the width of the gate's ramp)")
+        self.active_after_s = check_number("active_after_s", active_after_s, 0.0)
+        self.residual_filter_s = check_number("residual_filter_s", residual_filter_s, 0.0)
+        # Exact discretisation of dr/dt = (r_raw − r)/T at the physics step.
+        self._filter_gain = (1.0 - np.exp(-env.unwrapped.dt / self.residual_filter_s)
+                             if self.residual_filter_s > 0 else 1.0)
         self.base = METHODS[base].from_env(env)
         self._nominal = env.unwrapped.nominal_model
         self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=np.float64)
@@ -156,7 +187,9 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
     def step(self, action: ArrayLike):
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        self._last_residual = self.residual(self._obs, _agent_action(action))
+        raw = self.residual(self._obs, _agent_action(action))
+        self._last_residual = (raw if self._filter_gain == 1.0 else
+                               self._last_residual + self._filter_gain * (raw - self._last_residual))
         tau = self.base_torque + self._last_residual
         obs, reward, terminated, truncated, info = self.env.step(torque_to_action(tau, self.torque_limit))
         self._obs = obs
@@ -168,10 +201,18 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
 
     def residual(self, obs: NDArray, a: NDArray) -> NDArray:
         """The residual torque (3,) [N·m] for observation ``obs`` and clipped action ``a``."""
+        if self.active_after_s and obs[OBS.time][0] < self.active_after_s - 0.5 * self.env.unwrapped.dt:
+            return np.zeros(3)
         res = self.scale * a
         if self.gate_error is not None:
             e = np.abs(obs[OBS.q] - obs[OBS.q_ref])
-            res = res * np.minimum(1.0, e / self.gate_error)
+            if self.gate_floor > 0:
+                gate = np.clip((e - self.gate_floor) / self.gate_error, 0.0, 1.0)
+                if not gate.any():
+                    return np.zeros(3)  # exactly 0, whatever the mapping below would round to
+                res = res * gate
+            else:
+                res = res * np.minimum(1.0, e / self.gate_error)
         if self.residual_space == "acceleration":
             res = self._nominal.mass_matrix(obs[OBS.q]) @ res
         elif self.residual_space == "decoupled":
@@ -189,11 +230,16 @@ class RewardShaping(gym.Wrapper, RecordConstructorArgs):
     ``info["reward_action_penalty"]`` and ``info["reward_log_error"]``.
     """
 
-    def __init__(self, env: gym.Env, action_penalty: float = 0.0, log_error_weight: float = 0.0) -> None:
-        RecordConstructorArgs.__init__(self, action_penalty=action_penalty, log_error_weight=log_error_weight)
+    def __init__(self, env: gym.Env, action_penalty: float = 0.0, log_error_weight: float = 0.0,
+                 termination_penalty: float = 0.0) -> None:
+        RecordConstructorArgs.__init__(self, action_penalty=action_penalty, log_error_weight=log_error_weight,
+                                       termination_penalty=termination_penalty)
         gym.Wrapper.__init__(self, env)
         self.action_penalty = check_number("action_penalty", action_penalty, 0.0)
         self.log_error_weight = check_number("log_error_weight", log_error_weight, 0.0)
+        # The env's rewards are all ≤ 0, so without it an agent that tracks badly earns more
+        # by leaving the workspace early; pure RL needs it.
+        self.termination_penalty = check_number("termination_penalty", termination_penalty, 0.0)
 
     def step(self, action: ArrayLike):
         a = _agent_action(action)
@@ -202,7 +248,8 @@ class RewardShaping(gym.Wrapper, RecordConstructorArgs):
         log_term = -self.log_error_weight * float(
             np.sum(np.log10(1.0 + np.abs(info["tracking_error"]) / LOG_ERROR_FLOOR)))
         info = dict(info, reward_action_penalty=penalty, reward_log_error=log_term)
-        return obs, reward + penalty + log_term, terminated, truncated, info
+        end = -self.termination_penalty if terminated else 0.0
+        return obs, reward + penalty + log_term + end, terminated, truncated, info
 
 
 class ActionRepeat(gym.Wrapper, RecordConstructorArgs):
@@ -236,14 +283,16 @@ class AgentObservation(gym.ObservationWrapper, RecordConstructorArgs):
     """The env's (19,) observation → the agent's (20,) float32 features (``agent_features``),
     with the base torque read from the action wrapper below (``base_torque``)."""
 
-    def __init__(self, env: gym.Env, scale: float | list[float] = 20.0) -> None:
-        RecordConstructorArgs.__init__(self, scale=scale)
+    def __init__(self, env: gym.Env, scale: float | list[float] = 20.0, features: str = "full") -> None:
+        RecordConstructorArgs.__init__(self, scale=scale, features=features)
         gym.ObservationWrapper.__init__(self, env)
         self.scale = _scale_vector(scale)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(OBS_DIM_AGENT,), dtype=np.float32)
+        self.features = check_choice("features", features, tuple(FEATURE_DIMS))
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(FEATURE_DIMS[features],),
+                                                dtype=np.float32)
 
     def observation(self, observation: NDArray) -> NDArray:
-        return agent_features(observation, self.env.get_wrapper_attr("base_torque"), self.scale)
+        return agent_features(observation, self.env.get_wrapper_attr("base_torque"), self.scale, self.features)
 
 
 def wrap_agent_env(env: gym.Env, mode: str, config: ResidualConfig | None = None) -> gym.Env:
@@ -253,10 +302,12 @@ def wrap_agent_env(env: gym.Env, mode: str, config: ResidualConfig | None = None
     scale = config.to_dict()["scale"]
     if mode == "residual":
         env = ResidualAction(env, base=config.base, scale=scale, gate_error=config.gate_error,
-                             hide_residual=config.hide_residual, residual_space=config.residual_space)
+                             hide_residual=config.hide_residual, residual_space=config.residual_space,
+                             gate_floor=config.gate_floor, active_after_s=config.active_after_s,
+                             residual_filter_s=config.residual_filter_s)
     else:
         env = TorqueAction(env, scale=scale)
-    if config.action_penalty or config.log_error_weight:
-        env = RewardShaping(env, config.action_penalty, config.log_error_weight)
+    if config.action_penalty or config.log_error_weight or config.termination_penalty:
+        env = RewardShaping(env, config.action_penalty, config.log_error_weight, config.termination_penalty)
     env = ActionRepeat(env, config.action_repeat)
-    return AgentObservation(env, scale=scale)
+    return AgentObservation(env, scale=scale, features=config.features)

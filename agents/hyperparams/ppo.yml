@@ -4,7 +4,7 @@ FaraAT2Residual-v0:
   policy: agents.policies.ResidualPPOPolicy   # MlpPolicy with a zero action head
   n_envs: 2
   normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
-  env_kwargs: {scenario: payload, base: A4, action_repeat: 10, scale: 10.0, gate_error: 0.001, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, episode_length_s: 6.0}
+  env_kwargs: {scenario: "suite:train", base: A4, action_repeat: 10, scale: 10.0, gate_error: 0.005, gate_floor: 0.005, active_after_s: 1.5, residual_filter_s: 0.2, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, features: no_time, episode_length_s: 8.0}
   learning_rate: 0.0003
   n_steps: 512
   batch_size: 128
@@ -17,7 +17,7 @@ FaraAT2Pure-v0:
   policy: MlpPolicy
   n_envs: 2
   normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
-  env_kwargs: {scenario: payload, action_repeat: 10, scale: [100.0, 300.0, 150.0], action_penalty: 0.0, episode_length_s: 6.0}
+  env_kwargs: {scenario: "suite:train", action_repeat: 10, scale: [100.0, 300.0, 150.0], action_penalty: 0.0, features: no_time, termination_penalty: 10000.0, episode_length_s: 8.0}
   learning_rate: 0.0003
   n_steps: 512
   batch_size: 128

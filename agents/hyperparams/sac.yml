@@ -7,11 +7,11 @@
 # every other key is an argument of stable_baselines3.SAC. `--set key=value` (fara-gym) or
 # `--hyperparams key:value` (Zoo) override them; dotted keys reach into env_kwargs.
 FaraAT2Residual-v0:
-  n_timesteps: 60000
+  n_timesteps: 10000
   policy: agents.policies.ResidualSACPolicy   # MlpPolicy with a zero mean head
-  n_envs: 1
+  n_envs: 2
   normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
-  env_kwargs: {scenario: payload, base: A4, action_repeat: 10, scale: 10.0, gate_error: 0.001, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, episode_length_s: 6.0}
+  env_kwargs: {scenario: "suite:train", base: A4, action_repeat: 10, scale: 10.0, gate_error: 0.005, gate_floor: 0.005, active_after_s: 1.5, residual_filter_s: 0.2, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, features: no_time, episode_length_s: 8.0}
   learning_rate: 0.0003
   buffer_size: 100000
   learning_starts: 1000
@@ -27,7 +27,7 @@ FaraAT2Pure-v0:
   policy: MlpPolicy
   n_envs: 1
   normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
-  env_kwargs: {scenario: payload, action_repeat: 10, scale: [100.0, 300.0, 150.0], action_penalty: 0.0, episode_length_s: 6.0}
+  env_kwargs: {scenario: "suite:train", action_repeat: 10, scale: [100.0, 300.0, 150.0], action_penalty: 0.0, features: no_time, termination_penalty: 10000.0, episode_length_s: 8.0}
   learning_rate: 0.0003
   buffer_size: 100000
   learning_starts: 1000
