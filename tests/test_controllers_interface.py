@@ -11,8 +11,12 @@ import functools
 import gymnasium as gym
 import numpy as np
 import pytest
-from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+try:
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+except ImportError:  # the rl extra is optional; the tests that need SB3 skip without it
+    evaluate_policy = DummyVecEnv = SubprocVecEnv = VecMonitor = None
+needs_sb3 = pytest.mark.skipif(DummyVecEnv is None, reason="needs stable_baselines3 (the rl extra)")
 
 import fara_gym  # noqa: F401  (registers FaraAT2-v0)
 from controllers import ATDC, FTSMC, NTSMC, AFxTSMC, ComputedTorque
@@ -70,11 +74,13 @@ def _check_evaluation(cls, venv) -> None:
     np.testing.assert_array_equal(rewards, np.full(N_EPISODES, rewards[0]))
 
 
+@needs_sb3
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
 def test_evaluate_policy_on_dummy_vec_env(cls, dummy_vec_env):
     _check_evaluation(cls, dummy_vec_env)
 
 
+@needs_sb3
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
 def test_evaluate_policy_on_subproc_vec_env(cls, subproc_vec_env):
     _check_evaluation(cls, subproc_vec_env)
@@ -95,6 +101,7 @@ def _make_random_env(length: int):
 
 @pytest.mark.parametrize("backend", ["numpy", pytest.param("numba", marks=pytest.mark.skipif(
     not HAVE_NUMBA, reason="numba is not installed"))])
+@needs_sb3
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
 def test_batched_run_equals_one_controller_per_env(cls, backend, monkeypatch):
     # The env's models and the controllers read the backend when they are built.
@@ -265,6 +272,7 @@ def test_from_env_single_env(cls):
         env.close()
 
 
+@needs_sb3
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
 def test_from_env_vec_envs(cls):
     make = functools.partial(gym.make, "FaraAT2-v0", **ENV_KWARGS)
