@@ -92,6 +92,11 @@ class ReferenceTable:
             acc = (p[2:] - 2.0 * p[1:-1] + p[:-2]) / self.dt**2
         self._start, self._pos, self._vel, self._acc = k0, pos, vel, acc
 
+    def block(self, k0: int) -> NDArray:
+        """p_d, ṗ_d, p̈_d at steps k0 … k0 + chunk − 1 side by side: (chunk, 9)."""
+        self._fill(k0)
+        return np.concatenate((self._pos, self._vel, self._acc), axis=1)
+
     def at(self, k: int) -> tuple[NDArray, NDArray, NDArray]:
         """p_d, ṗ_d, p̈_d (3,) each at step ``k`` ≥ 0."""
         if self._start is None or not self._start <= k < self._start + self.chunk:
