@@ -10,13 +10,14 @@ from fara_gym.model import ArmParameters, RobotModel
 from fara_gym.spaces import OBS, OBS_DIM, action_to_torque, torque_to_action
 
 __all__ = ["ArmParameters", "RobotModel", "OBS", "OBS_DIM", "action_to_torque",
-           "torque_to_action", "FaraAT2Env"]
+           "torque_to_action", "FaraAT2Env", "FaraAT2VectorEnv"]
 __version__ = "0.1.0"
 
 EPISODE_STEPS = 30_000  # 30 s at the paper's 1 ms step
 
 if "FaraAT2-v0" not in registry:
     register(id="FaraAT2-v0", entry_point="fara_gym.env:FaraAT2Env",
+             vector_entry_point="fara_gym.vector_env:FaraAT2VectorEnv",
              max_episode_steps=EPISODE_STEPS)
 
 
@@ -26,4 +27,7 @@ def __getattr__(name: str):
     if name == "FaraAT2Env":
         from fara_gym.env import FaraAT2Env
         return FaraAT2Env
+    if name == "FaraAT2VectorEnv":
+        from fara_gym.vector_env import FaraAT2VectorEnv
+        return FaraAT2VectorEnv
     raise AttributeError(name)

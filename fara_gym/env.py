@@ -8,17 +8,21 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fara_gym.disturbances import friction_torque, paper_disturbance
+from fara_gym.batch import ArmBatch
+from fara_gym.kernels import INFO
 from fara_gym.model import ArmParameters, RobotModel
-from fara_gym.references import (DERIVATIVE_MODES, ReferenceTable, paper_reference,
-                                  random_reference)
-from fara_gym.sim import BulletArm
+from fara_gym.references import DERIVATIVE_MODES
 from fara_gym.spaces import OBS, OBS_DIM
 
 PAPER_INITIAL_POSITION = (0.2, 0.1, 0.15)  # rad; the extraction may have lost minus signs
 REFERENCES = ("paper", "random")
 MAX_TIME_S = 1e5  # s: the observation bound on time (1e8 steps), far beyond any episode
 MAX_REFERENCE_ACCELERATION = 100.0  # rad/s²: the references here stay below ~3
+# info fields: (name, slice of the core's info row) and (name, column), from its layout.
+_INFO_ARRAYS = tuple((name, INFO.slice(name)) for name, width in INFO.fields
+                     if width == 3)
+_INFO_SCALARS = tuple((name, getattr(INFO, name)) for name in
+                      ("time", "reward_tracking", "reward_velocity", "reward_torque_rate"))
 
 
 def _vector3(name: str, value: ArrayLike, low: float = -np.inf, high: float = np.inf,
@@ -164,104 +168,74 @@ class FaraAT2Env(gym.Env):
 
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float64)
         self.observation_space = gym.spaces.Box(*self._observation_bounds(), dtype=np.float64)
+        self._attach(render_mode)
 
-        self._sim = BulletArm(self.dt, gui=render_mode == "human",
-                              params=self.model.params if self.payload_mass > 0 else None)
-        self._reference = paper_reference()
-        self._table = ReferenceTable(self._reference, self.dt, self.reference_derivatives)
-        self._step_count = 0
-        self._q = np.zeros(3)
-        self._qd = np.zeros(3)
-        self._prev_tau = np.zeros(3)
-        self._obs = np.zeros(OBS_DIM)
+    def _attach(self, render_mode: str | None) -> None:
+        """Build the simulator: this env is the batch of one of the shared core."""
+        self._batch = ArmBatch([self], self.dt, gui=render_mode == "human")
+        self._action = np.empty((1, 3))  # the core's action buffer
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        if self.reference_kind == "random":
-            self._reference = random_reference(self.np_random)
-        self._table = ReferenceTable(self._reference, self.dt, self.reference_derivatives)
-        q0 = self.initial_position.copy()
-        if self.initial_position_noise > 0:
-            q0 += self.np_random.uniform(-self.initial_position_noise,
-                                         self.initial_position_noise, size=3)
-        self._q, self._qd = q0, np.zeros(3)
-        self._sim.reset(self._q, self._qd)
-        self._step_count = 0
-        self._prev_tau = np.zeros(3)
-        self._obs = self._observation()
-        return self._obs.copy(), {"time": 0.0}
+        obs = self._batch.reset_arm(0, self.np_random)
+        return obs.copy(), {"time": 0.0}
 
     def step(self, action: ArrayLike):
-        a = self._check_action(action)
-        clipped = np.abs(a) > 1.0
-        tau = (np.clip(a, -1.0, 1.0) if clipped.any() else a) * self.torque_limit
-        t = self.time
-        q, qd = self._q, self._qd
-        tau_d = self.disturbance_scale * paper_disturbance(t) if self.disturbance else np.zeros(3)
-        f_r = friction_torque(qd) if self.friction else np.zeros(3)
-        lumped = self._lumped_disturbance(q, qd, tau, f_r + tau_d)
-
-        self._sim.step(tau - f_r - tau_d)
-        self._step_count += 1
-        q_new, qd_new = self._sim.state()
-
-        reason = self._divergence(q_new, qd_new)
-        if reason and not (np.all(np.isfinite(q_new)) and np.all(np.isfinite(qd_new))):
-            obs = self._obs.copy()  # never hand NaN to the caller
-        else:
-            self._q, self._qd = q_new, qd_new
-            obs = self._obs = self._observation(prev_tau=tau)
-        e = obs[OBS.q] - obs[OBS.q_ref]
-        ed = obs[OBS.qd] - obs[OBS.qd_ref]
-        rate = (tau - self._prev_tau) / self.torque_limit
-        terms = {
-            "reward_tracking": -self.w_pos * float(e @ e),
-            "reward_velocity": -self.w_vel * float(ed @ ed),
-            "reward_torque_rate": -self.w_rate * float(rate @ rate),
-        }
-        self._prev_tau = tau
-        truncated = (self.episode_length_s is not None
-                     and self.time >= self.episode_length_s - 0.5 * self.dt)
-        info = {
-            "time": self.time,
-            "tracking_error": e,
-            "velocity_error": ed,
-            "applied_torque": tau,
-            "disturbance_torque": tau_d,
-            "friction_torque": f_r,
-            "lumped_disturbance": lumped,
-            "action_clipped": clipped,
-            "termination_reason": reason,
-            **terms,
-        }
+        self._action[0] = self._check_action(action)
+        batch = self._batch
+        if batch.step(self._action) >= 0:
+            raise ValueError(f"action must be finite (no NaN or inf), got {self._action[0]}")
+        reason = batch.reason(0)
+        info = self._info(reason)
         if self.render_mode == "human":
             self.render()
-        return obs, float(sum(terms.values())), bool(reason), bool(truncated), info
+        return (batch.obs[0].copy(), self._reward(), bool(reason), bool(batch.truncated[0]),
+                info)
+
+    def _reward(self) -> float:
+        """This step's reward: reward_tracking + reward_velocity + reward_torque_rate."""
+        return float(self._batch.info[0, INFO.reward])
+
+    def _info(self, reason: str) -> dict[str, Any]:
+        """This step's info: arrays (3,) of one fresh copy of the core's row, and scalars."""
+        row = self._batch.info[0].copy()
+        info = {name: row[sl] for name, sl in _INFO_ARRAYS}
+        info["action_clipped"] = self._batch.clipped[0].copy()
+        for name, col in _INFO_SCALARS:
+            info[name] = float(row[col])
+        info["termination_reason"] = reason
+        return info
 
     def render(self):
         if self.render_mode == "rgb_array":
-            return self._sim.render()
+            return self._batch.render()
         return None
 
     def close(self) -> None:
-        self._sim.close()
+        self._batch.close()
+
+    @property
+    def _sim(self):
+        """The PyBullet world of this env's one arm (``fara_gym.sim.BulletWorld``)."""
+        return self._batch.sim
 
     # ------------------------------------------------------------------ helpers
     @property
     def time(self) -> float:
         """Simulated time of the current state [s]."""
-        return self._step_count * self.dt
+        return int(self._batch.k[0]) * self.dt
 
     @property
     def tracking_error(self) -> NDArray:
         """q − q_d (3,) [rad] of the current observation."""
-        return self._obs[OBS.q] - self._obs[OBS.q_ref]
+        obs = self._batch.obs[0]
+        return obs[OBS.q] - obs[OBS.q_ref]
 
     @property
     def reference(self):
         """The reference of the current episode (``fara_gym.references.SinusoidReference``)."""
-        return self._reference
+        return self._batch.references[0]
 
     def _observation_bounds(self) -> tuple[NDArray, NDArray]:
         # Finite where the env enforces a bound (q and q̇ end the episode beyond them; the
@@ -276,33 +250,9 @@ class FaraAT2Env(gym.Env):
         low[OBS.time] = 0.0
         return low, high
 
-    def _observation(self, prev_tau: NDArray | None = None) -> NDArray:
-        pos, vel, acc = self._table.at(self._step_count)
-        tau = np.zeros(3) if prev_tau is None else prev_tau
-        return np.concatenate((self._q, self._qd, pos, vel, acc, tau, [self.time]))
-
-    def _lumped_disturbance(self, q: NDArray, qd: NDArray, tau: NDArray,
-                            resist: NDArray) -> NDArray:
-        """The paper's D (eq. 4) [rad/s²]: true q̈ minus what the nominal model predicts.
-
-        D = q̈ − Ŵ⁻¹(τ − ĥ), with q̈ = W⁻¹(τ − h − f_r − τ_d) from the true model, which is
-        the acceleration PyBullet's step applies (checked in the tests).
-        """
-        if self.nominal_model.params is self.model.params:
-            # Ŵ = s W, ĥ = s h: D = W⁻¹(τ − h − f_r − τ_d) − W⁻¹(τ/s − h), one solve, no h.
-            s = self.nominal_model.scale / self.model.scale
-            rhs = tau * (1.0 - 1.0 / s) - resist
-            return self.model.mass_solve(q, rhs)
-        w, h = self.model.dynamics(q, qd)
-        qdd = np.linalg.solve(w, tau - h - resist)
-        w_n, h_n = self.nominal_model.dynamics(q, qd)
-        return qdd - np.linalg.solve(w_n, tau - h_n)
-
     def _check_action(self, action: ArrayLike) -> NDArray:
         if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == (3,):
-            if np.isfinite(action).all():  # the common case, checked cheaply
-                return action
-            raise ValueError(f"action must be finite (no NaN or inf), got {action}")
+            return action  # the common case; finiteness is checked by the core's step
         try:
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError):
@@ -312,13 +262,3 @@ class FaraAT2Env(gym.Env):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite (no NaN or inf), got {a}")
         return a
-
-    def _divergence(self, q: NDArray, qd: NDArray) -> str:
-        vmax, pmax = float(np.abs(qd).max()), float(np.abs(q).max())
-        if vmax <= self.max_velocity and pmax <= self.max_position:  # the common case, one test
-            return ""
-        if not (np.isfinite(vmax) and np.isfinite(pmax)):
-            return "non-finite state"
-        if vmax > self.max_velocity:
-            return f"joint velocity {vmax:.3g} rad/s exceeds max_velocity={self.max_velocity}"
-        return f"joint position {pmax:.3g} rad exceeds max_position={self.max_position:.4g}"

@@ -15,6 +15,8 @@ import os
 
 import numpy as np
 
+from fara_gym.spaces import OBS
+
 BACKENDS = ("auto", "numpy", "numba")
 
 try:  # pragma: no cover - depends on the install
@@ -159,3 +161,218 @@ def mass_solve_kernel(q, rhs, cw, scale, out):  # pragma: no cover - compiled
     for b in range(q.shape[0]):
         mass_one(q[b], cw, scale, phi, d2, d3, w)
         solve3_one(w, rhs[b, 0], rhs[b, 1], rhs[b, 2], out[b])
+
+
+# ---------------------------------------------------------------------- the env's step
+# The per-arm parameters and the per-step outputs of the env's step are columns of two
+# float arrays, (n_arms, PARAM.size) and (n_arms, INFO.size), so a compiled call takes a
+# handful of arrays whatever the number of fields. The column offsets are defined here
+# once; the kernels, the numpy reference (``fara_gym.batch``) and the code that fills and
+# reads the arrays all use these names.
+class _Columns:
+    """Named column offsets built from (name, width) pairs; ``size`` is the total width."""
+
+    def __init__(self, fields: tuple[tuple[str, int], ...]) -> None:
+        start = 0
+        self.fields = fields
+        for name, width in fields:
+            setattr(self, name, start)
+            start += width
+        self.size = start
+
+    def slice(self, name: str) -> slice:
+        width = dict(self.fields)[name]
+        start = getattr(self, name)
+        return slice(start, start + width)
+
+
+_PARAM_FIELDS = (
+    ("torque_limit", 3),       # τ_max [N·m]
+    ("disturbance_scale", 1),  # multiplies τ_d; 0 column when the disturbance is off
+    ("disturbance_on", 1),     # 1.0 / 0.0
+    ("friction_on", 1),        # 1.0 / 0.0
+    ("same_model", 1),         # 1.0: nominal = s · true model (one solve gives D)
+    ("scale_ratio", 1),        # s = nominal scale / true scale (used when same_model)
+    ("true_scale", 1),         # scale of the true model
+    ("nominal_scale", 1),      # scale of the nominal model
+    ("w_pos", 1), ("w_vel", 1), ("w_rate", 1),
+    ("max_velocity", 1),       # rad/s
+    ("max_position", 1),       # rad
+    ("episode_length_s", 1),   # s; inf when not set
+)
+_INFO_FIELDS = (
+    ("applied_torque", 3), ("disturbance_torque", 3), ("friction_torque", 3),
+    ("lumped_disturbance", 3), ("tracking_error", 3), ("velocity_error", 3),
+    ("reward_tracking", 1), ("reward_velocity", 1), ("reward_torque_rate", 1),
+    ("reward", 1), ("time", 1),
+    ("max_abs_velocity", 1), ("max_abs_position", 1),  # for the termination message
+)
+PARAM = _Columns(_PARAM_FIELDS)
+INFO = _Columns(_INFO_FIELDS)
+# Divergence codes (``code`` output of the post-step): 0 none, then the three reasons.
+OK, NON_FINITE, TOO_FAST, TOO_FAR = 0, 1, 2, 3
+
+# numba reads module globals as compile-time constants: plain ints, from the layouts.
+_P_TL, _P_DS, _P_DON, _P_FON = PARAM.torque_limit, PARAM.disturbance_scale, PARAM.disturbance_on, PARAM.friction_on
+_P_SAME, _P_RATIO, _P_ST, _P_SN = PARAM.same_model, PARAM.scale_ratio, PARAM.true_scale, PARAM.nominal_scale
+_P_WP, _P_WV, _P_WR = PARAM.w_pos, PARAM.w_vel, PARAM.w_rate
+_P_VMAX, _P_PMAX, _P_ELS = PARAM.max_velocity, PARAM.max_position, PARAM.episode_length_s
+_I_TAU, _I_TD, _I_FR, _I_D = INFO.applied_torque, INFO.disturbance_torque, INFO.friction_torque, INFO.lumped_disturbance
+_I_E, _I_ED = INFO.tracking_error, INFO.velocity_error
+_I_RT, _I_RV, _I_RR, _I_R, _I_T = (INFO.reward_tracking, INFO.reward_velocity,
+                                   INFO.reward_torque_rate, INFO.reward, INFO.time)
+_I_VM, _I_PM = INFO.max_abs_velocity, INFO.max_abs_position
+_O_Q, _O_QD, _O_REF = OBS.q.start, OBS.qd.start, OBS.q_ref.start  # p_d, ṗ_d, p̈_d follow q_ref
+_O_QREF, _O_QDREF, _O_TAU, _O_T = OBS.q_ref.start, OBS.qd_ref.start, OBS.torque.start, OBS.time.start
+assert OBS.qd_ref.start == _O_REF + 3 and OBS.qdd_ref.start == _O_REF + 6  # ref's 9 columns
+
+
+@njit
+def _sign(x):  # pragma: no cover - compiled
+    # np.sign's convention: sign(±0) = +0, sign(NaN) = NaN (numba's np.sign keeps -0).
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return 0.0 if x == 0.0 else x
+
+
+@njit
+def pre_step_kernel(action, k, p, cw, cg, cw_n, cg_n, state, dt, coulomb, viscous,
+                    tau_apply, info, clipped):  # pragma: no cover - compiled
+    """Everything before PyBullet's step, for every arm; ``fara_gym.batch.pre_step_numpy``
+    is the reference. Returns the index of the first arm with a non-finite action (then
+    nothing is written), or -1.
+
+    action (n, 3) normalised; k (n,) steps since reset; p (n, PARAM.size); cw, cg
+    (n, 13, 9/3) true-model and cw_n, cg_n nominal-model basis coefficients; state (n, 6)
+    q, q̇. Writes tau_apply (n, 3) = τ − f_r − τ_d [N·m], the torque, disturbance,
+    friction and D columns of info, and clipped (n, 3).
+    """
+    n = action.shape[0]
+    for b in range(n):
+        for j in range(3):
+            if not math.isfinite(action[b, j]):
+                return b
+    phi = np.empty(13)
+    d2 = np.empty(13)
+    d3 = np.empty(13)
+    w = np.empty((3, 3))
+    h = np.empty(3)
+    x = np.empty(3)
+    tau = np.empty(3)
+    rhs = np.empty(3)
+    for b in range(n):
+        t = k[b] * dt
+        for j in range(3):
+            a = action[b, j]
+            clipped[b, j] = abs(a) > 1.0
+            tau[j] = min(max(a, -1.0), 1.0) * p[b, _P_TL + j]
+        if p[b, _P_DON] != 0.0:
+            s = p[b, _P_DS]
+            td0 = s * (4.5 * math.sin(t) + 1.5 * math.sin(2.0 * t))
+            td1 = s * (6.5 * math.sin(t - math.pi) - 1.7 * math.cos(2.0 * t - math.pi / 2.0))
+            td2 = s * (5.5 * math.sin(1.5 * t) + 3.2 * math.cos(2.0 * t - math.pi / 2.0))
+        else:
+            td0 = td1 = td2 = 0.0
+        info[b, _I_TD] = td0
+        info[b, _I_TD + 1] = td1
+        info[b, _I_TD + 2] = td2
+        for j in range(3):
+            qd = state[b, 3 + j]
+            fr = coulomb * _sign(qd) + viscous * qd if p[b, _P_FON] != 0.0 else 0.0
+            td = info[b, _I_TD + j]
+            info[b, _I_FR + j] = fr
+            info[b, _I_TAU + j] = tau[j]
+            tau_apply[b, j] = tau[j] - fr - td
+            rhs[j] = fr + td  # what resists: f_r + τ_d
+        q = state[b, 0:3]
+        if p[b, _P_SAME] != 0.0:
+            # Ŵ = s W, ĥ = s h: D = W⁻¹(τ − h − f_r − τ_d) − W⁻¹(τ/s − h), one solve, no h.
+            c = 1.0 - 1.0 / p[b, _P_RATIO]
+            mass_one(q, cw[b], p[b, _P_ST], phi, d2, d3, w)
+            solve3_one(w, tau[0] * c - rhs[0], tau[1] * c - rhs[1], tau[2] * c - rhs[2], x)
+            for j in range(3):
+                info[b, _I_D + j] = x[j]
+        else:
+            qdv = state[b, 3:6]
+            dynamics_one(q, qdv, cw[b], cg[b], p[b, _P_ST], phi, d2, d3, w, h)
+            solve3_one(w, tau[0] - h[0] - rhs[0], tau[1] - h[1] - rhs[1],
+                       tau[2] - h[2] - rhs[2], x)
+            for j in range(3):
+                info[b, _I_D + j] = x[j]
+            dynamics_one(q, qdv, cw_n[b], cg_n[b], p[b, _P_SN], phi, d2, d3, w, h)
+            solve3_one(w, tau[0] - h[0], tau[1] - h[1], tau[2] - h[2], x)
+            for j in range(3):
+                info[b, _I_D + j] = info[b, _I_D + j] - x[j]
+    return -1
+
+
+@njit
+def post_step_kernel(new, state, k, ref, ref_start, p, prev_tau, obs, info, code,
+                     truncated, dt):  # pragma: no cover - compiled
+    """Everything after PyBullet's step, for every arm; ``fara_gym.batch.post_step_numpy``
+    is the reference.
+
+    new (n, 6) PyBullet's q, q̇; state (n, 6) and k (n,) are advanced (the state only
+    when the new one is finite); ref (n, chunk, 9) the tabulated p_d, ṗ_d, p̈_d from step
+    ref_start (n,); prev_tau (n, 3) becomes this step's τ. Writes obs (n, 19) (left as it
+    was on a non-finite state), the error, reward and time columns of info, code (n,)
+    and truncated (n,) (by ``episode_length_s``).
+    """
+    for b in range(new.shape[0]):
+        k[b] += 1
+        finite = True
+        vmax = 0.0
+        pmax = 0.0
+        for j in range(3):
+            qj = new[b, j]
+            vj = new[b, 3 + j]
+            if not (math.isfinite(qj) and math.isfinite(vj)):
+                finite = False
+            vmax = max(vmax, abs(vj))
+            pmax = max(pmax, abs(qj))
+        if not finite:
+            vmax = pmax = math.nan
+            code[b] = 1
+        elif vmax <= p[b, _P_VMAX] and pmax <= p[b, _P_PMAX]:
+            code[b] = 0
+        elif vmax > p[b, _P_VMAX]:
+            code[b] = 2
+        else:
+            code[b] = 3
+        info[b, _I_VM] = vmax
+        info[b, _I_PM] = pmax
+        time = k[b] * dt
+        if finite:
+            row = k[b] - ref_start[b]
+            for j in range(3):
+                state[b, j] = obs[b, _O_Q + j] = new[b, j]
+                state[b, 3 + j] = obs[b, _O_QD + j] = new[b, 3 + j]
+                obs[b, _O_TAU + j] = info[b, _I_TAU + j]
+            for j in range(9):
+                obs[b, _O_REF + j] = ref[b, row, j]
+            obs[b, _O_T] = time
+        se = 0.0
+        sed = 0.0
+        sr = 0.0
+        for j in range(3):
+            e = obs[b, _O_Q + j] - obs[b, _O_QREF + j]
+            ed = obs[b, _O_QD + j] - obs[b, _O_QDREF + j]
+            tau = info[b, _I_TAU + j]
+            r = (tau - prev_tau[b, j]) / p[b, _P_TL + j]
+            prev_tau[b, j] = tau
+            info[b, _I_E + j] = e
+            info[b, _I_ED + j] = ed
+            se += e * e
+            sed += ed * ed
+            sr += r * r
+        rt = -p[b, _P_WP] * se
+        rv = -p[b, _P_WV] * sed
+        rr = -p[b, _P_WR] * sr
+        info[b, _I_RT] = rt
+        info[b, _I_RV] = rv
+        info[b, _I_RR] = rr
+        info[b, _I_R] = rt + rv + rr
+        info[b, _I_T] = time
+        truncated[b] = time >= p[b, _P_ELS] - 0.5 * dt

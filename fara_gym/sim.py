@@ -38,17 +38,63 @@ def _urdf_with_inertia(params: ArmParameters) -> str:
     return text
 
 
-class BulletArm:
-    """The FARA-AT2 in its own PyBullet client.
+_URDF_CACHE: dict[bytes, str] = {}
+
+
+def _params_key(params: ArmParameters) -> bytes:
+    return b"".join(np.ascontiguousarray(a).tobytes() for a in
+                    (params.joint_origins, params.com, params.mass, params.inertia))
+
+
+def _load_arm(client: int, params: ArmParameters | None) -> int:
+    """Load one arm into ``client`` as a pure torque plant; returns its body id.
+
+    The URDF text with ``params``' inertia is built once per distinct parameters and
+    process (a vector env of 64 payload arms writes one temporary file per arm, not 64
+    rewrites of the text)."""
+    path = str(URDF_PATH)
+    if params is not None:
+        key = _params_key(params)
+        text = _URDF_CACHE.get(key)
+        if text is None:
+            text = _URDF_CACHE[key] = _urdf_with_inertia(params)
+        fd, path = tempfile.mkstemp(suffix=".urdf")
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+    try:
+        body = pb.loadURDF(path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                           physicsClientId=client)
+    finally:
+        if params is not None:
+            os.unlink(path)
+    for link in [-1, *range(N_JOINTS)]:
+        pb.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0,
+                          jointDamping=0.0, maxJointVelocity=1e6, physicsClientId=client)
+        # No contacts between the arms of one world (they all stand at the origin, so the
+        # world frame of every arm is that of a lone arm: its numbers are bit for bit
+        # those of an arm in its own client, checked in the tests).
+        pb.setCollisionFilterGroupMask(body, link, 0, 0, physicsClientId=client)
+    pb.setJointMotorControlArray(body, list(range(N_JOINTS)), pb.VELOCITY_CONTROL,
+                                 forces=[0.0] * N_JOINTS, physicsClientId=client)
+    return body
+
+
+class BulletWorld:
+    """N FARA-AT2 arms in one PyBullet client, stepped together by one ``stepSimulation``.
+
+    The arms do not touch (collision filtering off) and each is its own multibody, so
+    PyBullet integrates each exactly as if it were alone; what is paid once per world is
+    the ``stepSimulation`` call, what is paid per arm are the two per-body calls
+    (``setJointMotorControlArray``, ``getJointStates``) — the floor of this design.
 
     Args:
         dt: physics step [s].
+        params: one entry per arm: link inertia to load instead of the file's (e.g. with a
+            payload), or None for the packaged URDF.
         gui: open a window (``pybullet.GUI``) instead of ``pybullet.DIRECT``.
-        params: link inertia to load instead of the file's (e.g. with a payload); the
-            packaged URDF is rewritten to a temporary file for the load.
     """
 
-    def __init__(self, dt: float, gui: bool = False, params: ArmParameters | None = None) -> None:
+    def __init__(self, dt: float, params: list[ArmParameters | None], gui: bool = False) -> None:
         self.dt = float(dt)
         self.client = -1
         if gui and not os.environ.get("DISPLAY"):
@@ -59,52 +105,41 @@ class BulletArm:
         if self.client < 0:
             raise RuntimeError("could not connect to PyBullet")
         c = self.client  # a new client starts with an empty world
-        pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
-        pb.setTimeStep(self.dt, physicsClientId=c)
-        path = str(URDF_PATH)
-        if params is not None:
-            fd, path = tempfile.mkstemp(suffix=".urdf")
-            with os.fdopen(fd, "w") as f:
-                f.write(_urdf_with_inertia(params))
         try:
-            self.body = pb.loadURDF(path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                                    physicsClientId=c)
-        finally:
-            if params is not None:
-                os.unlink(path)
+            pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
+            pb.setTimeStep(self.dt, physicsClientId=c)
+            self.bodies = [_load_arm(c, p) for p in params]
+        except BaseException:
+            self.close()
+            raise
         self.joints = list(range(N_JOINTS))
-        for link in [-1, *self.joints]:
-            pb.changeDynamics(self.body, link, linearDamping=0.0, angularDamping=0.0,
-                              jointDamping=0.0, maxJointVelocity=1e6, physicsClientId=c)
-        pb.setJointMotorControlArray(self.body, self.joints, pb.VELOCITY_CONTROL,
-                                     forces=[0.0] * N_JOINTS, physicsClientId=c)
+        self.n_arms = len(self.bodies)
 
-    def reset(self, q: NDArray, qd: NDArray) -> None:
-        """Set joint positions [rad] and velocities [rad/s], each (3,)."""
+    def reset(self, i: int, q: NDArray, qd: NDArray) -> None:
+        """Set arm ``i``'s joint positions [rad] and velocities [rad/s], each (3,)."""
         for j in self.joints:
-            pb.resetJointState(self.body, j, float(q[j]), float(qd[j]), physicsClientId=self.client)
+            pb.resetJointState(self.bodies[i], j, float(q[j]), float(qd[j]),
+                               physicsClientId=self.client)
 
-    def step(self, tau: NDArray) -> None:
-        """Apply joint torques (3,) [N·m] for one step; PyBullet forgets them afterwards."""
-        pb.setJointMotorControlArray(self.body, self.joints, pb.TORQUE_CONTROL,
-                                     forces=tau.tolist(), physicsClientId=self.client)
-        pb.stepSimulation(physicsClientId=self.client)
+    def step(self, tau: NDArray, out: NDArray) -> None:
+        """Apply joint torques ``tau`` (n_arms, 3) [N·m] for one step and write every
+        arm's new (q, q̇) into ``out`` (n_arms, 6) [rad, rad/s]."""
+        c, joints, torque = self.client, self.joints, pb.TORQUE_CONTROL
+        control, get = pb.setJointMotorControlArray, pb.getJointStates
+        for body, forces in zip(self.bodies, tau.tolist()):
+            control(body, joints, torque, forces=forces, physicsClientId=c)
+        pb.stepSimulation(physicsClientId=c)
+        # One flat list and one array conversion for the whole world.
+        flat = []
+        for body in self.bodies:
+            s0, s1, s2 = get(body, joints, physicsClientId=c)
+            flat += (s0[0], s1[0], s2[0], s0[1], s1[1], s2[1])
+        out.ravel()[:] = flat
 
-    def state(self) -> tuple[NDArray, NDArray]:
-        """Joint positions [rad] and velocities [rad/s], each (3,)."""
-        states = pb.getJointStates(self.body, self.joints, physicsClientId=self.client)
-        q = np.array([s[0] for s in states])
-        qd = np.array([s[1] for s in states])
-        return q, qd
-
-    def mass_matrix(self, q: NDArray) -> NDArray:
-        """PyBullet's own W(q) (3, 3), for cross-checks."""
-        return np.array(pb.calculateMassMatrix(self.body, q.tolist(), physicsClientId=self.client))
-
-    def inverse_dynamics(self, q: NDArray, qd: NDArray, qdd: NDArray) -> NDArray:
-        """PyBullet's own τ = W q̈ + Q q̇ + g (3,), for cross-checks."""
-        return np.array(pb.calculateInverseDynamics(self.body, q.tolist(), qd.tolist(),
-                                                    qdd.tolist(), physicsClientId=self.client))
+    def state(self, i: int = 0) -> tuple[NDArray, NDArray]:
+        """Arm ``i``'s joint positions [rad] and velocities [rad/s], each (3,)."""
+        states = pb.getJointStates(self.bodies[i], self.joints, physicsClientId=self.client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
     def render(self, width: int = 480, height: int = 360) -> NDArray:
         """An RGB frame (height, width, 3) uint8 from the headless tiny renderer."""
@@ -123,3 +158,37 @@ class BulletArm:
             if pb.getConnectionInfo(self.client)["isConnected"]:
                 pb.disconnect(self.client)
             self.client = -1
+
+
+class BulletArm(BulletWorld):
+    """One FARA-AT2 in its own PyBullet client (a world of one arm), with PyBullet's own
+    dynamics for cross-checks.
+
+    Args:
+        dt: physics step [s].
+        gui: open a window (``pybullet.GUI``) instead of ``pybullet.DIRECT``.
+        params: link inertia to load instead of the file's (e.g. with a payload); the
+            packaged URDF is rewritten to a temporary file for the load.
+    """
+
+    def __init__(self, dt: float, gui: bool = False, params: ArmParameters | None = None) -> None:
+        super().__init__(dt, [params], gui=gui)
+        self.body = self.bodies[0]
+        self._out = np.empty((1, 6))
+
+    def reset(self, q: NDArray, qd: NDArray) -> None:  # type: ignore[override]
+        """Set joint positions [rad] and velocities [rad/s], each (3,)."""
+        super().reset(0, q, qd)
+
+    def step(self, tau: NDArray) -> None:  # type: ignore[override]
+        """Apply joint torques (3,) [N·m] for one step; PyBullet forgets them afterwards."""
+        super().step(np.asarray(tau, dtype=np.float64)[None], self._out)
+
+    def mass_matrix(self, q: NDArray) -> NDArray:
+        """PyBullet's own W(q) (3, 3), for cross-checks."""
+        return np.array(pb.calculateMassMatrix(self.body, q.tolist(), physicsClientId=self.client))
+
+    def inverse_dynamics(self, q: NDArray, qd: NDArray, qdd: NDArray) -> NDArray:
+        """PyBullet's own τ = W q̈ + Q q̇ + g (3,), for cross-checks."""
+        return np.array(pb.calculateInverseDynamics(self.body, q.tolist(), qd.tolist(),
+                                                    qdd.tolist(), physicsClientId=self.client))

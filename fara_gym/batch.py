@@ -1,0 +1,317 @@
+"""The batch-first core of the environment: N arms in one PyBullet world, one step for all.
+
+``ArmBatch`` holds every per-arm quantity as an array with a leading arm axis and does,
+for all N arms in one pass, the action check, friction, disturbance torques, the exact
+lumped disturbance D, the divergence checks, rewards and observations: one compiled call
+before PyBullet's step and one after (``fara_gym.kernels.pre_step_kernel`` /
+``post_step_kernel``), or their numpy references below (``FARA_GYM_BACKEND=numpy``, or
+numba not installed). PyBullet's per-body calls are the only per-arm Python work left.
+
+Both ``FaraAT2Env`` (a batch of one) and ``FaraAT2VectorEnv`` (a batch of N) step through
+this class, so arm i of a batch follows exactly the trajectory of a single env with the
+same seed and options (tested bit for bit).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fara_gym import kernels
+from fara_gym.disturbances import COULOMB, VISCOUS
+from fara_gym.kernels import INFO, NON_FINITE, OK, PARAM, TOO_FAST
+from fara_gym.model import RobotModel
+from fara_gym.references import ReferenceTable, paper_reference, random_reference
+from fara_gym.sim import BulletWorld
+from fara_gym.spaces import OBS, OBS_DIM
+
+TABLE_CHUNK = 1000  # steps of reference tabulated at a time, per arm
+
+
+class ArmOptions(Protocol):
+    """What the core reads of one arm's validated options (``FaraAT2Env`` provides it)."""
+
+    reference_kind: str
+    reference_derivatives: str
+    initial_position: NDArray
+    initial_position_noise: float
+    disturbance: bool
+    disturbance_scale: float
+    friction: bool
+    payload_mass: float
+    torque_limit: NDArray
+    episode_length_s: float | None
+    w_pos: float
+    w_vel: float
+    w_rate: float
+    max_velocity: float
+    max_position: float
+    model: RobotModel
+    nominal_model: RobotModel
+
+
+def arm_parameters(arm: ArmOptions) -> NDArray:
+    """One arm's row of the kernels' parameter array (PARAM.size,)."""
+    p = np.zeros(PARAM.size)
+    p[PARAM.slice("torque_limit")] = arm.torque_limit
+    p[PARAM.disturbance_scale] = arm.disturbance_scale
+    p[PARAM.disturbance_on] = float(arm.disturbance)
+    p[PARAM.friction_on] = float(arm.friction)
+    same = arm.nominal_model.params is arm.model.params
+    p[PARAM.same_model] = float(same)
+    p[PARAM.scale_ratio] = arm.nominal_model.scale / arm.model.scale
+    p[PARAM.true_scale] = arm.model.scale
+    p[PARAM.nominal_scale] = arm.nominal_model.scale
+    p[PARAM.w_pos], p[PARAM.w_vel], p[PARAM.w_rate] = arm.w_pos, arm.w_vel, arm.w_rate
+    p[PARAM.max_velocity], p[PARAM.max_position] = arm.max_velocity, arm.max_position
+    p[PARAM.episode_length_s] = np.inf if arm.episode_length_s is None else arm.episode_length_s
+    return p
+
+
+# ---------------------------------------------------------------------- numpy reference
+def _basis(q: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """φ, ∂φ/∂q2, ∂φ/∂q3 (n, 13) in the order of ``kernels.trig_basis_into``."""
+    from fara_gym.model import _trig_basis  # the one definition of the basis
+
+    return _trig_basis(q)
+
+
+def _solve3(w: NDArray, r: NDArray) -> NDArray:
+    """x = W⁻¹ r for (n, 3, 3) W and (n, 3) r by cofactors, as ``kernels.solve3_one``."""
+    a00, a01, a02 = w[:, 0, 0], w[:, 0, 1], w[:, 0, 2]
+    a10, a11, a12 = w[:, 1, 0], w[:, 1, 1], w[:, 1, 2]
+    a20, a21, a22 = w[:, 2, 0], w[:, 2, 1], w[:, 2, 2]
+    c00 = a11 * a22 - a12 * a21
+    c01 = a12 * a20 - a10 * a22
+    c02 = a10 * a21 - a11 * a20
+    inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+    r0, r1, r2 = r[:, 0], r[:, 1], r[:, 2]
+    return np.stack(((c00 * r0 + (a02 * a21 - a01 * a22) * r1 + (a01 * a12 - a02 * a11) * r2) * inv,
+                     (c01 * r0 + (a00 * a22 - a02 * a20) * r1 + (a02 * a10 - a00 * a12) * r2) * inv,
+                     (c02 * r0 + (a01 * a20 - a00 * a21) * r1 + (a00 * a11 - a01 * a10) * r2) * inv),
+                    axis=-1)
+
+
+def _dynamics_rows(q: NDArray, qd: NDArray, cw: NDArray, cg: NDArray,
+                   scale: NDArray) -> tuple[NDArray, NDArray]:
+    """W (n, 3, 3) and h (n, 3) per arm from per-arm coefficients, the arithmetic of
+    ``RobotModel._dynamics_numpy`` with a coefficient set per row."""
+    phi, d2, d3 = _basis(q)
+    n = q.shape[0]
+    w = np.einsum("nm,nmi->ni", phi, cw).reshape(n, 3, 3)
+    g = np.einsum("nm,nmi->ni", phi, cg)
+    dw2 = np.einsum("nm,nmi->ni", d2, cw).reshape(n, 3, 3)
+    dw3 = np.einsum("nm,nmi->ni", d3, cw).reshape(n, 3, 3)
+    v2 = (dw2 @ qd[..., None])[..., 0]
+    v3 = (dw3 @ qd[..., None])[..., 0]
+    quad = np.stack((np.zeros(n), np.sum(qd * v2, axis=-1), np.sum(qd * v3, axis=-1)), axis=-1)
+    h = v2 * qd[:, 1:2] + v3 * qd[:, 2:3] - 0.5 * quad + g
+    return scale[:, None, None] * w, scale[:, None] * h
+
+
+def pre_step_numpy(action, k, p, cw, cg, cw_n, cg_n, state, dt, coulomb, viscous,
+                   tau_apply, info, clipped) -> int:
+    """The reference of ``kernels.pre_step_kernel`` (same arguments and outputs)."""
+    finite = np.isfinite(action).all(axis=1)
+    if not finite.all():
+        return int(np.argmin(finite))
+    clipped[:] = np.abs(action) > 1.0
+    tau = np.clip(action, -1.0, 1.0) * p[:, PARAM.slice("torque_limit")]
+    t = k * dt
+    base = np.stack((4.5 * np.sin(t) + 1.5 * np.sin(2.0 * t),
+                     6.5 * np.sin(t - np.pi) - 1.7 * np.cos(2.0 * t - np.pi / 2.0),
+                     5.5 * np.sin(1.5 * t) + 3.2 * np.cos(2.0 * t - np.pi / 2.0)), axis=-1)
+    tau_d = np.where(p[:, PARAM.disturbance_on, None] != 0.0,
+                     p[:, PARAM.disturbance_scale, None] * base, 0.0)
+    qd = state[:, 3:6]
+    f_r = np.where(p[:, PARAM.friction_on, None] != 0.0, coulomb * np.sign(qd) + viscous * qd, 0.0)
+    resist = f_r + tau_d
+    q = state[:, 0:3]
+    same = p[:, PARAM.same_model] != 0.0
+    lumped = np.empty_like(tau)
+    if same.any():
+        c = 1.0 - 1.0 / p[same, PARAM.scale_ratio]
+        phi = _basis(q[same])[0]
+        w = p[same, PARAM.true_scale, None] * np.einsum("nm,nmi->ni", phi, cw[same])
+        lumped[same] = _solve3(w.reshape(-1, 3, 3), tau[same] * c[:, None] - resist[same])
+    other = ~same
+    if other.any():
+        w, h = _dynamics_rows(q[other], qd[other], cw[other], cg[other], p[other, PARAM.true_scale])
+        x = _solve3(w, tau[other] - h - resist[other])
+        w, h = _dynamics_rows(q[other], qd[other], cw_n[other], cg_n[other],
+                              p[other, PARAM.nominal_scale])
+        lumped[other] = x - _solve3(w, tau[other] - h)
+    info[:, INFO.slice("applied_torque")] = tau
+    info[:, INFO.slice("disturbance_torque")] = tau_d
+    info[:, INFO.slice("friction_torque")] = f_r
+    info[:, INFO.slice("lumped_disturbance")] = lumped
+    tau_apply[:] = tau - f_r - tau_d
+    return -1
+
+
+def post_step_numpy(new, state, k, ref, ref_start, p, prev_tau, obs, info, code,
+                    truncated, dt) -> None:
+    """The reference of ``kernels.post_step_kernel`` (same arguments and outputs)."""
+    k += 1
+    finite = np.isfinite(new).all(axis=1)
+    vmax = np.abs(new[:, 3:6]).max(axis=1)
+    pmax = np.abs(new[:, 0:3]).max(axis=1)
+    vmax[~finite] = pmax[~finite] = np.nan
+    code[:] = np.where(~finite, NON_FINITE,
+                       np.where((vmax <= p[:, PARAM.max_velocity]) & (pmax <= p[:, PARAM.max_position]),
+                                OK, np.where(vmax > p[:, PARAM.max_velocity], TOO_FAST, kernels.TOO_FAR)))
+    info[:, INFO.max_abs_velocity] = vmax
+    info[:, INFO.max_abs_position] = pmax
+    time = k * dt
+    tau = info[:, INFO.slice("applied_torque")]
+    if finite.any():
+        idx = np.flatnonzero(finite)
+        state[idx] = new[idx]
+        obs[idx, OBS.q] = new[idx, 0:3]
+        obs[idx, OBS.qd] = new[idx, 3:6]
+        obs[idx, OBS.q_ref.start:OBS.qdd_ref.stop] = ref[idx, k[idx] - ref_start[idx]]
+        obs[idx, OBS.torque] = tau[idx]
+        obs[idx, OBS.time.start] = time[idx]
+    e = obs[:, OBS.q] - obs[:, OBS.q_ref]
+    ed = obs[:, OBS.qd] - obs[:, OBS.qd_ref]
+    rate = (tau - prev_tau) / p[:, PARAM.slice("torque_limit")]
+    prev_tau[:] = tau
+    # Sums of three squares left to right, as the kernel adds them.
+    sq = lambda x: (x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1]) + x[:, 2] * x[:, 2]  # noqa: E731
+    rt, rv, rr = -p[:, PARAM.w_pos] * sq(e), -p[:, PARAM.w_vel] * sq(ed), -p[:, PARAM.w_rate] * sq(rate)
+    info[:, INFO.slice("tracking_error")] = e
+    info[:, INFO.slice("velocity_error")] = ed
+    info[:, INFO.reward_tracking], info[:, INFO.reward_velocity] = rt, rv
+    info[:, INFO.reward_torque_rate] = rr
+    info[:, INFO.reward] = rt + rv + rr
+    info[:, INFO.time] = time
+    truncated[:] = time >= p[:, PARAM.episode_length_s] - 0.5 * dt
+
+
+# ---------------------------------------------------------------------- the core
+class ArmBatch:
+    """N arms, each with its own validated options, in one PyBullet world.
+
+    Args:
+        arms: one ``ArmOptions`` per arm (a ``FaraAT2Env`` holds exactly these).
+        dt: physics step [s].
+        gui: open PyBullet's window (single env with ``render_mode="human"``).
+
+    Every array has the arm axis first: ``obs`` (n, 19), ``info`` (n, INFO.size) (columns
+    named by ``fara_gym.kernels.INFO``), ``clipped`` (n, 3), ``code`` (n,) (divergence
+    reason, ``kernels.OK`` … ``TOO_FAR``), ``truncated`` (n,) (by ``episode_length_s``),
+    ``k`` (n,) steps since each arm's reset. They are the core's own buffers: callers copy.
+    """
+
+    def __init__(self, arms: Sequence[ArmOptions], dt: float, gui: bool = False) -> None:
+        self.arms = list(arms)
+        self.n = n = len(self.arms)
+        self.dt = float(dt)
+        self.numba = kernels.backend() == "numba"
+        self._pre = kernels.pre_step_kernel if self.numba else pre_step_numpy
+        self._post = kernels.post_step_kernel if self.numba else post_step_numpy
+        self.params = np.stack([arm_parameters(a) for a in self.arms])
+        coeffs = [a.model.basis_coefficients for a in self.arms]
+        nominal = [a.nominal_model.basis_coefficients for a in self.arms]
+        self.cw = np.ascontiguousarray(np.stack([c[0] for c in coeffs]))
+        self.cg = np.ascontiguousarray(np.stack([c[1] for c in coeffs]))
+        self.cw_n = np.ascontiguousarray(np.stack([c[0] for c in nominal]))
+        self.cg_n = np.ascontiguousarray(np.stack([c[1] for c in nominal]))
+        self.state = np.zeros((n, 6))
+        self.new = np.zeros((n, 6))
+        self.k = np.zeros(n, dtype=np.int64)
+        self.prev_tau = np.zeros((n, 3))
+        self.obs = np.zeros((n, OBS_DIM))
+        self.info = np.zeros((n, INFO.size))
+        self.clipped = np.zeros((n, 3), dtype=np.bool_)
+        self.code = np.zeros(n, dtype=np.int64)
+        self.truncated = np.zeros(n, dtype=np.bool_)
+        self.tau_apply = np.zeros((n, 3))
+        self.ref = np.zeros((n, TABLE_CHUNK, 9))
+        self.ref_start = np.zeros(n, dtype=np.int64)
+        self.references = [paper_reference() for _ in range(n)]
+        self._tables: list[ReferenceTable | None] = [None] * n
+        self._margin = 0  # steps every arm can take before a reference refill is due
+        self.sim = BulletWorld(self.dt, [a.model.params if a.payload_mass > 0 else None
+                                         for a in self.arms], gui=gui)
+
+    # ------------------------------------------------------------------ per arm
+    def reset_arm(self, i: int, rng: np.random.Generator) -> NDArray:
+        """Start arm ``i``'s episode, drawing from ``rng`` exactly what a single env draws
+        from its ``np_random`` (the random reference, then the initial noise); returns
+        its observation row (a view)."""
+        arm = self.arms[i]
+        if arm.reference_kind == "random":
+            self.references[i] = random_reference(rng)
+        table = self._tables[i] = ReferenceTable(self.references[i], self.dt,
+                                                 arm.reference_derivatives, chunk=TABLE_CHUNK)
+        q0 = arm.initial_position.copy()
+        if arm.initial_position_noise > 0:
+            q0 += rng.uniform(-arm.initial_position_noise, arm.initial_position_noise, size=3)
+        self.state[i, :3], self.state[i, 3:] = q0, 0.0
+        self.sim.reset(i, q0, np.zeros(3))
+        self.k[i] = 0
+        self.prev_tau[i] = 0.0
+        self._refill(i, 0)
+        self._margin = min(self._margin, TABLE_CHUNK - 1)
+        o = self.obs[i]
+        o[OBS.q], o[OBS.qd] = q0, 0.0
+        o[OBS.q_ref.start:OBS.qdd_ref.stop] = self.ref[i, 0]
+        o[OBS.torque], o[OBS.time] = 0.0, 0.0
+        self.code[i], self.truncated[i] = OK, False
+        return o
+
+    def _refill(self, i: int, k0: int) -> None:
+        self.ref[i] = self._tables[i].block(k0)
+        self.ref_start[i] = k0
+
+    def reason(self, i: int) -> str:
+        """The termination message of arm ``i``'s last step ("" if it did not diverge)."""
+        code = self.code.item(i)
+        if code == OK:
+            return ""
+        if code == NON_FINITE:
+            return "non-finite state"
+        arm = self.arms[i]
+        if code == TOO_FAST:
+            vmax = self.info[i, INFO.max_abs_velocity]
+            return f"joint velocity {vmax:.3g} rad/s exceeds max_velocity={arm.max_velocity}"
+        pmax = self.info[i, INFO.max_abs_position]
+        return f"joint position {pmax:.3g} rad exceeds max_position={arm.max_position:.4g}"
+
+    # ------------------------------------------------------------------ all arms
+    def step(self, action: NDArray) -> int:
+        """Step every arm with ``action`` (n, 3) float64 C-contiguous, finite not yet
+        checked. Returns -1, or the index of the first arm whose action is not finite —
+        then nothing has changed (not the simulator, not a buffer the caller reads)."""
+        bad = self._pre(action, self.k, self.params, self.cw, self.cg, self.cw_n, self.cg_n,
+                        self.state, self.dt, COULOMB, VISCOUS, self.tau_apply, self.info,
+                        self.clipped)
+        if bad >= 0:
+            return bad
+        self.sim.step(self.tau_apply, self.new)
+        if self._margin < 1:  # some arm's next observation is past its tabulated chunk
+            for i in np.flatnonzero(self.k + 1 >= self.ref_start + TABLE_CHUNK):
+                self._refill(i, int(self.k[i]) + 1)  # once per 1000 steps per arm
+            self._margin = int(np.min(self.ref_start + TABLE_CHUNK - self.k)) - 1
+        self._margin -= 1
+        self._post(self.new, self.state, self.k, self.ref, self.ref_start, self.params,
+                   self.prev_tau, self.obs, self.info, self.code, self.truncated, self.dt)
+        return -1
+
+    def render(self) -> NDArray:
+        return self.sim.render()
+
+    def close(self) -> None:
+        self.sim.close()
+
+    def info_dict(self, rows: Any = slice(None)) -> dict[str, NDArray]:
+        """The step's info fields for ``rows`` (copies), named as in the env's ``info``."""
+        out = {name: self.info[rows, INFO.slice(name)].copy() for name, width in INFO.fields
+               if width == 3}
+        for name in ("reward_tracking", "reward_velocity", "reward_torque_rate", "time"):
+            out[name] = self.info[rows, getattr(INFO, name)].copy()
+        out["action_clipped"] = self.clipped[rows].copy()
+        return out

@@ -1,0 +1,220 @@
+"""``FaraAT2-v0`` as a native ``gymnasium.vector.VectorEnv``: N arms in one PyBullet world.
+
+``gym.make_vec("FaraAT2-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+builds a ``FaraAT2VectorEnv``. Every arm is stepped by the same core as the single env
+(``fara_gym.batch.ArmBatch``), so arm i with seed s and options o follows bit for bit the
+trajectory of ``FaraAT2Env(**o)`` reset with seed s, through resets and divergences.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from numpy.typing import ArrayLike, NDArray
+
+from fara_gym.batch import ArmBatch
+from fara_gym.env import FaraAT2Env
+from fara_gym.kernels import INFO
+
+_STEP_KEYS = tuple(name for name, width in INFO.fields if width == 3) + (
+    "reward_tracking", "reward_velocity", "reward_torque_rate", "action_clipped",
+    "termination_reason")
+
+
+class _ArmOptions(FaraAT2Env):
+    """One arm's options, validated exactly as ``FaraAT2Env`` validates them, without a
+    simulator of its own (the vector env's world holds every arm)."""
+
+    def _attach(self, render_mode: str | None) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class FaraAT2VectorEnv(VectorEnv):
+    """N FARA-AT2 arms tracking their references in one PyBullet world.
+
+    Args:
+        num_envs: number of arms N (≥ 1).
+        max_episode_steps: truncate an arm's episode after this many steps (``make_vec``
+            passes the registered 30 000); None: only ``episode_length_s`` truncates.
+        autoreset_mode: Gymnasium's ``AutoresetMode`` (or its value): ``NEXT_STEP``
+            (default: an arm that ended is reset by the next ``step``, which ignores its
+            action and returns its first observation with reward 0), ``SAME_STEP`` (reset
+            within the step that ended it; ``info["final_obs"]``/``info["final_info"]``
+            hold what the episode ended with) or ``DISABLED`` (the caller resets with
+            ``reset(options={"reset_mask": mask})``).
+        arm_options: per-arm overrides, one mapping per arm (e.g. a scenario or a payload
+            per arm), on top of ``**options``.
+        **options: ``FaraAT2Env`` options shared by every arm (validated the same way).
+
+    Spaces: actions ``Box(-1, 1, (N, 3), float64)``; observations (N, 19), per-arm bounds
+    as the single env's. ``info`` holds the single env's keys with a leading arm axis
+    (``info["tracking_error"]`` (N, 3), ``info["reward_tracking"]`` (N,),
+    ``info["termination_reason"]`` (N,) str objects), each with Gymnasium's ``_key`` mask
+    of the arms that stepped. Seeds: ``reset(seed=s)`` seeds arm i with s + i (as
+    ``SyncVectorEnv``), a list seeds each arm; a random reference is drawn from the arm's
+    own generator at each of its resets.
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 arm_options: Sequence[Mapping[str, Any]] | None = None,
+                 render_mode: str | None = None, **options: Any) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if max_episode_steps is not None and (
+                isinstance(max_episode_steps, bool)
+                or not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1):
+            raise ValueError(f"max_episode_steps must be None or an integer >= 1, "
+                             f"got {max_episode_steps!r}")
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode must be one of "
+                             f"{[m.value for m in AutoresetMode]}, got {autoreset_mode!r}") from None
+        if render_mode is not None:
+            raise ValueError(f"render_mode must be None for the vector env (render one arm "
+                             f"with FaraAT2Env), got {render_mode!r}")
+        if arm_options is not None:
+            if isinstance(arm_options, Mapping) or len(arm_options) != num_envs:
+                raise ValueError(f"arm_options must be a sequence of {num_envs} mappings "
+                                 f"(one per arm), got {arm_options!r}")
+            for i, o in enumerate(arm_options):
+                if not isinstance(o, Mapping):
+                    raise ValueError(f"arm_options[{i}] must be a mapping of env options, got {o!r}")
+        self.num_envs = int(num_envs)
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self.autoreset_mode = mode
+        self.metadata = {**self.metadata, "autoreset_mode": mode}
+        self.render_mode = None
+        per_arm = arm_options or [{}] * self.num_envs
+        self.arms = [_ArmOptions(**{**options, **dict(o)}) for o in per_arm]
+        self._batch = ArmBatch(self.arms, FaraAT2Env.dt)
+        self.dt = FaraAT2Env.dt
+
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float64)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(self.num_envs, 3), dtype=np.float64)
+        lows = np.stack([a.observation_space.low for a in self.arms])
+        highs = np.stack([a.observation_space.high for a in self.arms])
+        self.single_observation_space = gym.spaces.Box(lows.min(axis=0), highs.max(axis=0),
+                                                       dtype=np.float64)
+        self.observation_space = gym.spaces.Box(lows, highs, dtype=np.float64)
+        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
+        self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
+        self._started = False
+
+    # ------------------------------------------------------------------ properties
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """``name`` of every arm's options, as ``SyncVectorEnv.get_attr`` returns it:
+        ``get_attr("nominal_model")``, ``get_attr("torque_limit")``, ``get_attr("dt")``."""
+        return tuple(getattr(arm, name) for arm in self.arms)
+
+    @property
+    def time(self) -> NDArray:
+        """Simulated time of each arm's current state (N,) [s]."""
+        return self._batch.k * self.dt
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | Sequence[int | None] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[NDArray, dict[str, Any]]:
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+            super().reset(seed=int(seed))
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"seed must be None, an int or a list of {n} seeds, got {seed!r}")
+        mask = np.ones(n, dtype=np.bool_)
+        if options is not None and "reset_mask" in options:
+            mask = options["reset_mask"]
+            if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,)
+                    and mask.any()):
+                raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},) "
+                                 f"with at least one True, got {mask!r}")
+            if not self._started:
+                raise RuntimeError("reset() every arm once before resetting some with reset_mask")
+        self._started = True
+        for i in np.flatnonzero(mask):
+            if seeds[i] is not None or self._rngs[i] is None:
+                self._rngs[i], _ = seeding.np_random(seeds[i])
+            self._batch.reset_arm(i, self._rngs[i])
+        self._autoreset[mask] = False
+        time = np.where(mask, 0.0, self.time)
+        return self._batch.obs.copy(), {"time": time, "_time": mask.copy()}
+
+    def step(self, actions: ArrayLike):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        n, batch = self.num_envs, self._batch
+        a = self._check_actions(actions)
+        resetting = self._autoreset if self.autoreset_mode == AutoresetMode.NEXT_STEP else None
+        if resetting is not None and resetting.any():
+            a = a.copy()
+            a[resetting] = 0.0  # ignored: these arms are reset below, not stepped
+        bad = batch.step(a)
+        if bad >= 0:
+            raise ValueError(f"actions[{bad}] must be finite (no NaN or inf), got {a[bad]}")
+        terminated = batch.code != 0
+        truncated = batch.truncated.copy()
+        if self.max_episode_steps is not None:
+            truncated |= batch.k >= self.max_episode_steps
+        reward = batch.info[:, INFO.reward].copy()
+        infos: dict[str, Any] = batch.info_dict()
+        reasons = np.full(n, "", dtype=object)
+        for i in np.flatnonzero(terminated):
+            reasons[i] = batch.reason(i)
+        infos["termination_reason"] = reasons
+        stepped = np.ones(n, dtype=np.bool_)
+        if resetting is not None and resetting.any():
+            stepped = ~resetting
+            for i in np.flatnonzero(resetting):
+                batch.reset_arm(i, self._rngs[i])
+            reward[resetting] = 0.0
+            terminated[resetting] = truncated[resetting] = False
+            for key in _STEP_KEYS:
+                infos[key][resetting] = "" if key == "termination_reason" else 0
+            infos["time"][resetting] = 0.0
+        for key in _STEP_KEYS:
+            infos["_" + key] = stepped
+        infos["_time"] = np.ones(n, dtype=np.bool_)
+        obs = batch.obs.copy()
+        done = terminated | truncated
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            final_obs = np.full(n, None, dtype=object)
+            for i in np.flatnonzero(done):
+                final_obs[i] = obs[i].copy()
+                obs[i] = batch.reset_arm(i, self._rngs[i])
+            final_info = {k: v.copy() for k, v in infos.items() if not k.startswith("_")}
+            final_info.update({"_" + k: done.copy() for k in list(final_info)})
+            infos.update(final_obs=final_obs, _final_obs=done.copy(), final_info=final_info,
+                         _final_info=done.copy())
+        self._autoreset = done
+        return obs, reward, terminated, truncated, infos
+
+    def _check_actions(self, actions: ArrayLike) -> NDArray:
+        n = self.num_envs
+        if (type(actions) is np.ndarray and actions.dtype == np.float64
+                and actions.shape == (n, 3) and actions.flags.c_contiguous):
+            return actions  # the common case; finiteness is checked by the core's step
+        try:
+            a = np.ascontiguousarray(actions, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions must be a numeric array of shape ({n}, 3), "
+                             f"got {actions!r}") from None
+        if a.shape != (n, 3):
+            raise ValueError(f"actions must have shape ({n}, 3), got shape {a.shape}")
+        return a
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self._batch.close()
