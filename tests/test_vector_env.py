@@ -1,0 +1,308 @@
+"""The batched core: the env's numbers as recorded before it, the compiled step against its
+numpy reference on every branch, and arm i of a vector env against a single env."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import fara_gym  # noqa: F401  (registers FaraAT2-v0)
+from fara_gym import kernels
+from fara_gym.batch import post_step_numpy, pre_step_numpy
+from fara_gym.env import FaraAT2Env
+from fara_gym.kernels import INFO, PARAM
+from fara_gym.vector_env import FaraAT2VectorEnv
+
+DATA = Path(__file__).parent / "data"
+sys.path.insert(0, str(DATA))
+from make_env_reference import CASES, run_case  # noqa: E402
+
+EPS = np.finfo(np.float64).eps
+
+
+# ---------------------------------------------------------------------- recorded numbers
+@pytest.mark.parametrize("name", list(CASES))
+def test_env_reproduces_the_numbers_recorded_before_the_core(name):
+    """Every observation, flag, reason and info field of today's env equals the recording
+    made on main before the batched core (tests/data/make_env_reference.py), per backend."""
+    backend = kernels.backend()
+    ref = np.load(DATA / f"env_reference_{backend}.npz")
+    got = run_case(FaraAT2Env, CASES[name])
+    payload = CASES[name]["options"].get("payload_mass", 0.0) > 0
+    for key, value in got.items():
+        expected = ref[f"{name}/{key}"]
+        assert value.shape == expected.shape, key
+        if key.startswith("reward"):
+            # Σe² is now summed left to right; numpy's e @ e used BLAS's order (with FMA).
+            # Three non-negative terms: each sum ≤ 2 ulp apart, the weighted total ≤ 4 ulp.
+            np.testing.assert_allclose(value, expected, rtol=4 * EPS, atol=0, err_msg=key)
+        elif key == "lumped_disturbance" and (payload or backend == "numpy"):
+            if name == "non_finite":
+                continue  # D of a 1.8e308 N·m torque: overflow either way, no number to keep
+            # D is now solved by cofactors where LAPACK's pivoted LU was used (the numba
+            # backend already used cofactors when Ŵ = s·W): cond(W) ≲ 15 on this arm, so
+            # the two solves agree to ~cond · eps · |D| ≲ 1e-12 relative (measured 7e-13).
+            np.testing.assert_allclose(value, expected, rtol=2e-12, atol=1e-12, err_msg=key)
+        else:
+            np.testing.assert_array_equal(value, expected, err_msg=key)
+
+
+# ---------------------------------------------------------------------- kernel vs numpy
+def _branch_inputs(n: int = 64, seed: int = 0):
+    """Arms covering every branch: clipped or not, disturbance and friction on/off, one
+    solve (Ŵ = s·W) or two (payload), no divergence, too fast, too far, non-finite,
+    truncation by episode_length_s, and q̇ = ±0 for the sign convention."""
+    rng = np.random.default_rng(seed)
+    arms = []
+    for i in range(n):
+        options = {"disturbance": bool(i % 2), "friction": bool((i // 2) % 2),
+                   "payload_mass": 10.0 * ((i // 4) % 2), "mismatch": 0.1 + 0.05 * (i % 5),
+                   "disturbance_scale": [0.0, 1.0, 2.5][i % 3],
+                   "max_velocity": [50.0, 0.5][(i // 8) % 2],
+                   "max_position": [2 * np.pi, 0.3][(i // 16) % 2],
+                   "episode_length_s": [None, 0.0105][(i // 3) % 2],
+                   "torque_limit": rng.uniform(100, 1000, size=3)}
+        from fara_gym.vector_env import _ArmOptions
+        arms.append(_ArmOptions(**options))
+    from fara_gym.batch import arm_parameters
+    p = np.stack([arm_parameters(a) for a in arms])
+    cw = np.stack([a.model.basis_coefficients[0] for a in arms])
+    cg = np.stack([a.model.basis_coefficients[1] for a in arms])
+    cw_n = np.stack([a.nominal_model.basis_coefficients[0] for a in arms])
+    cg_n = np.stack([a.nominal_model.basis_coefficients[1] for a in arms])
+    action = rng.normal(0, 0.8, size=(n, 3))
+    state = np.concatenate((rng.uniform(-1, 1, (n, 3)), rng.uniform(-2, 2, (n, 3))), axis=1)
+    state[::5, 3] = 0.0
+    state[1::5, 4] = -0.0
+    k = rng.integers(0, 20, size=n)
+    new = state + rng.normal(0, 0.2, size=(n, 6))
+    new[7 % n, 2] = np.nan
+    new[13 % n, 4] = np.inf
+    return p, cw, cg, cw_n, cg_n, action, state, k, new
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+def test_step_kernels_match_the_numpy_reference_on_every_branch():
+    from fara_gym.disturbances import COULOMB, VISCOUS
+    from fara_gym.kernels import post_step_kernel, pre_step_kernel
+
+    p, cw, cg, cw_n, cg_n, action, state, k, new = _branch_inputs()
+    n, dt = len(p), 0.001
+    out = {}
+    for name, pre, post in (("numba", pre_step_kernel, post_step_kernel),
+                            ("numpy", pre_step_numpy, post_step_numpy)):
+        tau_apply, info = np.zeros((n, 3)), np.zeros((n, INFO.size))
+        clipped = np.zeros((n, 3), dtype=np.bool_)
+        assert pre(action, k.copy(), p, cw, cg, cw_n, cg_n, state, dt, COULOMB, VISCOUS,
+                   tau_apply, info, clipped) == -1
+        st, kk, prev = state.copy(), k.copy(), np.full((n, 3), 3.0)
+        ref = np.random.default_rng(9).normal(size=(n, 1000, 9))
+        obs = np.random.default_rng(10).normal(size=(n, 19))
+        code, trunc = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.bool_)
+        post(new, st, kk, ref, np.zeros(n, dtype=np.int64), p, prev, obs, info, code, trunc, dt)
+        out[name] = dict(tau_apply=tau_apply, info=info, clipped=clipped, state=st, k=kk,
+                         prev=prev, obs=obs, code=code, trunc=trunc)
+    a, b = out["numba"], out["numpy"]
+    # Every branch was taken by some arm.
+    assert set(a["code"]) == {kernels.OK, kernels.NON_FINITE, kernels.TOO_FAST, kernels.TOO_FAR}
+    assert a["clipped"].any() and not a["clipped"].all()
+    assert a["trunc"].any() and not a["trunc"].all()
+    for key in ("clipped", "state", "k", "prev", "obs", "code", "trunc"):
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    # Torques, friction, errors, rewards: the same operations in the same order.
+    same_cols = [c for name, w in INFO.fields if name != "lumped_disturbance"
+                 for c in range(getattr(INFO, name), getattr(INFO, name) + w)]
+    np.testing.assert_array_equal(a["info"][:, same_cols], b["info"][:, same_cols])
+    np.testing.assert_array_equal(a["tau_apply"], b["tau_apply"])
+    # D: the basis sums W = Σ φ_m c_m run in another order (einsum vs the kernel's loop)
+    # and the trig functions are numpy's vs libm's: a few ulps of |W| ≲ 10 and |h| ≲ 2e3,
+    # amplified by cond(W) ≲ 15 in the solve.
+    d = INFO.slice("lumped_disturbance")
+    np.testing.assert_allclose(a["info"][:, d], b["info"][:, d], rtol=1e-11, atol=1e-10)
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+def test_a_non_finite_action_changes_nothing():
+    from fara_gym.disturbances import COULOMB, VISCOUS
+    from fara_gym.kernels import pre_step_kernel
+
+    p, cw, cg, cw_n, cg_n, action, state, k, _ = _branch_inputs(8)
+    action[5, 1] = np.nan
+    for pre in (pre_step_kernel, pre_step_numpy):
+        info = np.full((8, INFO.size), 7.0)
+        assert pre(action, k, p, cw, cg, cw_n, cg_n, state, 0.001, COULOMB, VISCOUS,
+                   np.zeros((8, 3)), info, np.zeros((8, 3), dtype=np.bool_)) == 5
+        assert (info == 7.0).all()
+
+
+def test_vector_env_refuses_a_bad_action_before_any_work():
+    venv = FaraAT2VectorEnv(num_envs=3)
+    obs, _ = venv.reset(seed=0)
+    actions = np.zeros((3, 3))
+    actions[2, 0] = np.inf
+    with pytest.raises(ValueError, match=r"actions\[2\] must be finite"):
+        venv.step(actions)
+    with pytest.raises(ValueError, match=r"shape \(3, 3\)"):
+        venv.step(np.zeros((2, 3)))
+    obs2, *_ = venv.step(np.zeros((3, 3)))
+    assert np.all(obs2[:, 18] == 0.001)  # the refused steps advanced nothing
+    venv.close()
+
+
+# ---------------------------------------------------------------------- arm i == single env
+ARM_OPTIONS = [
+    {},
+    {"payload_mass": 10.0},
+    {"reference": "random", "initial_position_noise": 0.1},
+    {"mismatch": 0.4, "disturbance_scale": 2.0, "episode_length_s": 0.12},
+    {"max_velocity": 0.3},  # diverges, is reset, diverges again
+    {"torque_limit": 1.79e308, "max_velocity": 1e308, "max_position": 1e308},  # NaN state
+]
+NAN_ACTION = np.array([1.0, -1.0, 1.0])  # with torque_limit ~1.8e308: PyBullet overflows
+
+
+def _policy(label, env):
+    import controllers
+
+    return (controllers.ComputedTorque if label == "CT" else controllers.METHODS[label]).from_env(env)
+
+
+def _single_trajectory(label, options, seed, steps, max_steps):
+    """A single env run as a NEXT_STEP autoreset vector env runs each arm."""
+    env = gym.make("FaraAT2-v0", max_episode_steps=max_steps, **options)
+    policy = _policy(label, env)
+    obs, _ = env.reset(seed=seed)
+    start, pending = np.ones(1, dtype=bool), False
+    rec = {"obs": [obs], "reward": [], "terminated": [], "truncated": [], "D": []}
+    for _ in range(steps):
+        if pending:
+            obs, _ = env.reset()
+            r, term, trunc, d, pending = 0.0, False, False, np.zeros(3), False
+            start = np.ones(1, dtype=bool)
+        else:
+            a, _ = policy.predict(np.nan_to_num(obs)[None], episode_start=start)
+            start = np.zeros(1, dtype=bool)
+            if "torque_limit" in options:
+                a[0] = NAN_ACTION
+            obs, r, term, trunc, info = env.step(a[0])
+            d = info["lumped_disturbance"]
+            pending = term or trunc
+        for key, v in (("obs", obs), ("reward", r), ("terminated", term), ("truncated", trunc),
+                       ("D", d)):
+            rec[key].append(v)
+    env.close()
+    return {k: np.asarray(v) for k, v in rec.items()}
+
+
+@pytest.mark.parametrize("label", ["A1", "A2", "A3", "A4", "CT"])
+def test_arm_i_of_a_batch_is_the_single_env_bit_for_bit(label):
+    """Through random references, payloads, truncations, divergences and NaN states."""
+    n, steps, max_steps, seed = len(ARM_OPTIONS), 260, 200, 11
+    venv = gym.make_vec("FaraAT2-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                        max_episode_steps=max_steps, arm_options=ARM_OPTIONS)
+    policies = [_policy(label, venv.unwrapped.arms[i]) for i in range(n)]  # one per arm's model
+    obs, _ = venv.reset(seed=seed)
+    start = np.ones(n, dtype=bool)
+    rec = {"obs": [obs], "reward": [], "terminated": [], "truncated": [], "D": []}
+    for _ in range(steps):
+        a = np.stack([pol.predict(np.nan_to_num(obs[i])[None], episode_start=start[i:i + 1])[0][0]
+                      for i, pol in enumerate(policies)])
+        a[5] = NAN_ACTION
+        obs, r, term, trunc, info = venv.step(a)
+        start = venv.unwrapped._autoreset.copy() | (info["time"] == 0.0)
+        for key, v in (("obs", obs), ("reward", r), ("terminated", term), ("truncated", trunc),
+                       ("D", info["lumped_disturbance"])):
+            rec[key].append(v)
+    venv.close()
+    batch = {k: np.asarray(v) for k, v in rec.items()}
+    assert batch["terminated"][:, 4].sum() >= 2 and batch["terminated"][:, 5].any()
+    assert batch["truncated"][:, 3].any() and batch["truncated"][:, 0].any()
+    for i, options in enumerate(ARM_OPTIONS):
+        single = _single_trajectory(label, options, seed + i, steps, max_steps)
+        for key in single:
+            np.testing.assert_array_equal(batch[key][:, i], single[key], err_msg=f"arm {i} {key}")
+
+
+def test_autoreset_modes_and_info_layout():
+    options = [{"max_velocity": 2.0}, {}]
+    same = FaraAT2VectorEnv(num_envs=2, autoreset_mode=AutoresetMode.SAME_STEP, arm_options=options)
+    off = FaraAT2VectorEnv(num_envs=2, autoreset_mode="Disabled", arm_options=options)
+    assert same.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
+    assert off.metadata["autoreset_mode"] is AutoresetMode.DISABLED
+    single = FaraAT2Env(max_velocity=2.0)
+    o_same, _ = same.reset(seed=4)
+    o_off, _ = off.reset(seed=4)
+    o1, _ = single.reset(seed=4)
+    push = np.array([[0.5, 0.5, 0.5], [0.0, 0.0, 0.0]])
+    for _ in range(100):
+        o_same, r, term, trunc, info = same.step(push)
+        o_off, r_off, term_off, _, info_off = off.step(push)
+        o1, r1, t1, _, i1 = single.step(push[0])
+        if t1:
+            break
+    assert t1 and term[0] and term_off[0] and not term[1]
+    assert info["termination_reason"][0] == i1["termination_reason"] != ""
+    np.testing.assert_array_equal(info["final_obs"][0], o1)  # SAME_STEP: the last obs ...
+    assert info["final_obs"][1] is None and info["_final_obs"].tolist() == [True, False]
+    assert info["final_info"]["reward_tracking"][0] == i1["reward_tracking"]
+    assert o_same[0, 18] == 0.0  # ... and the arm already reset
+    np.testing.assert_array_equal(o_off[0], o1)  # DISABLED: left as it ended
+    for key in ("tracking_error", "lumped_disturbance", "applied_torque", "action_clipped"):
+        assert info_off[key].shape == (2, 3) and info_off["_" + key].all()
+    assert info_off["reward_tracking"].shape == (2,)
+    o_off, info_r = off.reset(options={"reset_mask": np.array([True, False])})
+    assert o_off[0, 18] == 0.0 and o_off[1, 18] > 0.0
+    assert info_r["_time"].tolist() == [True, False]
+    single_reset, _ = single.reset()  # seedless: the arm's generator continues
+    np.testing.assert_array_equal(o_off[0], single_reset)
+    with pytest.raises(ValueError, match="reset_mask"):
+        off.reset(options={"reset_mask": np.array([False, False])})
+    for env in (same, off, single):
+        env.close()
+
+
+def test_next_step_autoreset_ignores_the_action_of_a_resetting_arm():
+    venv = FaraAT2VectorEnv(num_envs=2, arm_options=[{"max_velocity": 2.0}, {}])
+    venv.reset(seed=0)
+    push = np.array([[0.5, 0.5, 0.5], [0.0, 0.0, 0.0]])
+    for _ in range(100):
+        obs, r, term, _, _ = venv.step(push)
+        if term[0]:
+            break
+    bad = push.copy()
+    bad[0] = np.nan  # the arm is being reset: its action is not used, so not checked
+    obs, r, term, trunc, info = venv.step(bad)
+    assert obs[0, 18] == 0.0 and r[0] == 0.0 and not term[0] and not trunc[0]
+    assert not info["_tracking_error"][0] and info["_tracking_error"][1]
+    venv.close()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"num_envs": 0}, "num_envs"), ({"num_envs": 2.5}, "num_envs"),
+    ({"num_envs": 2, "arm_options": [{}]}, "arm_options"),
+    ({"num_envs": 2, "arm_options": {"payload_mass": 1.0}}, "arm_options"),
+    ({"num_envs": 1, "arm_options": [{"payload_mass": -1.0}]}, "payload_mass"),
+    ({"num_envs": 1, "mismatch": 2.0}, "mismatch"),
+    ({"num_envs": 1, "autoreset_mode": "sometimes"}, "autoreset_mode"),
+    ({"num_envs": 1, "max_episode_steps": 0}, "max_episode_steps"),
+    ({"num_envs": 1, "render_mode": "rgb_array"}, "render_mode"),
+])
+def test_vector_env_options_are_validated(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        FaraAT2VectorEnv(**kwargs)
+
+
+def test_make_vec_uses_the_native_vector_env():
+    venv = gym.make_vec("FaraAT2-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    assert isinstance(venv.unwrapped, FaraAT2VectorEnv)
+    assert venv.unwrapped.max_episode_steps == fara_gym.EPISODE_STEPS
+    assert venv.action_space.shape == (3, 3) and venv.observation_space.shape == (3, 19)
+    obs, info = venv.reset(seed=0)
+    assert obs.shape == (3, 19) and venv.observation_space.contains(obs)
+    venv.close()
+    assert PARAM.size == len(np.zeros(PARAM.size))  # the layouts are plain ints
