@@ -88,10 +88,11 @@ def _solve3(w: NDArray, r: NDArray) -> NDArray:
     c02 = a10 * a21 - a11 * a20
     inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
     r0, r1, r2 = r[:, 0], r[:, 1], r[:, 2]
-    return np.stack(((c00 * r0 + (a02 * a21 - a01 * a22) * r1 + (a01 * a12 - a02 * a11) * r2) * inv,
-                     (c01 * r0 + (a00 * a22 - a02 * a20) * r1 + (a02 * a10 - a00 * a12) * r2) * inv,
-                     (c02 * r0 + (a01 * a20 - a00 * a21) * r1 + (a00 * a11 - a01 * a10) * r2) * inv),
-                    axis=-1)
+    with np.errstate(over="ignore", invalid="ignore"):  # as silent as the compiled solve
+        return np.stack(((c00 * r0 + (a02 * a21 - a01 * a22) * r1 + (a01 * a12 - a02 * a11) * r2) * inv,
+                         (c01 * r0 + (a00 * a22 - a02 * a20) * r1 + (a02 * a10 - a00 * a12) * r2) * inv,
+                         (c02 * r0 + (a01 * a20 - a00 * a21) * r1 + (a00 * a11 - a01 * a10) * r2) * inv),
+                        axis=-1)
 
 
 def _dynamics_rows(q: NDArray, qd: NDArray, cw: NDArray, cg: NDArray,

@@ -91,7 +91,16 @@ class ArmParameters:
 
     @classmethod
     def from_urdf(cls, path: str | Path = URDF_PATH) -> ArmParameters:
-        """Read the three actuated links of the FARA-AT2 URDF."""
+        """Read the three actuated links of the FARA-AT2 URDF (parsed once per file
+        version and process; each call returns fresh arrays)."""
+        stat = Path(path).stat()
+        key = (str(Path(path).resolve()), stat.st_mtime_ns, stat.st_size)
+        if key not in _URDF_CACHE:
+            _URDF_CACHE[key] = cls._parse_urdf(path)
+        return cls(*(np.array(a) for a in _URDF_CACHE[key]))
+
+    @classmethod
+    def _parse_urdf(cls, path: str | Path) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         root = ET.parse(path).getroot()
         links = {link.get("name"): link for link in root.findall("link")}
         joints = [j for j in root.findall("joint") if j.get("type") in ("revolute", "continuous")]
@@ -112,7 +121,7 @@ class ArmParameters:
             masses.append(float(inertial.find("mass").get("value")))
             tensor = inertial.find("inertia")
             inertias.append([float(tensor.get(k)) for k in ("ixx", "iyy", "izz")])
-        return cls(np.array(origins), np.array(coms), np.array(masses), np.array(inertias))
+        return np.array(origins), np.array(coms), np.array(masses), np.array(inertias)
 
     def with_payload(self, mass: float, height: float = 0.41) -> ArmParameters:
         """Parameters with a point mass [kg] rigidly fixed to link 3, ``height`` [m] along
@@ -137,6 +146,12 @@ class ArmParameters:
         return replace(self, com=np.vstack([self.com[:2], c3]),
                        mass=np.array([*self.mass[:2], m3]),
                        inertia=np.vstack([self.inertia[:2], i3]))
+
+
+_URDF_CACHE: dict[tuple, tuple[NDArray, NDArray, NDArray, NDArray]] = {}
+# Fitted basis coefficients (c_W, c_g) by link parameters: the fit is exact and depends on
+# nothing else, so every model of the same arm shares one (read-only) copy.
+_FIT_CACHE: dict[bytes, tuple[NDArray, NDArray]] = {}
 
 
 def _christoffel(dw: NDArray, qd: NDArray) -> NDArray:
@@ -303,6 +318,17 @@ class RobotModel:
     # construction to 1e-9 relative, measured ~1e-14), and then W, ∂W/∂q, g cost a few
     # trig calls and one small matrix product whatever the batch size.
     def _fit_basis(self) -> None:
+        p = self.params
+        key = b"".join(np.ascontiguousarray(a).tobytes() for a in
+                       (p.joint_origins, p.com, p.mass, p.inertia))
+        if key in _FIT_CACHE:
+            self._cw, self._cg = _FIT_CACHE[key]
+            return
+        self._fit_basis_uncached()
+        self._cw.flags.writeable = self._cg.flags.writeable = False
+        _FIT_CACHE[key] = (self._cw, self._cg)
+
+    def _fit_basis_uncached(self) -> None:
         q = np.random.default_rng(0).uniform(-np.pi, np.pi, size=(64, N_JOINTS))
         w, g, _ = self._reference_terms(q, derivative=False)
         phi = _trig_basis(q)[0]

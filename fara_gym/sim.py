@@ -8,6 +8,7 @@ inertia recomputed from collision shapes, joint velocity caps.
 
 from __future__ import annotations
 
+import atexit
 import os
 import re
 import tempfile
@@ -79,6 +80,36 @@ def _load_arm(client: int, params: ArmParameters | None) -> int:
     return body
 
 
+# Idle worlds of closed envs, keyed by the arms' parameters: PyBullet's connect costs
+# ~20 ms and a URDF load ~2 ms, which is what made gym.make("FaraAT2-v0") slow; a closed
+# env's world (its arms reset to q = q̇ = 0, as after a load) is handed to the next env
+# built with the same arms. Bounded, and disconnected at exit.
+_IDLE: dict[tuple[bytes, ...], list[tuple[int, list[int]]]] = {}
+_IDLE_PER_KEY = 2
+_IDLE_MAX_ARMS = 256
+
+
+def idle_clients() -> set[int]:
+    """PyBullet clients of closed envs kept for reuse (no env holds them)."""
+    return {c for worlds in _IDLE.values() for c, _ in worlds}
+
+
+def drain_idle() -> None:
+    """Disconnect every idle world (at exit, or to free them)."""
+    for worlds in _IDLE.values():
+        for c, _ in worlds:
+            if pb.getConnectionInfo(c)["isConnected"]:
+                pb.disconnect(c)
+    _IDLE.clear()
+
+
+atexit.register(drain_idle)
+
+
+def _idle_arms() -> int:
+    return sum(len(bodies) for worlds in _IDLE.values() for _, bodies in worlds)
+
+
 class BulletWorld:
     """N FARA-AT2 arms in one PyBullet client, stepped together by one ``stepSimulation``.
 
@@ -101,6 +132,14 @@ class BulletWorld:
             # PyBullet's GUI calls exit() when it finds no X server; fail politely instead.
             raise RuntimeError("render_mode='human' needs a display (DISPLAY is not set); "
                                "use render_mode='rgb_array' for headless frames")
+        self.joints = list(range(N_JOINTS))
+        self._key = None if gui else (repr(self.dt).encode(),) + tuple(
+            b"" if p is None else _params_key(p) for p in params)
+        idle = _IDLE.get(self._key) if self._key is not None else None
+        if idle:
+            self.client, self.bodies = idle.pop()
+            self.n_arms = len(self.bodies)
+            return
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.client < 0:
             raise RuntimeError("could not connect to PyBullet")
@@ -112,7 +151,6 @@ class BulletWorld:
         except BaseException:
             self.close()
             raise
-        self.joints = list(range(N_JOINTS))
         self.n_arms = len(self.bodies)
 
     def reset(self, i: int, q: NDArray, qd: NDArray) -> None:
@@ -153,11 +191,22 @@ class BulletWorld:
         return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3]
 
     def close(self) -> None:
-        """Disconnect; safe to call more than once."""
-        if self.client >= 0:
-            if pb.getConnectionInfo(self.client)["isConnected"]:
-                pb.disconnect(self.client)
-            self.client = -1
+        """Release the world: kept idle for the next env with the same arms (arms reset
+        to q = q̇ = 0) or disconnected; safe to call more than once."""
+        if self.client < 0:
+            return
+        c, self.client = self.client, -1
+        if not pb.getConnectionInfo(c)["isConnected"]:
+            return
+        idle = _IDLE.setdefault(self._key, []) if self._key is not None else None
+        if (idle is not None and len(idle) < _IDLE_PER_KEY
+                and _idle_arms() + len(self.bodies) <= _IDLE_MAX_ARMS):
+            for body in self.bodies:
+                for j in self.joints:
+                    pb.resetJointState(body, j, 0.0, 0.0, physicsClientId=c)
+            idle.append((c, self.bodies))
+        else:
+            pb.disconnect(c)
 
 
 class BulletArm(BulletWorld):

@@ -416,6 +416,13 @@ def test_discrete_and_analytic_reference_derivatives(make_env):
 
 
 # ---------------------------------------------------------------------- cleanup
+def _released(client: int) -> bool:
+    """A closed env's client is disconnected, or idle for reuse and held by no env."""
+    from fara_gym.sim import idle_clients
+
+    return pb.getConnectionInfo(client)["isConnected"] == 0 or client in idle_clients()
+
+
 def test_close_twice_and_disconnects():
     env = FaraAT2Env()
     env.reset(seed=0)
@@ -423,6 +430,10 @@ def test_close_twice_and_disconnects():
     assert pb.getConnectionInfo(client)["isConnected"] == 1
     env.close()
     env.close()
+    assert env._sim.client == -1 and _released(client)
+    from fara_gym.sim import drain_idle
+
+    drain_idle()
     assert pb.getConnectionInfo(client)["isConnected"] == 0
 
 
@@ -432,7 +443,7 @@ def test_close_through_gym_make():
     client = env.unwrapped._sim.client
     env.close()
     env.close()
-    assert pb.getConnectionInfo(client)["isConnected"] == 0
+    assert _released(client)
 
 
 def test_package_exports_env_class():

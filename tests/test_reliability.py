@@ -45,7 +45,9 @@ def test_thousand_create_step_close_cycles_leak_nothing():
         env.close()
         env.close()  # idempotent
     growth = _rss_mib() - start
-    assert all(not pb.getConnectionInfo(c)["isConnected"] for c in clients)
+    from fara_gym.sim import idle_clients  # a closed env's world may be kept for the next env
+
+    assert all(not pb.getConnectionInfo(c)["isConnected"] or c in idle_clients() for c in clients)
     # Measured: 0.0 MiB over 1000 cycles on this machine. One leaked PyBullet world with
     # the arm costs ≳100 KiB, so a per-cycle leak would show as ≥ 100 MiB; 16 MiB leaves
     # room for allocator noise and still catches any leak of ≥ 16 KiB per cycle.
@@ -56,7 +58,9 @@ def test_env_is_a_context_manager():
     with FaraAT2Env() as env:
         env.reset(seed=0)
         client = env._sim.client
-    assert not pb.getConnectionInfo(client)["isConnected"]
+    from fara_gym.sim import idle_clients  # a closed env's world may be kept for the next env
+
+    assert not pb.getConnectionInfo(client)["isConnected"] or client in idle_clients()
 
 
 def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):

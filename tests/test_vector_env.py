@@ -306,3 +306,31 @@ def test_make_vec_uses_the_native_vector_env():
     assert obs.shape == (3, 19) and venv.observation_space.contains(obs)
     venv.close()
     assert PARAM.size == len(np.zeros(PARAM.size))  # the layouts are plain ints
+
+
+def test_a_reused_world_gives_the_numbers_of_a_fresh_one():
+    """gym.make after a close reuses the closed env's PyBullet world (idle, arms reset):
+    the trajectory after a NaN divergence in the previous user equals a fresh world's."""
+    from fara_gym.sim import drain_idle, idle_clients
+
+    def run():
+        env = FaraAT2Env()
+        env.reset(seed=2)
+        out = [env.step(np.full(3, 0.3))[0] for _ in range(50)]
+        client = env._sim.client
+        env.close()
+        return np.array(out), client
+
+    drain_idle()
+    fresh, c1 = run()
+    assert c1 in idle_clients()
+    # Same arm, other options: it gets c1's world, and leaves it in a NaN state.
+    poisoned = FaraAT2Env(torque_limit=1.79e308, max_velocity=1e308, max_position=1e308)
+    assert poisoned._sim.client == c1
+    poisoned.reset(seed=0)
+    *_, info = poisoned.step(np.array([1.0, -1.0, 1.0]))
+    assert info["termination_reason"] == "non-finite state"
+    poisoned.close()
+    again, c2 = run()
+    assert c2 == c1
+    np.testing.assert_array_equal(again, fresh)
