@@ -47,33 +47,35 @@ def _params_key(params: ArmParameters) -> bytes:
                     (params.joint_origins, params.com, params.mass, params.inertia))
 
 
-def _load_arm(client: int, params: ArmParameters | None) -> int:
-    """Load one arm into ``client`` as a pure torque plant; returns its body id.
+ARM_SPACING = 3.0  # m between the bases of the arms of one world (reach ≈ 0.7 m)
 
-    The URDF text with ``params``' inertia is built once per distinct parameters and
-    process (a vector env of 64 payload arms writes one temporary file per arm, not 64
-    rewrites of the text)."""
-    path = str(URDF_PATH)
-    if params is not None:
-        key = _params_key(params)
-        text = _URDF_CACHE.get(key)
-        if text is None:
-            text = _URDF_CACHE[key] = _urdf_with_inertia(params)
-        fd, path = tempfile.mkstemp(suffix=".urdf")
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+
+def _load_arm(client: int, params: ArmParameters | None, index: int = 0) -> int:
+    """Load arm ``index`` of a world into ``client`` as a pure torque plant; returns its
+    body id.
+
+    Arms stand on a grid ``ARM_SPACING`` apart (arm 0 at the origin): overlapping arms
+    would cost the broadphase N² pairs at every step (measured: 64 arms at one point 3.4×
+    slower per arm than spread out), and a fixed base's position does not enter PyBullet's
+    joint-space dynamics (bit for bit the numbers of a lone arm at the origin, tested).
+    Collision filtering is off, so arms never touch whatever their poses. The URDF text is
+    built once per distinct parameters and process."""
+    key = b"" if params is None else _params_key(params)
+    text = _URDF_CACHE.get(key)
+    if text is None:
+        text = _URDF_CACHE[key] = URDF_PATH.read_text() if params is None else _urdf_with_inertia(params)
+    fd, path = tempfile.mkstemp(suffix=".urdf")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    base = [ARM_SPACING * (index % 16), ARM_SPACING * (index // 16), 0.0]
     try:
-        body = pb.loadURDF(path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
+        body = pb.loadURDF(path, base, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
                            physicsClientId=client)
     finally:
-        if params is not None:
-            os.unlink(path)
+        os.unlink(path)
     for link in [-1, *range(N_JOINTS)]:
         pb.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0,
                           jointDamping=0.0, maxJointVelocity=1e6, physicsClientId=client)
-        # No contacts between the arms of one world (they all stand at the origin, so the
-        # world frame of every arm is that of a lone arm: its numbers are bit for bit
-        # those of an arm in its own client, checked in the tests).
         pb.setCollisionFilterGroupMask(body, link, 0, 0, physicsClientId=client)
     pb.setJointMotorControlArray(body, list(range(N_JOINTS)), pb.VELOCITY_CONTROL,
                                  forces=[0.0] * N_JOINTS, physicsClientId=client)
@@ -113,8 +115,9 @@ def _idle_arms() -> int:
 class BulletWorld:
     """N FARA-AT2 arms in one PyBullet client, stepped together by one ``stepSimulation``.
 
-    The arms do not touch (collision filtering off) and each is its own multibody, so
-    PyBullet integrates each exactly as if it were alone; what is paid once per world is
+    The arms do not touch (collision filtering off, bases ``ARM_SPACING`` apart) and each
+    is its own multibody, so PyBullet integrates each exactly as if it were alone (tested
+    bit for bit); what is paid once per world is
     the ``stepSimulation`` call, what is paid per arm are the two per-body calls
     (``setJointMotorControlArray``, ``getJointStates``) — the floor of this design.
 
@@ -147,7 +150,7 @@ class BulletWorld:
         try:
             pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
             pb.setTimeStep(self.dt, physicsClientId=c)
-            self.bodies = [_load_arm(c, p) for p in params]
+            self.bodies = [_load_arm(c, p, i) for i, p in enumerate(params)]
         except BaseException:
             self.close()
             raise
