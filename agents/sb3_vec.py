@@ -1,0 +1,68 @@
+"""A Gymnasium ``VectorEnv`` with SAME_STEP autoreset as a Stable-Baselines3 ``VecEnv``.
+
+SB3 expects what its ``DummyVecEnv`` returns: on ``done`` the next episode's first
+observation, with the last one in ``infos[i]["terminal_observation"]`` and
+``infos[i]["TimeLimit.truncated"]`` telling a time limit from a termination. Gymnasium's
+SAME_STEP autoreset returns exactly that, in ``info["final_obs"]``; this adapter only
+re-labels it, so SB3 sees N arms of one PyBullet world as N environments.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+
+class SB3VecEnv(VecEnv):
+    """Stable-Baselines3 view of ``venv`` (``agents.vector_residual.ResidualVectorEnv`` or
+    a ``FaraAT2VectorEnv`` with ``autoreset_mode="SameStep"``)."""
+
+    def __init__(self, venv: Any) -> None:
+        mode = venv.metadata.get("autoreset_mode")
+        if mode != AutoresetMode.SAME_STEP:
+            raise ValueError(f"SB3VecEnv needs a vector env with SAME_STEP autoreset, got {mode}")
+        self.venv = venv
+        super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
+        self._actions: np.ndarray | None = None
+
+    def reset(self) -> np.ndarray:
+        seeds = [s for s in self._seeds] if any(s is not None for s in self._seeds) else None
+        obs, _ = self.venv.reset(seed=seeds)
+        self._reset_seeds()
+        self._reset_options()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        obs, reward, terminated, truncated, info = self.venv.step(self._actions)
+        done = terminated | truncated
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for i in np.flatnonzero(done):
+            infos[i]["terminal_observation"] = info["final_obs"][i]
+            infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+        return obs, reward.astype(np.float32), done, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        values = list(self.venv.get_attr(attr_name))
+        return [values[i] for i in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        raise AttributeError("the arms' options are fixed when the vector env is built")
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None,
+                   **method_kwargs: Any) -> list[Any]:
+        raise AttributeError(f"{method_name}: the arms of one world have no per-env methods")
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return [False] * len(self._get_indices(indices))
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None] * self.num_envs

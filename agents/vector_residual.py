@@ -1,0 +1,234 @@
+"""Residual (or pure) RL over the native vector env: the base controller batched over N arms.
+
+``ResidualVectorEnv`` is ``ControllerActionWrapper`` for a whole ``FaraAT2VectorEnv``:
+the same composition τ = τ_base + M(q)·(g·scale·a) (or τ = scale·a in pure mode), the same
+action repeat, reward terms and agent observation, but one base-controller ``predict``
+for all N arms per physics step (one per group of arms that share a nominal model), and
+one vector-env step. Arm i gives bit for bit what ``ControllerActionWrapper`` over a
+single env gives with the same seed, options and agent actions (tested).
+
+An arm whose episode ends inside an agent step is not used for the rest of that step
+(its further physics substeps are discarded) and is reset at the end of it; the episode's
+last agent observation and info are in ``info["final_obs"]``/``info["final_info"]``
+(Gymnasium's SAME_STEP autoreset). ``agents.sb3_vec.SB3VecEnv`` turns this into a
+Stable-Baselines3 ``VecEnv``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from numpy.typing import ArrayLike, NDArray
+
+from agents.wrappers import LOG_ERROR_FLOOR, MODES, OBS_DIM_AGENT, RESIDUAL_SPACES
+from fara_gym.spaces import OBS
+
+
+def agent_features_batch(obs: NDArray, base_torque: NDArray, scale: NDArray) -> NDArray:
+    """The agent's observations (n, 20) float32 from the env's (n, 19) and base torques
+    (n, 3): ``agents.wrappers.agent_features`` row by row (tested equal)."""
+    e = obs[:, OBS.q] - obs[:, OBS.q_ref]
+    ed = obs[:, OBS.qd] - obs[:, OBS.qd_ref]
+    t = obs[:, OBS.time]
+    log_e = np.sign(e) * np.log10(1.0 + np.abs(e) / LOG_ERROR_FLOOR) / 8.0
+    return np.concatenate((100.0 * e, log_e, 10.0 * ed, obs[:, OBS.q], obs[:, OBS.qd],
+                           base_torque / scale, np.sin(t), np.cos(t)), axis=1).astype(np.float32)
+
+
+def _model_key(model: Any) -> tuple:
+    p = model.params
+    return (model.scale,) + tuple(np.ascontiguousarray(a).tobytes()
+                                  for a in (p.joint_origins, p.com, p.mass, p.inertia))
+
+
+class ResidualVectorEnv(VectorEnv):
+    """The agent's view of N arms; arguments as ``ControllerActionWrapper``'s.
+
+    Args:
+        venv: a ``FaraAT2VectorEnv`` (its autoreset mode must be ``DISABLED``: this env
+            decides when an arm is reset).
+        mode, action_repeat, scale, gate_error, action_penalty, log_error_weight,
+        hide_residual, residual_space: as ``agents.wrappers.ControllerActionWrapper``.
+        base_factory: builds the base controller from an object with ``nominal_model``,
+            ``dt`` and ``torque_limit`` (e.g. ``AFxTSMC.from_env``); called once per
+            group of arms that share a nominal model.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, venv: Any, mode: str = "residual",
+                 base_factory: Callable[[Any], Any] | None = None, action_repeat: int = 10,
+                 scale: ArrayLike = 20.0, gate_error: float | None = None,
+                 action_penalty: float = 0.0, log_error_weight: float = 0.0,
+                 hide_residual: bool = False, residual_space: str = "torque") -> None:
+        # The one validation of these options is the single-env wrapper's: build one.
+        from agents.wrappers import ControllerActionWrapper
+
+        inner = venv.unwrapped
+        if inner.autoreset_mode != AutoresetMode.DISABLED:
+            raise ValueError("ResidualVectorEnv needs a FaraAT2VectorEnv with "
+                             f"autoreset_mode=DISABLED, got {inner.autoreset_mode}")
+        probe = ControllerActionWrapper(inner.arms[0], mode=mode,
+                                        base_factory=(lambda env: None) if base_factory else None,
+                                        action_repeat=action_repeat, scale=scale,
+                                        gate_error=gate_error, action_penalty=action_penalty,
+                                        log_error_weight=log_error_weight,
+                                        hide_residual=hide_residual, residual_space=residual_space)
+        assert mode in MODES and residual_space in RESIDUAL_SPACES
+        self.venv, self.inner = venv, inner
+        self.num_envs = n = inner.num_envs
+        self.mode, self.action_repeat, self.scale = mode, probe.action_repeat, probe.scale
+        self.gate_error, self.action_penalty = gate_error, probe.action_penalty
+        self.log_error_weight, self.hide_residual = probe.log_error_weight, probe.hide_residual
+        self.residual_space = residual_space
+        self.torque_limit = np.stack([a.torque_limit for a in inner.arms])  # (n, 3)
+        self._nominal = [a.nominal_model for a in inner.arms]
+        # Arms that share a nominal model share one base controller (one predict per step).
+        groups: dict[tuple, list[int]] = {}
+        for i, m in enumerate(self._nominal):
+            groups.setdefault(_model_key(m), []).append(i)
+        self._groups = [np.array(idx) for idx in groups.values()]
+        self._group_models = [self._nominal[idx[0]] for idx in self._groups]
+        self._bases = ([base_factory(inner.arms[idx[0]]) for idx in self._groups]
+                       if mode == "residual" else [])
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n, 3), dtype=np.float32)
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(OBS_DIM_AGENT,),
+                                                       dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(n, OBS_DIM_AGENT),
+                                                dtype=np.float32)
+        self._obs = np.zeros((n, 19))
+        self._base_tau = np.zeros((n, 3))
+        self._last_residual = np.zeros((n, 3))
+        self._start = np.ones(n, dtype=bool)
+
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """``name`` of every arm (``torque_limit``, ``nominal_model``, ``dt``, …)."""
+        return self.inner.get_attr(name)
+
+    # ------------------------------------------------------------------ base controller
+    def _base_torque(self, obs: NDArray, write: NDArray) -> None:
+        """One base-controller call per group for every arm; τ_base kept for ``write``.
+
+        Every arm's controller slot advances once per call, so each call must be the one
+        the single-env wrapper would make for each arm still in its episode. Arms whose
+        episode ended inside this agent step are carried along with their last
+        observation (their slot's garbage is overwritten: the next call for them starts
+        their next episode with ``episode_start``), and their τ_base is not written.
+        """
+        if self.mode != "residual":
+            return
+        if self.hide_residual:
+            # The applied torque less the residual added to it: the base controller's own
+            # command (bit for bit when the residual is zero).
+            obs = obs.copy()
+            hidden = ~self._start
+            obs[hidden, OBS.torque] -= self._last_residual[hidden]
+        for idx, base in zip(self._groups, self._bases):
+            action, _ = base.predict(obs[idx], episode_start=self._start[idx])
+            w = write[idx]
+            self._base_tau[idx[w]] = action[w] * self.torque_limit[idx[w]]
+        self._start[:] = False
+
+    def _residual(self, obs: NDArray, a: NDArray) -> NDArray:
+        res = self.scale * a
+        if self.gate_error is not None:
+            e = np.abs(obs[:, OBS.q] - obs[:, OBS.q_ref])
+            res = res * np.minimum(1.0, e / self.gate_error)
+        if self.residual_space == "torque":
+            return res
+        out = np.empty_like(res)
+        for idx, model in zip(self._groups, self._group_models):  # Ŵ of each group's arms
+            w_nom = model.mass_matrix(obs[idx][:, OBS.q])
+            r = res[idx]
+            if self.residual_space == "decoupled":
+                r = r * np.diagonal(np.linalg.inv(w_nom), axis1=-2, axis2=-1)
+            out[idx] = (w_nom @ r[..., None])[..., 0]
+        return out
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | Sequence[int | None] | None = None,
+              options: Mapping[str, Any] | None = None) -> tuple[NDArray, dict[str, Any]]:
+        if options and "reset_mask" in options:
+            raise ValueError("ResidualVectorEnv resets its arms itself (SAME_STEP autoreset)")
+        obs, info = self.venv.reset(seed=seed, options=options)
+        self._obs[:] = obs
+        self._start[:] = True
+        self._last_residual[:] = 0.0
+        self._base_torque(self._obs, np.ones(self.num_envs, dtype=bool))
+        return agent_features_batch(self._obs, self._base_tau, self.scale), info
+
+    def step(self, actions: ArrayLike):
+        n, repeat = self.num_envs, self.action_repeat
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (n, 3) or not np.all(np.isfinite(a)):
+            raise ValueError(f"actions must be a finite array of shape ({n}, 3), got {actions!r}")
+        a = np.clip(a, -1.0, 1.0)
+        live = np.ones(n, dtype=bool)
+        total = np.zeros(n)
+        terminated = np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        errors = np.full((repeat, n, 3), np.nan)
+        torques = np.full((repeat, n, 3), np.nan)
+        # −w Σa² per physics step, as the single wrapper's float(a @ a) (a dot of 3 terms).
+        penalty = self.action_penalty * (a[:, None, :] @ a[:, :, None])[:, 0, 0]
+        obs = self._obs.copy()
+        last_info: dict[str, Any] = {}
+        for j in range(repeat):
+            if self.mode == "residual":
+                res = self._residual(obs, a)
+                self._last_residual[live] = res[live]
+                tau = self._base_tau + res
+            else:
+                tau = self.scale * a
+            new_obs, reward, term, trunc, info = self.venv.step(tau / self.torque_limit)
+            total[live] += reward[live] - penalty[live]
+            if self.log_error_weight:
+                total[live] -= self.log_error_weight * np.sum(
+                    np.log10(1.0 + np.abs(info["tracking_error"][live]) / LOG_ERROR_FLOOR), axis=1)
+            errors[j, live] = info["tracking_error"][live]
+            torques[j, live] = info["applied_torque"][live]
+            for key, value in info.items():  # each arm's info of its last substep
+                if not key.startswith("_"):
+                    if key not in last_info:
+                        last_info[key] = value.copy()
+                    else:
+                        last_info[key][live] = value[live]
+            obs[live] = new_obs[live]
+            ended = live & (term | trunc)
+            terminated |= ended & term
+            truncated |= ended & trunc
+            live &= ~ended
+            if not live.any():
+                break
+            if j < repeat - 1:
+                self._base_torque(obs, live)
+        done = terminated | truncated
+        features = agent_features_batch(obs, self._base_tau, self.scale)
+        last_info["substeps"] = {"tracking_error": errors, "applied_torque": torques}
+        if done.any():
+            final_obs = np.full(n, None, dtype=object)
+            for i in np.flatnonzero(done):
+                final_obs[i] = features[i].copy()
+            final_info = dict(last_info)
+            reset_obs, _ = self.venv.reset(options={"reset_mask": done})
+            obs[done] = reset_obs[done]
+            self._start[done] = True
+            self._last_residual[done] = 0.0
+            last_info = dict(last_info, final_obs=final_obs, _final_obs=done.copy(),
+                             final_info=final_info, _final_info=done.copy())
+        self._obs = obs
+        # The last call of this agent step for the arms still running and the first of
+        # the new episode for the arms just reset: one call per group for all.
+        self._base_torque(obs, np.ones(n, dtype=bool))
+        if done.any():
+            features[done] = agent_features_batch(obs[done], self._base_tau[done], self.scale)
+        if not done.all() and live.any():
+            features[live] = agent_features_batch(obs[live], self._base_tau[live], self.scale)
+        return features, total, terminated, truncated, last_info
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.venv.close()

@@ -1,0 +1,123 @@
+"""The residual composition over the vector env against ControllerActionWrapper over single
+envs, and the SB3 VecEnv adapter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.vector_residual import ResidualVectorEnv, agent_features_batch
+from agents.wrappers import ControllerActionWrapper, agent_features
+from controllers import AFxTSMC
+from fara_gym.env import FaraAT2Env
+from fara_gym.vector_env import FaraAT2VectorEnv
+
+# Arms that end inside an agent step (truncation at 15.5 ms, a divergence), a payload, and
+# a nominal model of their own (mismatch 0.4: a second base-controller group).
+OPTIONS = [{"episode_length_s": 0.0155}, {"payload_mass": 10.0, "episode_length_s": 0.2},
+           {"mismatch": 0.4, "disturbance_scale": 2.0}, {"max_velocity": 0.3}]
+DESIGN = dict(action_repeat=10, scale=10.0, gate_error=0.001, action_penalty=0.01,
+              log_error_weight=0.1, hide_residual=True)
+
+
+def _batched(mode, wrapper, steps, actions):
+    venv = ResidualVectorEnv(FaraAT2VectorEnv(num_envs=len(OPTIONS), arm_options=OPTIONS,
+                                              autoreset_mode="Disabled"),
+                             mode=mode, base_factory=AFxTSMC.from_env, **wrapper)
+    obs, _ = venv.reset(seed=3)
+    rec = {"obs": [obs], "reward": [], "done": [], "final": []}
+    for k in range(steps):
+        obs, r, term, trunc, info = venv.step(actions[k])
+        rec["obs"].append(obs)
+        rec["reward"].append(r)
+        rec["done"].append(term | trunc)
+        rec["final"].append([info["final_obs"][i] if "final_obs" in info and info["_final_obs"][i]
+                             else None for i in range(len(OPTIONS))])
+    venv.close()
+    return rec
+
+
+@pytest.mark.parametrize("mode, space", [("residual", "decoupled"), ("residual", "torque"),
+                                         ("residual", "acceleration"), ("pure", "torque")])
+def test_arm_i_is_the_single_env_wrapper_bit_for_bit(mode, space):
+    steps, n = 40, len(OPTIONS)
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, n, 3))
+    wrapper = dict(DESIGN, residual_space=space) if mode == "residual" else {"scale": 300.0}
+    batch = _batched(mode, wrapper, steps, actions)
+    done = np.array(batch["done"])
+    assert done[:, 0].sum() >= 10 and done[:, 3].any()  # ends inside agent steps happened
+    for i, options in enumerate(OPTIONS):
+        env = ControllerActionWrapper(FaraAT2Env(**options), mode=mode,
+                                      base_factory=AFxTSMC.from_env, **wrapper)
+        obs, _ = env.reset(seed=3 + i)
+        obs_rec, rewards = [obs], []
+        for k in range(steps):
+            obs, r, term, trunc, _ = env.step(actions[k, i])
+            rewards.append(r)
+            assert (term or trunc) == done[k, i]
+            if term or trunc:
+                np.testing.assert_array_equal(batch["final"][k][i], obs)
+                obs, _ = env.reset()
+            obs_rec.append(obs)
+        env.close()
+        np.testing.assert_array_equal(np.array(batch["obs"])[:, i], np.array(obs_rec))
+        np.testing.assert_array_equal(np.array(batch["reward"])[:, i], np.array(rewards))
+
+
+def test_agent_features_batch_is_agent_features_row_by_row():
+    rng = np.random.default_rng(1)
+    obs = rng.normal(0, 1, size=(50, 19))
+    obs[:, 18] = rng.uniform(0, 30, size=50)
+    tau = rng.normal(0, 100, size=(50, 3))
+    scale = np.array([10.0, 20.0, 30.0])
+    batch = agent_features_batch(obs, tau, scale)
+    for i in range(50):
+        np.testing.assert_array_equal(batch[i], agent_features(obs[i], tau[i], scale))
+
+
+def test_the_residual_vector_env_needs_disabled_autoreset_and_valid_options():
+    with pytest.raises(ValueError, match="DISABLED"):
+        ResidualVectorEnv(FaraAT2VectorEnv(num_envs=2), base_factory=AFxTSMC.from_env)
+    inner = FaraAT2VectorEnv(num_envs=2, autoreset_mode="Disabled")
+    with pytest.raises(ValueError, match="residual_space"):
+        ResidualVectorEnv(inner, base_factory=AFxTSMC.from_env, residual_space="joint")
+    with pytest.raises(ValueError, match="action_repeat"):
+        ResidualVectorEnv(inner, base_factory=AFxTSMC.from_env, action_repeat=0)
+    venv = ResidualVectorEnv(inner, base_factory=AFxTSMC.from_env)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(2, 3\)"):
+        venv.step(np.zeros((3, 3)))
+    venv.close()
+
+
+def test_sb3_adapter_matches_dummy_vec_env():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.sb3_vec import SB3VecEnv
+
+    opts = OPTIONS[:2]
+    wrapper = dict(DESIGN, residual_space="decoupled")
+    ours = SB3VecEnv(ResidualVectorEnv(
+        FaraAT2VectorEnv(num_envs=2, arm_options=opts, autoreset_mode="Disabled"),
+        base_factory=AFxTSMC.from_env, **wrapper))
+    theirs = DummyVecEnv([lambda o=o: ControllerActionWrapper(FaraAT2Env(**o),
+                                                              base_factory=AFxTSMC.from_env,
+                                                              **wrapper) for o in opts])
+    for venv in (ours, theirs):
+        venv.seed(5)
+    o1, o2 = ours.reset(), theirs.reset()
+    np.testing.assert_array_equal(o1, o2)
+    actions = np.random.default_rng(2).uniform(-1, 1, size=(30, 2, 3)).astype(np.float32)
+    for a in actions:
+        o1, r1, d1, i1 = ours.step(a)
+        o2, r2, d2, i2 = theirs.step(a)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(d1, d2)
+        for k in np.flatnonzero(d1):
+            np.testing.assert_array_equal(i1[k]["terminal_observation"], i2[k]["terminal_observation"])
+            assert i1[k]["TimeLimit.truncated"] == i2[k]["TimeLimit.truncated"]
+    assert d1.dtype == bool and ours.get_attr("dt") == [0.001, 0.001]
+    ours.close()
+    theirs.close()
