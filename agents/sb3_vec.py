@@ -66,3 +66,25 @@ class SB3VecEnv(VecEnv):
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None] * self.num_envs
+
+
+def make_vec_env(scenarios: Sequence[str], mode: str, wrapper: dict, env_options: dict | None,
+                 seed: int, n_envs: int) -> VecEnv:
+    """The training ``VecEnv`` of ``n_envs`` arms in one PyBullet world: arm i runs
+    scenario ``scenarios[i % len(scenarios)]`` (as ``agents.train``'s per-process envs do),
+    composed with the base controller by ``ResidualVectorEnv``, episode statistics by
+    SB3's ``VecMonitor``; seeded with seed + i at the first reset."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from agents.scenarios import scenario_kwargs
+    from agents.vector_residual import ResidualVectorEnv
+    from controllers import AFxTSMC
+    from fara_gym.vector_env import FaraAT2VectorEnv
+
+    arms = [{**scenario_kwargs(scenarios[i % len(scenarios)]), **(env_options or {})}
+            for i in range(n_envs)]
+    inner = FaraAT2VectorEnv(num_envs=n_envs, autoreset_mode="Disabled", arm_options=arms)
+    venv = VecMonitor(SB3VecEnv(ResidualVectorEnv(inner, mode=mode, base_factory=AFxTSMC.from_env,
+                                                  **wrapper)))
+    venv.seed(seed)
+    return venv

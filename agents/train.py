@@ -86,6 +86,11 @@ def _vec_env(scenario, mode, hp, seed, n_envs):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     names = scenario_names(scenario)
+    if n_envs > 1 and hp.get("batched", True):
+        # N arms in one PyBullet world, the base controller batched over them.
+        from agents.sb3_vec import make_vec_env
+
+        return make_vec_env(names, mode, hp.get("wrapper", {}), hp.get("env", {}), seed, n_envs)
 
     def thunk(i):
         return lambda: Monitor(make_env(names[i % len(names)], mode, hp.get("wrapper", {}), hp.get("env", {})))
@@ -132,7 +137,8 @@ def _latest_checkpoint(folder: Path) -> tuple[Path, int] | None:
 def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
           scenario: str = "payload", hyperparams: str | Path | None = None,
           overrides: list[str] | None = None, eval_freq: int = 5000, eval_episodes: int = 1,
-          checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True) -> Path:
+          checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True,
+          n_envs: int | None = None) -> Path:
     """Train one agent; return the output folder. Every input is validated before any work
     (and before torch is imported, so a typo fails in a fraction of a second)."""
     if mode not in ("residual", "pure"):
@@ -140,7 +146,8 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
     if not (isinstance(timesteps, int) and timesteps > 0):
         raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
     names = scenario_names(scenario)
-    hp = load_hyperparams(algo, mode, hyperparams, overrides)
+    hp = load_hyperparams(algo, mode, hyperparams,
+                          [*(overrides or []), *([f"n_envs={n_envs}"] if n_envs is not None else [])])
     out = Path(out)
     ckpt_dir = out / "checkpoints"
     latest = _latest_checkpoint(ckpt_dir) if resume else None
@@ -167,7 +174,7 @@ def train(mode: str, algo: str, timesteps: int, seed: int, out: str | Path,
     hp = copy.deepcopy(hp)
     n_envs = hp.pop("n_envs", 1)
     normalize = hp.pop("normalize_obs", True)
-    hp.pop("wrapper", None), hp.pop("env", None)
+    hp.pop("wrapper", None), hp.pop("env", None), hp.pop("batched", None)
     noise_std = hp.pop("action_noise_std", None)
     venv = _vec_env(scenario, mode, config["hyperparams"], seed, n_envs)
     eval_env = _vec_env(names[-1], mode, config["hyperparams"], seed + 1000, 1)

@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--checkpoint-freq", type=_positive_int, default=5000)
     tr.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     tr.add_argument("--no-progress", action="store_true")
+    tr.add_argument("--n-envs", type=_positive_int, default=None,
+                    help="training envs (overrides the hyperparameters' n_envs); more than one "
+                         "run as arms of one PyBullet world, the base controller batched over them")
 
     be = sub.add_parser("bench", help="benchmark the simulation loop (figures and ratios to the PyBullet floor)")
     be.add_argument("--out", default="bench", help="folder for bench.json and bench_batch.png")
@@ -92,7 +95,7 @@ def _run(args: argparse.Namespace) -> int:
             raise ValueError(f"training needs the 'rl' extra (pip install '.[rl]'): {exc}") from None
         out = train(args.mode, args.algo, args.timesteps, args.seed, args.out, args.scenario,
                     args.hyperparams, args.set, args.eval_freq, checkpoint_freq=args.checkpoint_freq,
-                    resume=args.resume, progress_bar=not args.no_progress)
+                    resume=args.resume, progress_bar=not args.no_progress, n_envs=args.n_envs)
         print(f"wrote {out}/model.zip, vecnormalize.pkl, config.json")
         return 0
     if args.command == "evaluate":

@@ -121,3 +121,35 @@ def test_sb3_adapter_matches_dummy_vec_env():
     assert d1.dtype == bool and ours.get_attr("dt") == [0.001, 0.001]
     ours.close()
     theirs.close()
+
+
+def test_batched_training_is_the_per_env_training_bit_for_bit(tmp_path):
+    """PPO with n_envs=2 through the one-world vector env and through SB3's DummyVecEnv of
+    single envs: the same observations, rewards and dones, so the same trained weights."""
+    pytest.importorskip("stable_baselines3")
+    import torch
+    from stable_baselines3 import PPO
+
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.sb3_vec import SB3VecEnv
+    from agents.train import _vec_env, train
+
+    for batched, cls in ((True, SB3VecEnv), (False, DummyVecEnv)):  # the two paths differ
+        venv = _vec_env("paper", "residual", {"wrapper": {}, "batched": batched}, 0, 2)
+        assert isinstance(getattr(venv, "venv", venv), cls)
+        venv.close()
+    fast = ["env.episode_length_s=0.3", "n_steps=32", "batch_size=32", "n_epochs=1",
+            "policy_kwargs.net_arch=[8, 8]"]
+    weights = {}
+    for batched in (True, False):
+        out = tmp_path / str(batched)
+        train("residual", "ppo", 128, seed=0, out=out, scenario="paper+payload",
+              overrides=[*fast, f"batched={str(batched).lower()}"], eval_freq=10_000,
+              checkpoint_freq=10_000, progress_bar=False, n_envs=2)
+        weights[batched] = PPO.load(str(out / "model.zip"), device="cpu").policy.state_dict()
+    for key, value in weights[True].items():
+        assert torch.equal(value, weights[False][key]), key
+    import json
+
+    assert json.loads((tmp_path / "True" / "config.json").read_text())["hyperparams"]["n_envs"] == 2
