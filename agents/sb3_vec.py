@@ -9,6 +9,7 @@ re-labels it, so SB3 sees N arms of one PyBullet world as N environments.
 
 from __future__ import annotations
 
+import time
 from typing import Any, Sequence
 
 import numpy as np
@@ -27,10 +28,17 @@ class SB3VecEnv(VecEnv):
         self.venv = venv
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         self._actions: np.ndarray | None = None
+        # Episode statistics as SB3's Monitor writes them (info["episode"] at each end),
+        # so the training env is wrapped like the evaluation env (VecNormalize over a VecEnv).
+        self._t0 = time.time()
+        self._returns = np.zeros(self.num_envs)
+        self._lengths = np.zeros(self.num_envs, dtype=np.int64)
 
     def reset(self) -> np.ndarray:
         seeds = [s for s in self._seeds] if any(s is not None for s in self._seeds) else None
         obs, _ = self.venv.reset(seed=seeds)
+        self._returns[:] = 0.0
+        self._lengths[:] = 0
         self._reset_seeds()
         self._reset_options()
         return obs
@@ -41,10 +49,16 @@ class SB3VecEnv(VecEnv):
     def step_wait(self):
         obs, reward, terminated, truncated, info = self.venv.step(self._actions)
         done = terminated | truncated
+        self._returns += reward
+        self._lengths += 1
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for i in np.flatnonzero(done):
             infos[i]["terminal_observation"] = info["final_obs"][i]
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+            infos[i]["episode"] = {"r": round(float(self._returns[i]), 6),
+                                   "l": int(self._lengths[i]),
+                                   "t": round(time.time() - self._t0, 6)}
+            self._returns[i], self._lengths[i] = 0.0, 0
         return obs, reward.astype(np.float32), done, infos
 
     def close(self) -> None:
@@ -72,10 +86,8 @@ def make_vec_env(scenarios: Sequence[str], mode: str, wrapper: dict, env_options
                  seed: int, n_envs: int) -> VecEnv:
     """The training ``VecEnv`` of ``n_envs`` arms in one PyBullet world: arm i runs
     scenario ``scenarios[i % len(scenarios)]`` (as ``agents.train``'s per-process envs do),
-    composed with the base controller by ``ResidualVectorEnv``, episode statistics by
-    SB3's ``VecMonitor``; seeded with seed + i at the first reset."""
-    from stable_baselines3.common.vec_env import VecMonitor
-
+    composed with the base controller by ``ResidualVectorEnv``; seeded with seed + i at
+    the first reset."""
     from agents.scenarios import scenario_kwargs
     from agents.vector_residual import ResidualVectorEnv
     from controllers import AFxTSMC
@@ -84,7 +96,6 @@ def make_vec_env(scenarios: Sequence[str], mode: str, wrapper: dict, env_options
     arms = [{**scenario_kwargs(scenarios[i % len(scenarios)]), **(env_options or {})}
             for i in range(n_envs)]
     inner = FaraAT2VectorEnv(num_envs=n_envs, autoreset_mode="Disabled", arm_options=arms)
-    venv = VecMonitor(SB3VecEnv(ResidualVectorEnv(inner, mode=mode, base_factory=AFxTSMC.from_env,
-                                                  **wrapper)))
+    venv = SB3VecEnv(ResidualVectorEnv(inner, mode=mode, base_factory=AFxTSMC.from_env, **wrapper))
     venv.seed(seed)
     return venv

@@ -119,6 +119,8 @@ def test_sb3_adapter_matches_dummy_vec_env():
             np.testing.assert_array_equal(i1[k]["terminal_observation"], i2[k]["terminal_observation"])
             assert i1[k]["TimeLimit.truncated"] == i2[k]["TimeLimit.truncated"]
     assert d1.dtype == bool and ours.get_attr("dt") == [0.001, 0.001]
+    ends = [info["episode"] for info in i1 if "episode" in info]  # Monitor's statistics
+    assert ends and all(e["l"] >= 1 for e in ends)
     ours.close()
     theirs.close()
 
@@ -137,7 +139,7 @@ def test_batched_training_is_the_per_env_training_bit_for_bit(tmp_path):
 
     for batched, cls in ((True, SB3VecEnv), (False, DummyVecEnv)):  # the two paths differ
         venv = _vec_env("paper", "residual", {"wrapper": {}, "batched": batched}, 0, 2)
-        assert isinstance(getattr(venv, "venv", venv), cls)
+        assert isinstance(venv, cls)
         venv.close()
     fast = ["env.episode_length_s=0.3", "n_steps=32", "batch_size=32", "n_epochs=1",
             "policy_kwargs.net_arch=[8, 8]"]
