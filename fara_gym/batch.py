@@ -21,13 +21,19 @@ from numpy.typing import NDArray
 
 from fara_gym import kernels
 from fara_gym.disturbances import COULOMB, VISCOUS
-from fara_gym.kernels import INFO, NON_FINITE, OK, PARAM, TOO_FAST
+from fara_gym.kernels import COEF, INFO, NON_FINITE, OK, PARAM, TOO_FAST
 from fara_gym.model import RobotModel
 from fara_gym.references import ReferenceTable, paper_reference, random_reference
 from fara_gym.sim import BulletWorld
 from fara_gym.spaces import OBS, OBS_DIM
 
 TABLE_CHUNK = 1000  # steps of reference tabulated at a time, per arm
+# The env's info fields: (name, slice of a row of the core's info array) for the (3,)
+# arrays and (name, column) for the scalars, from the one layout ``kernels.INFO``.
+INFO_ARRAYS = tuple((name, INFO.slice(name)) for name, width in INFO.fields
+                    if width == 3)
+INFO_SCALARS = tuple((name, getattr(INFO, name)) for name in
+                     ("time", "reward_tracking", "reward_velocity", "reward_torque_rate"))
 
 
 class ArmOptions(Protocol):
@@ -68,6 +74,13 @@ def arm_parameters(arm: ArmOptions) -> NDArray:
     p[PARAM.max_velocity], p[PARAM.max_position] = arm.max_velocity, arm.max_position
     p[PARAM.episode_length_s] = np.inf if arm.episode_length_s is None else arm.episode_length_s
     return p
+
+
+def arm_coefficients(arm: ArmOptions) -> NDArray:
+    """One arm's basis coefficients for the kernels (13, COEF.size)."""
+    cw, cg = arm.model.basis_coefficients
+    cw_n, cg_n = arm.nominal_model.basis_coefficients
+    return np.concatenate((cw, cg, cw_n, cg_n), axis=1)
 
 
 # ---------------------------------------------------------------------- numpy reference
@@ -112,9 +125,11 @@ def _dynamics_rows(q: NDArray, qd: NDArray, cw: NDArray, cg: NDArray,
     return scale[:, None, None] * w, scale[:, None] * h
 
 
-def pre_step_numpy(action, k, p, cw, cg, cw_n, cg_n, state, dt, coulomb, viscous,
+def pre_step_numpy(action, k, p, coef, state, dt, coulomb, viscous,
                    tau_apply, info, clipped) -> int:
     """The reference of ``kernels.pre_step_kernel`` (same arguments and outputs)."""
+    cw, cg = coef[:, :, COEF.slice("cw")], coef[:, :, COEF.slice("cg")]
+    cw_n, cg_n = coef[:, :, COEF.slice("cw_n")], coef[:, :, COEF.slice("cg_n")]
     finite = np.isfinite(action).all(axis=1)
     if not finite.all():
         return int(np.argmin(finite))
@@ -214,12 +229,7 @@ class ArmBatch:
         self._pre = kernels.pre_step_kernel if self.numba else pre_step_numpy
         self._post = kernels.post_step_kernel if self.numba else post_step_numpy
         self.params = np.stack([arm_parameters(a) for a in self.arms])
-        coeffs = [a.model.basis_coefficients for a in self.arms]
-        nominal = [a.nominal_model.basis_coefficients for a in self.arms]
-        self.cw = np.ascontiguousarray(np.stack([c[0] for c in coeffs]))
-        self.cg = np.ascontiguousarray(np.stack([c[1] for c in coeffs]))
-        self.cw_n = np.ascontiguousarray(np.stack([c[0] for c in nominal]))
-        self.cg_n = np.ascontiguousarray(np.stack([c[1] for c in nominal]))
+        self.coef = np.stack([arm_coefficients(a) for a in self.arms])
         self.state = np.zeros((n, 6))
         self.new = np.zeros((n, 6))
         self.k = np.zeros(n, dtype=np.int64)
@@ -287,8 +297,7 @@ class ArmBatch:
         """Step every arm with ``action`` (n, 3) float64 C-contiguous, finite not yet
         checked. Returns -1, or the index of the first arm whose action is not finite —
         then nothing has changed (not the simulator, not a buffer the caller reads)."""
-        bad = self._pre(action, self.k, self.params, self.cw, self.cg, self.cw_n, self.cg_n,
-                        self.state, self.dt, COULOMB, VISCOUS, self.tau_apply, self.info,
+        bad = self._pre(action, self.k, self.params, self.coef, self.state, self.dt, COULOMB, VISCOUS, self.tau_apply, self.info,
                         self.clipped)
         if bad >= 0:
             return bad
@@ -308,11 +317,12 @@ class ArmBatch:
     def close(self) -> None:
         self.sim.close()
 
-    def info_dict(self, rows: Any = slice(None)) -> dict[str, NDArray]:
-        """The step's info fields for ``rows`` (copies), named as in the env's ``info``."""
-        out = {name: self.info[rows, INFO.slice(name)].copy() for name, width in INFO.fields
-               if width == 3}
-        for name in ("reward_tracking", "reward_velocity", "reward_torque_rate", "time"):
-            out[name] = self.info[rows, getattr(INFO, name)].copy()
-        out["action_clipped"] = self.clipped[rows].copy()
+    def info_dict(self) -> dict[str, NDArray]:
+        """The step's info fields of every arm, named as in the env's ``info``: views of
+        one fresh copy of the core's info array (so nothing the caller keeps changes)."""
+        info = self.info.copy()
+        out = {name: info[:, sl] for name, sl in INFO_ARRAYS}
+        for name, col in INFO_SCALARS:
+            out[name] = info[:, col]
+        out["action_clipped"] = self.clipped.copy()
         return out

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fara_gym.batch import ArmBatch
+from fara_gym.batch import INFO_ARRAYS, INFO_SCALARS, ArmBatch
 from fara_gym.kernels import INFO
 from fara_gym.model import ArmParameters, RobotModel
 from fara_gym.references import DERIVATIVE_MODES
@@ -18,11 +18,6 @@ PAPER_INITIAL_POSITION = (0.2, 0.1, 0.15)  # rad; the extraction may have lost m
 REFERENCES = ("paper", "random")
 MAX_TIME_S = 1e5  # s: the observation bound on time (1e8 steps), far beyond any episode
 MAX_REFERENCE_ACCELERATION = 100.0  # rad/s²: the references here stay below ~3
-# info fields: (name, slice of the core's info row) and (name, column), from its layout.
-_INFO_ARRAYS = tuple((name, INFO.slice(name)) for name, width in INFO.fields
-                     if width == 3)
-_INFO_SCALARS = tuple((name, getattr(INFO, name)) for name in
-                      ("time", "reward_tracking", "reward_velocity", "reward_torque_rate"))
 
 
 def _vector3(name: str, value: ArrayLike, low: float = -np.inf, high: float = np.inf,
@@ -186,7 +181,7 @@ class FaraAT2Env(gym.Env):
         batch = self._batch
         if batch.step(self._action) >= 0:
             raise ValueError(f"action must be finite (no NaN or inf), got {self._action[0]}")
-        reason = batch.reason(0)
+        reason = batch.reason(0) if batch.code.item(0) else ""
         info = self._info(reason)
         if self.render_mode == "human":
             self.render()
@@ -200,10 +195,10 @@ class FaraAT2Env(gym.Env):
     def _info(self, reason: str) -> dict[str, Any]:
         """This step's info: arrays (3,) of one fresh copy of the core's row, and scalars."""
         row = self._batch.info[0].copy()
-        info = {name: row[sl] for name, sl in _INFO_ARRAYS}
+        info = {name: row[sl] for name, sl in INFO_ARRAYS}
         info["action_clipped"] = self._batch.clipped[0].copy()
-        for name, col in _INFO_SCALARS:
-            info[name] = float(row[col])
+        for name, col in INFO_SCALARS:
+            info[name] = row.item(col)
         info["termination_reason"] = reason
         return info
 

@@ -209,6 +209,9 @@ _INFO_FIELDS = (
 )
 PARAM = _Columns(_PARAM_FIELDS)
 INFO = _Columns(_INFO_FIELDS)
+# Per-arm basis coefficients, (n_arms, 13, COEF.size): the true and the nominal model's
+# c_W and c_g (``RobotModel.basis_coefficients``) side by side, one array for the kernel.
+COEF = _Columns((("cw", 9), ("cg", 3), ("cw_n", 9), ("cg_n", 3)))
 # Divergence codes (``code`` output of the post-step): 0 none, then the three reasons.
 OK, NON_FINITE, TOO_FAST, TOO_FAR = 0, 1, 2, 3
 
@@ -222,6 +225,7 @@ _I_E, _I_ED = INFO.tracking_error, INFO.velocity_error
 _I_RT, _I_RV, _I_RR, _I_R, _I_T = (INFO.reward_tracking, INFO.reward_velocity,
                                    INFO.reward_torque_rate, INFO.reward, INFO.time)
 _I_VM, _I_PM = INFO.max_abs_velocity, INFO.max_abs_position
+_C_W, _C_G, _C_WN, _C_GN = COEF.cw, COEF.cg, COEF.cw_n, COEF.cg_n
 _O_Q, _O_QD, _O_REF = OBS.q.start, OBS.qd.start, OBS.q_ref.start  # p_d, ṗ_d, p̈_d follow q_ref
 _O_QREF, _O_QDREF, _O_TAU, _O_T = OBS.q_ref.start, OBS.qd_ref.start, OBS.torque.start, OBS.time.start
 assert OBS.qd_ref.start == _O_REF + 3 and OBS.qdd_ref.start == _O_REF + 6  # ref's 9 columns
@@ -238,15 +242,14 @@ def _sign(x):  # pragma: no cover - compiled
 
 
 @njit
-def pre_step_kernel(action, k, p, cw, cg, cw_n, cg_n, state, dt, coulomb, viscous,
+def pre_step_kernel(action, k, p, coef, state, dt, coulomb, viscous,
                     tau_apply, info, clipped):  # pragma: no cover - compiled
     """Everything before PyBullet's step, for every arm; ``fara_gym.batch.pre_step_numpy``
     is the reference. Returns the index of the first arm with a non-finite action (then
     nothing is written), or -1.
 
-    action (n, 3) normalised; k (n,) steps since reset; p (n, PARAM.size); cw, cg
-    (n, 13, 9/3) true-model and cw_n, cg_n nominal-model basis coefficients; state (n, 6)
-    q, q̇. Writes tau_apply (n, 3) = τ − f_r − τ_d [N·m], the torque, disturbance,
+    action (n, 3) normalised; k (n,) steps since reset; p (n, PARAM.size); coef
+    (n, 13, COEF.size) the true and nominal models' basis coefficients; state (n, 6) q, q̇. Writes tau_apply (n, 3) = τ − f_r − τ_d [N·m], the torque, disturbance,
     friction and D columns of info, and clipped (n, 3).
     """
     n = action.shape[0]
@@ -290,18 +293,20 @@ def pre_step_kernel(action, k, p, cw, cg, cw_n, cg_n, state, dt, coulomb, viscou
         if p[b, _P_SAME] != 0.0:
             # Ŵ = s W, ĥ = s h: D = W⁻¹(τ − h − f_r − τ_d) − W⁻¹(τ/s − h), one solve, no h.
             c = 1.0 - 1.0 / p[b, _P_RATIO]
-            mass_one(q, cw[b], p[b, _P_ST], phi, d2, d3, w)
+            mass_one(q, coef[b, :, _C_W:_C_W + 9], p[b, _P_ST], phi, d2, d3, w)
             solve3_one(w, tau[0] * c - rhs[0], tau[1] * c - rhs[1], tau[2] * c - rhs[2], x)
             for j in range(3):
                 info[b, _I_D + j] = x[j]
         else:
             qdv = state[b, 3:6]
-            dynamics_one(q, qdv, cw[b], cg[b], p[b, _P_ST], phi, d2, d3, w, h)
+            dynamics_one(q, qdv, coef[b, :, _C_W:_C_W + 9], coef[b, :, _C_G:_C_G + 3],
+                         p[b, _P_ST], phi, d2, d3, w, h)
             solve3_one(w, tau[0] - h[0] - rhs[0], tau[1] - h[1] - rhs[1],
                        tau[2] - h[2] - rhs[2], x)
             for j in range(3):
                 info[b, _I_D + j] = x[j]
-            dynamics_one(q, qdv, cw_n[b], cg_n[b], p[b, _P_SN], phi, d2, d3, w, h)
+            dynamics_one(q, qdv, coef[b, :, _C_WN:_C_WN + 9], coef[b, :, _C_GN:_C_GN + 3],
+                         p[b, _P_SN], phi, d2, d3, w, h)
             solve3_one(w, tau[0] - h[0], tau[1] - h[1], tau[2] - h[2], x)
             for j in range(3):
                 info[b, _I_D + j] = info[b, _I_D + j] - x[j]

@@ -47,19 +47,14 @@ def _params_key(params: ArmParameters) -> bytes:
                     (params.joint_origins, params.com, params.mass, params.inertia))
 
 
+# Inertia from the file; visual shapes parsed once per world and shared by its arms.
+_LOAD_FLAGS = pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_ENABLE_CACHED_GRAPHICS_SHAPES
 ARM_SPACING = 3.0  # m between the bases of the arms of one world (reach ≈ 0.7 m)
 
 
-def _load_arm(client: int, params: ArmParameters | None, index: int = 0) -> int:
-    """Load arm ``index`` of a world into ``client`` as a pure torque plant; returns its
-    body id.
-
-    Arms stand on a grid ``ARM_SPACING`` apart (arm 0 at the origin): overlapping arms
-    would cost the broadphase N² pairs at every step (measured: 64 arms at one point 3.4×
-    slower per arm than spread out), and a fixed base's position does not enter PyBullet's
-    joint-space dynamics (bit for bit the numbers of a lone arm at the origin, tested).
-    Collision filtering is off, so arms never touch whatever their poses. The URDF text is
-    built once per distinct parameters and process."""
+def _urdf_file(params: ArmParameters | None) -> str:
+    """A temporary URDF file of the arm with ``params``' inertia (the caller deletes it);
+    the text is built once per distinct parameters and process."""
     key = b"" if params is None else _params_key(params)
     text = _URDF_CACHE.get(key)
     if text is None:
@@ -67,12 +62,21 @@ def _load_arm(client: int, params: ArmParameters | None, index: int = 0) -> int:
     fd, path = tempfile.mkstemp(suffix=".urdf")
     with os.fdopen(fd, "w") as f:
         f.write(text)
+    return path
+
+
+def _load_arm(client: int, path: str, index: int = 0) -> int:
+    """Load arm ``index`` of a world from the URDF at ``path`` into ``client`` as a pure
+    torque plant; returns its body id.
+
+    Arms stand on a grid ``ARM_SPACING`` apart (arm 0 at the origin): overlapping arms
+    would cost the broadphase N² pairs at every step (measured: 64 arms at one point 3.4×
+    slower per arm than spread out), and a fixed base's position does not enter PyBullet's
+    joint-space dynamics (bit for bit the numbers of a lone arm at the origin, tested).
+    Collision filtering is off, so arms never touch whatever their poses."""
     base = [ARM_SPACING * (index % 16), ARM_SPACING * (index // 16), 0.0]
-    try:
-        body = pb.loadURDF(path, base, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                           physicsClientId=client)
-    finally:
-        os.unlink(path)
+    body = pb.loadURDF(path, base, useFixedBase=True, flags=_LOAD_FLAGS,
+                       physicsClientId=client)
     for link in [-1, *range(N_JOINTS)]:
         pb.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0,
                           jointDamping=0.0, maxJointVelocity=1e6, physicsClientId=client)
@@ -150,7 +154,17 @@ class BulletWorld:
         try:
             pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
             pb.setTimeStep(self.dt, physicsClientId=c)
-            self.bodies = [_load_arm(c, p, i) for i, p in enumerate(params)]
+            files: dict[bytes, str] = {}  # one file per distinct arm of this world
+            try:
+                for p in params:
+                    key = b"" if p is None else _params_key(p)
+                    if key not in files:
+                        files[key] = _urdf_file(p)
+                self.bodies = [_load_arm(c, files[b"" if p is None else _params_key(p)], i)
+                               for i, p in enumerate(params)]
+            finally:
+                for path in files.values():
+                    os.unlink(path)
         except BaseException:
             self.close()
             raise
@@ -167,6 +181,13 @@ class BulletWorld:
         arm's new (q, q̇) into ``out`` (n_arms, 6) [rad, rad/s]."""
         c, joints, torque = self.client, self.joints, pb.TORQUE_CONTROL
         control, get = pb.setJointMotorControlArray, pb.getJointStates
+        if self.n_arms == 1:  # the single env: no loops, no list building
+            body = self.bodies[0]
+            control(body, joints, torque, forces=tau[0].tolist(), physicsClientId=c)
+            pb.stepSimulation(physicsClientId=c)
+            s0, s1, s2 = get(body, joints, physicsClientId=c)
+            out[0] = (s0[0], s1[0], s2[0], s0[1], s1[1], s2[1])
+            return
         for body, forces in zip(self.bodies, tau.tolist()):
             control(body, joints, torque, forces=forces, physicsClientId=c)
         pb.stepSimulation(physicsClientId=c)

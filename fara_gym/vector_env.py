@@ -110,6 +110,8 @@ class FaraAT2VectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
         self._started = False
+        self._all = np.ones(self.num_envs, dtype=np.bool_)  # the masks when every arm stepped
+        self._all.flags.writeable = False
 
     # ------------------------------------------------------------------ properties
     def get_attr(self, name: str) -> tuple[Any, ...]:
@@ -175,7 +177,7 @@ class FaraAT2VectorEnv(VectorEnv):
         for i in np.flatnonzero(terminated):
             reasons[i] = batch.reason(i)
         infos["termination_reason"] = reasons
-        stepped = np.ones(n, dtype=np.bool_)
+        stepped = self._all
         if resetting is not None and resetting.any():
             stepped = ~resetting
             for i in np.flatnonzero(resetting):
@@ -187,7 +189,7 @@ class FaraAT2VectorEnv(VectorEnv):
             infos["time"][resetting] = 0.0
         for key in _STEP_KEYS:
             infos["_" + key] = stepped
-        infos["_time"] = np.ones(n, dtype=np.bool_)
+        infos["_time"] = self._all
         obs = batch.obs.copy()
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():

@@ -69,12 +69,9 @@ def _branch_inputs(n: int = 64, seed: int = 0):
                    "torque_limit": rng.uniform(100, 1000, size=3)}
         from fara_gym.vector_env import _ArmOptions
         arms.append(_ArmOptions(**options))
-    from fara_gym.batch import arm_parameters
+    from fara_gym.batch import arm_coefficients, arm_parameters
     p = np.stack([arm_parameters(a) for a in arms])
-    cw = np.stack([a.model.basis_coefficients[0] for a in arms])
-    cg = np.stack([a.model.basis_coefficients[1] for a in arms])
-    cw_n = np.stack([a.nominal_model.basis_coefficients[0] for a in arms])
-    cg_n = np.stack([a.nominal_model.basis_coefficients[1] for a in arms])
+    coef = np.stack([arm_coefficients(a) for a in arms])
     action = rng.normal(0, 0.8, size=(n, 3))
     state = np.concatenate((rng.uniform(-1, 1, (n, 3)), rng.uniform(-2, 2, (n, 3))), axis=1)
     state[::5, 3] = 0.0
@@ -83,7 +80,7 @@ def _branch_inputs(n: int = 64, seed: int = 0):
     new = state + rng.normal(0, 0.2, size=(n, 6))
     new[7 % n, 2] = np.nan
     new[13 % n, 4] = np.inf
-    return p, cw, cg, cw_n, cg_n, action, state, k, new
+    return p, coef, action, state, k, new
 
 
 @pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
@@ -91,14 +88,14 @@ def test_step_kernels_match_the_numpy_reference_on_every_branch():
     from fara_gym.disturbances import COULOMB, VISCOUS
     from fara_gym.kernels import post_step_kernel, pre_step_kernel
 
-    p, cw, cg, cw_n, cg_n, action, state, k, new = _branch_inputs()
+    p, coef, action, state, k, new = _branch_inputs()
     n, dt = len(p), 0.001
     out = {}
     for name, pre, post in (("numba", pre_step_kernel, post_step_kernel),
                             ("numpy", pre_step_numpy, post_step_numpy)):
         tau_apply, info = np.zeros((n, 3)), np.zeros((n, INFO.size))
         clipped = np.zeros((n, 3), dtype=np.bool_)
-        assert pre(action, k.copy(), p, cw, cg, cw_n, cg_n, state, dt, COULOMB, VISCOUS,
+        assert pre(action, k.copy(), p, coef, state, dt, COULOMB, VISCOUS,
                    tau_apply, info, clipped) == -1
         st, kk, prev = state.copy(), k.copy(), np.full((n, 3), 3.0)
         ref = np.random.default_rng(9).normal(size=(n, 1000, 9))
@@ -131,11 +128,11 @@ def test_a_non_finite_action_changes_nothing():
     from fara_gym.disturbances import COULOMB, VISCOUS
     from fara_gym.kernels import pre_step_kernel
 
-    p, cw, cg, cw_n, cg_n, action, state, k, _ = _branch_inputs(8)
+    p, coef, action, state, k, _ = _branch_inputs(8)
     action[5, 1] = np.nan
     for pre in (pre_step_kernel, pre_step_numpy):
         info = np.full((8, INFO.size), 7.0)
-        assert pre(action, k, p, cw, cg, cw_n, cg_n, state, 0.001, COULOMB, VISCOUS,
+        assert pre(action, k, p, coef, state, 0.001, COULOMB, VISCOUS,
                    np.zeros((8, 3)), info, np.zeros((8, 3), dtype=np.bool_)) == 5
         assert (info == 7.0).all()
 

@@ -37,24 +37,97 @@ def _time(fn: Callable[[], Any], n: int, repeats: int, warmup: int = 1) -> float
     return statistics.median(times)
 
 
-def bench_floor(n: int, repeats: int) -> float:
-    """Bare PyBullet: setJointMotorControlArray + stepSimulation + getJointStates."""
+WORLD_SIZES = (1, 16, 64, 256)
+
+
+def _interleaved(fns: dict[str, Callable[[], Any]], n: int, repeats: int) -> dict[str, float]:
+    """Median seconds per call of each of ``fns``, measured in turn within every repeat,
+    so that their ratios see the same load of a shared machine."""
+    for fn in fns.values():
+        for _ in range(max(n // 10, 1)):
+            fn()
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for key, fn in fns.items():
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn()
+            times[key].append((time.perf_counter() - t0) / n)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def _floor_step(world) -> Callable[[], None]:
+    """Bare PyBullet for every arm of ``world``: setJointMotorControlArray per arm, one
+    stepSimulation, getJointStates per arm."""
     import pybullet as pb
 
-    from fara_gym.sim import BulletArm
-
-    arm = BulletArm(0.001)
-    c, body, joints, zeros = arm.client, arm.body, arm.joints, [0.0, 0.0, 0.0]
+    c, bodies, joints, zeros = world.client, world.bodies, world.joints, [0.0, 0.0, 0.0]
+    control, get, torque = pb.setJointMotorControlArray, pb.getJointStates, pb.TORQUE_CONTROL
 
     def step():
-        pb.setJointMotorControlArray(body, joints, pb.TORQUE_CONTROL, forces=zeros, physicsClientId=c)
+        for body in bodies:
+            control(body, joints, torque, forces=zeros, physicsClientId=c)
         pb.stepSimulation(physicsClientId=c)
-        pb.getJointStates(body, joints, physicsClientId=c)
+        for body in bodies:
+            get(body, joints, physicsClientId=c)
 
+    return step
+
+
+def bench_floor(n: int, repeats: int) -> float:
+    """Bare PyBullet, one arm in its own world: seconds per step."""
+    from fara_gym.sim import BulletWorld
+
+    world = BulletWorld(0.001, [None])
     try:
-        return _time(step, n, repeats)
+        return _time(_floor_step(world), n, repeats)
     finally:
-        arm.close()
+        world.close()
+
+
+def bench_worlds(n: int, repeats: int, sizes: tuple[int, ...] = WORLD_SIZES) -> dict[str, dict]:
+    """Per world of N arms, seconds per step of all N arms: the bare PyBullet floor, the
+    vector env (fixed gravity-compensating actions), the vector env + AFxTSMC batched over
+    the N arms, all three measured in turn. At N = 64 also 64 separate one-arm worlds."""
+    from controllers import AFxTSMC
+    from fara_gym.sim import BulletWorld, drain_idle
+    from fara_gym.vector_env import FaraAT2VectorEnv
+
+    out: dict[str, dict] = {}
+    for size in sizes:
+        world = BulletWorld(0.001, [None] * size)
+        venv = FaraAT2VectorEnv(num_envs=size, max_episode_steps=2000)
+        venv.reset(seed=0)
+        arm = venv.arms[0]
+        action = np.tile(arm.model.gravity(arm.initial_position) / arm.torque_limit, (size, 1))
+        loop_env = FaraAT2VectorEnv(num_envs=size, max_episode_steps=2000)
+        policy = AFxTSMC.from_env(loop_env)
+        state = {"obs": loop_env.reset(seed=0)[0]}
+
+        def closed_loop():
+            act, _ = policy.predict(state["obs"])
+            state["obs"] = loop_env.step(act)[0]
+
+        fns = {"floor_s": _floor_step(world), "vector_s": lambda: venv.step(action),
+               "vector_afxtsmc_s": closed_loop}
+        if size == 64:
+            separate = [BulletWorld(0.001, [None]) for _ in range(size)]
+            steps = [_floor_step(w) for w in separate]
+
+            def separate_floor():
+                for step in steps:
+                    step()
+
+            fns["separate_worlds_floor_s"] = separate_floor
+        out[str(size)] = _interleaved(fns, max(2000 // size, 10), repeats)
+        for env in (venv, loop_env):
+            env.close()
+        world.close()
+        if size == 64:
+            for w in separate:
+                w.close()
+    drain_idle()
+    return out
 
 
 def bench_env_step(n: int, repeats: int) -> float:
@@ -77,6 +150,47 @@ def bench_env_step(n: int, repeats: int) -> float:
         return _time(step, n, repeats)
     finally:
         env.close()
+
+
+def bench_creation(repeats: int) -> dict[str, float]:
+    """``gym.make("FaraAT2-v0")`` after the first in this process (made and closed, as
+    Gymnasium's ``benchmark_init`` does), and building a 64-arm vector env."""
+    import gymnasium as gym
+
+    import fara_gym  # noqa: F401
+    from fara_gym.vector_env import FaraAT2VectorEnv
+
+    gym.make("FaraAT2-v0").close()
+    make = _time(lambda: gym.make("FaraAT2-v0").close(), 50, repeats)
+    builds = []
+    for _ in range(min(repeats, 3)):
+        t0 = time.perf_counter()
+        FaraAT2VectorEnv(num_envs=64).close()
+        builds.append(time.perf_counter() - t0)
+        from fara_gym.sim import drain_idle
+
+        drain_idle()  # a fresh build each time, not an idle world
+    return {"make_s": make, "vector64_build_s": statistics.median(builds)}
+
+
+def bench_reacher(n: int, repeats: int) -> dict[str, float] | None:
+    """Gymnasium's MuJoCo ``Reacher-v5``, the peer: env.step with a fixed action, and
+    gym.make after the first. None when gymnasium[mujoco] is not installed."""
+    try:
+        import gymnasium as gym
+        import mujoco  # noqa: F401
+
+        env = gym.make("Reacher-v5")
+    except Exception:  # noqa: BLE001 - any missing piece of the optional extra
+        return None
+    env.reset(seed=0)
+    action = np.zeros(env.action_space.shape, dtype=env.action_space.dtype)
+    try:  # (stepping on past the 50-step time limit is allowed and costs the same)
+        step_s = _time(lambda: env.step(action), n, repeats)
+    finally:
+        env.close()
+    make_s = _time(lambda: gym.make("Reacher-v5").close(), 50, repeats)
+    return {"step_s": step_s, "make_s": make_s}
 
 
 def _observations(batch: int, seed: int = 0) -> np.ndarray:
@@ -175,6 +289,98 @@ def bench_residual_sac(n: int, repeats: int) -> float | None:
         env.close()
 
 
+def bench_residual_wrapper(n: int, repeats: int, arms: int = 16) -> dict[str, float] | None:
+    """Per agent step and arm: the residual composition (the default design: 10 physics
+    steps with AFxTSMC, decoupled residual, hidden from the observer) over one env
+    (``ControllerActionWrapper``) and over ``arms`` arms of one world (``ResidualVectorEnv``)."""
+    try:
+        from agents.train import load_hyperparams, make_env
+        from agents.vector_residual import ResidualVectorEnv
+    except ImportError:
+        return None
+    from controllers import AFxTSMC
+    from fara_gym.vector_env import FaraAT2VectorEnv
+
+    wrapper = load_hyperparams("ppo", "residual")["wrapper"]
+    single = make_env("paper", "residual", wrapper)
+    single.reset(seed=0)
+    batched = ResidualVectorEnv(FaraAT2VectorEnv(num_envs=arms, autoreset_mode="Disabled"),
+                                base_factory=AFxTSMC.from_env, **wrapper)
+    batched.reset(seed=0)
+    a1 = np.full(3, 0.1, dtype=np.float32)
+    an = np.full((arms, 3), 0.1, dtype=np.float32)
+    times = _interleaved({"single_s": lambda: single.step(a1),
+                          "batched_s": lambda: batched.step(an)}, max(n // 50, 20), repeats)
+    single.close()
+    batched.close()
+    return {"single_s_per_agent_step": times["single_s"], "arms": arms,
+            "batched_s_per_agent_step_per_arm": times["batched_s"] / arms}
+
+
+def bench_ppo_training(single_steps: int = 2048, arms: int = 16) -> dict[str, float] | None:
+    """Residual PPO agent steps per second, ``agents/hyperparams/ppo.yml`` unchanged but
+    for n_envs: 1 env (SB3's DummyVecEnv of one wrapped env) against ``arms`` arms of one
+    world; each trains for the same number of rollouts (2) with updates included."""
+    try:
+        import stable_baselines3  # noqa: F401
+
+        from agents.train import train
+    except ImportError:
+        return None
+    import tempfile
+
+    out: dict[str, float] = {}
+    for label, n_envs in (("single", 1), ("batched", arms)):
+        with tempfile.TemporaryDirectory() as tmp:
+            from agents.train import load_hyperparams
+
+            n_steps = load_hyperparams("ppo", "residual")["n_steps"]
+            steps = 2 * n_steps * n_envs  # two rollouts and their updates
+            t0 = time.perf_counter()
+            train("residual", "ppo", steps, seed=0, out=Path(tmp) / "run", scenario="paper",
+                  eval_freq=10**9, checkpoint_freq=10**9, progress_bar=False, n_envs=n_envs)
+            out[f"{label}_steps_per_s"] = steps / (time.perf_counter() - t0)
+    out["arms"] = arms
+    return out
+
+
+def bench_example2_batch(duration_s: float = 3.0) -> dict[str, float]:
+    """Example 2 (A1–A4) for ``duration_s``: four single-env runs one after the other
+    against the four controllers on four arms of one world (each controller's own
+    ``predict`` per step, one vector-env step), in one process, with the rollout's
+    recording. The reproduction's worker pool runs the single-env runs two at a time."""
+    import controllers
+    from fara_gym.env import FaraAT2Env
+    from fara_gym.experiments.rollout import rollout
+    from fara_gym.vector_env import FaraAT2VectorEnv
+
+    labels = ("A1", "A2", "A3", "A4")
+    t0 = time.perf_counter()
+    for label in labels:
+        env = FaraAT2Env()
+        rollout(env, controllers.METHODS[label].from_env(env), duration_s)
+        env.close()
+    singles = time.perf_counter() - t0
+    venv = FaraAT2VectorEnv(num_envs=4)
+    policies = [controllers.METHODS[label].from_env(venv) for label in labels]
+    steps = int(round(duration_s / venv.dt))
+    t0 = time.perf_counter()
+    obs, _ = venv.reset(seed=0)
+    start = np.ones(1, dtype=bool)
+    actions = np.empty((4, 3))
+    rec_q = np.empty((steps, 4, 3))
+    rec_u = np.empty((steps, 4, 3))
+    for k in range(steps):
+        for i, policy in enumerate(policies):
+            actions[i] = policy.predict(obs[i:i + 1], episode_start=start)[0][0]
+        start = np.zeros(1, dtype=bool)
+        obs, _, _, _, info = venv.step(actions)
+        rec_q[k], rec_u[k] = obs[:, :3], info["applied_torque"]
+    batch = time.perf_counter() - t0
+    venv.close()
+    return {"duration_s": duration_s, "singles_sequential_s": singles, "batch_s": batch}
+
+
 def bench_reproduce() -> float:
     import tempfile
 
@@ -198,24 +404,32 @@ def machine() -> dict[str, Any]:
 
 
 def run(out: str | Path = "bench", quick: bool = False, reproduce: bool = True) -> dict:
-    """Measure everything; print the table; write bench.json and bench_batch.png."""
+    """Measure everything; print the table; write bench.json, bench_batch.png (controller
+    cost per env against batch size) and bench_world.png (per-arm cost against N)."""
     n, repeats = (2000, 3) if quick else (5000, 5)
     floor = bench_floor(n, repeats)
     results: dict[str, Any] = {"machine": machine(), "repeats": repeats,
                                "floor_s_per_step": floor}
+    results["worlds"] = bench_worlds(n, repeats, WORLD_SIZES[:3] if quick else WORLD_SIZES)
     results["env_step_s"] = bench_env_step(n, repeats)
+    results["reacher"] = bench_reacher(n, repeats)
+    results["creation"] = bench_creation(repeats)
     results["controllers_s_per_call"] = bench_controllers(n, repeats)
     results["model_s_per_call"] = bench_model(n, repeats)
     episode = bench_episode(1 if quick else 3, duration_s=5.0 if quick else 30.0)
     results["episode_env_afxtsmc"] = {"duration_s": 5.0 if quick else 30.0, "wall_s": episode,
                                       "real_time_factor": (5.0 if quick else 30.0) / episode}
     results["residual_sac_s_per_agent_step"] = bench_residual_sac(max(n // 20, 50), repeats)
+    results["residual_wrapper"] = bench_residual_wrapper(n, repeats)
+    results["ppo_residual_training"] = None if quick else bench_ppo_training()
+    results["example2_batch"] = bench_example2_batch(1.0 if quick else 3.0)
     results["reproduce_wall_s"] = bench_reproduce() if reproduce else None
     out = Path(out)
     write_json(out / "bench.json", results)
     print(table(results))
     try:
         plot_batches(results, out / "bench_batch.png")
+        plot_worlds(results, out / "bench_world.png")
     except ImportError:
         pass
     return results
@@ -224,24 +438,57 @@ def run(out: str | Path = "bench", quick: bool = False, reproduce: bool = True) 
 def table(r: dict) -> str:
     floor = r["floor_s_per_step"]
     us = lambda s: f"{s * 1e6:9.2f} µs"  # noqa: E731
+    row = lambda label, s, ratio: f"{label:<58}{us(s)}{ratio:>10.2f}"  # noqa: E731
     lines = [f"machine: {r['machine'].get('cpu', '?')}, {r['machine']['cpus']} cpus, "
              f"Python {r['machine']['python']}, numpy {r['machine']['numpy']}",
-             f"{'what':<52}{'time':>13}{'× floor':>10}",
-             f"{'1. bare PyBullet step (floor)':<52}{us(floor)}{1.0:>10.2f}",
-             f"{'2. env.step, fixed action':<52}{us(r['env_step_s'])}{r['env_step_s'] / floor:>10.2f}"]
+             f"{'what':<58}{'time':>13}{'ratio':>10}",
+             row("1. bare PyBullet step, one arm alone (floor)", floor, 1.0)]
+    for size, w in r["worlds"].items():
+        k = int(size)
+        lines.append(row(f"1. N={k} arms in one world: PyBullet floor, per arm", w["floor_s"] / k, 1.0))
+        lines.append(row(f"   vector env step, per arm (× that floor)", w["vector_s"] / k,
+                         w["vector_s"] / w["floor_s"]))
+        lines.append(row(f"   vector env + AFxTSMC, per arm (× that floor)", w["vector_afxtsmc_s"] / k,
+                         w["vector_afxtsmc_s"] / w["floor_s"]))
+        if "separate_worlds_floor_s" in w:
+            lines.append(row(f"   {k} separate one-arm worlds: floor per arm (× one world)",
+                             w["separate_worlds_floor_s"] / k, w["separate_worlds_floor_s"] / w["floor_s"]))
+    lines.append(row("2. env.step, fixed action (× floor)", r["env_step_s"], r["env_step_s"] / floor))
+    if r.get("reacher"):
+        rs = r["reacher"]["step_s"]
+        lines.append(row("2. Reacher-v5 env.step (× floor)", rs, rs / floor))
+        lines.append(f"   env.step / Reacher-v5 env.step = {r['env_step_s'] / rs:.2f}")
+    c = r["creation"]
+    lines.append(f"2. gym.make after the first: FaraAT2-v0 {c['make_s'] * 1e3:.2f} ms"
+                 + (f", Reacher-v5 {r['reacher']['make_s'] * 1e3:.2f} ms" if r.get("reacher") else "")
+                 + f"; 64-arm vector env built in {c['vector64_build_s']:.3f} s")
     for name, by_batch in r["controllers_s_per_call"].items():
         for b, s in by_batch.items():
-            lines.append(f"{f'3. {name}.predict, batch {b}: per env':<52}{us(s / int(b))}{s / int(b) / floor:>10.2f}")
+            lines.append(row(f"3. {name}.predict, batch {b}: per env", s / int(b), s / int(b) / floor))
     for b, s in r["model_s_per_call"].items():
-        lines.append(f"{f'4. nominal model W, h + solve, batch {b}: per state':<52}{us(s / int(b))}{s / int(b) / floor:>10.2f}")
+        lines.append(row(f"4. nominal model W, h + solve, batch {b}: per state", s / int(b), s / int(b) / floor))
     ep = r["episode_env_afxtsmc"]
     steps = ep["duration_s"] / 0.001
-    label = f"5. env + AFxTSMC per step ({ep['duration_s']:g} s episode)"
-    lines.append(f"{label:<52}{us(ep['wall_s'] / steps)}{ep['wall_s'] / steps / floor:>10.2f}")
+    lines.append(row(f"5. env + AFxTSMC per step ({ep['duration_s']:g} s episode)", ep["wall_s"] / steps,
+                     ep["wall_s"] / steps / floor))
     lines.append(f"   episode wall time {ep['wall_s']:.2f} s, real-time factor {ep['real_time_factor']:.1f}")
     if r["residual_sac_s_per_agent_step"] is not None:
         s = r["residual_sac_s_per_agent_step"]
-        lines.append(f"{'6. residual wrapper (10 steps) + SAC predict':<52}{us(s)}{s / floor:>10.2f}")
+        lines.append(row("6. residual wrapper (10 steps) + SAC predict", s, s / floor))
+    if r.get("residual_wrapper"):
+        w = r["residual_wrapper"]
+        lines.append(row("6. residual composition, one env, per agent step", w["single_s_per_agent_step"], 1.0))
+        lines.append(row(f"6. ... {w['arms']} arms of one world, per agent step and arm",
+                         w["batched_s_per_agent_step_per_arm"],
+                         w["single_s_per_agent_step"] / w["batched_s_per_agent_step_per_arm"]))
+    if r.get("ppo_residual_training"):
+        p = r["ppo_residual_training"]
+        lines.append(f"6. residual PPO training: {p['single_steps_per_s']:.0f} agent steps/s with one env, "
+                     f"{p['batched_steps_per_s']:.0f} with {p['arms']} batched arms "
+                     f"({p['batched_steps_per_s'] / p['single_steps_per_s']:.1f}×)")
+    e = r["example2_batch"]
+    lines.append(f"7. Example 2 ({e['duration_s']:g} s, A1–A4): four single-env runs in turn "
+                 f"{e['singles_sequential_s']:.2f} s, one 4-arm batch {e['batch_s']:.2f} s")
     if r["reproduce_wall_s"] is not None:
         lines.append(f"7. full fara-gym reproduce: {r['reproduce_wall_s']:.1f} s wall")
     return "\n".join(lines)
@@ -263,6 +510,31 @@ def plot_batches(r: dict, path: Path) -> None:
     ax.set_xlabel("batch size (environments)")
     ax.set_ylabel("cost per environment [µs]")
     ax.set_title("Controller cost per environment vs batch size")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
+    plt.close(fig)
+
+
+def plot_worlds(r: dict, path: Path) -> None:
+    """Per-arm cost of one step against the number of arms N in one world."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sizes = np.array([int(k) for k in r["worlds"]])
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for key, label, style in (("floor_s", "PyBullet floor (per-arm calls + stepSimulation)", "k--o"),
+                              ("vector_s", "vector env step", "o-"),
+                              ("vector_afxtsmc_s", "vector env + AFxTSMC", "s-")):
+        ax.loglog(sizes, [r["worlds"][str(k)][key] / k * 1e6 for k in sizes], style, label=label)
+    ax.axhline(r["env_step_s"] * 1e6, color="C3", ls=":", label="single env.step")
+    if r.get("reacher"):
+        ax.axhline(r["reacher"]["step_s"] * 1e6, color="C4", ls="-.", label="Reacher-v5 env.step")
+    ax.set_xlabel("arms N in one PyBullet world")
+    ax.set_ylabel("cost per arm and step [µs]")
+    ax.set_title("Per-arm cost of a step against N")
     ax.legend(fontsize=8)
     fig.tight_layout()
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
