@@ -176,7 +176,8 @@ class ResidualVectorEnv(VectorEnv):
         # −w Σa² per physics step, as the single wrapper's float(a @ a) (a dot of 3 terms).
         penalty = self.action_penalty * (a[:, None, :] @ a[:, :, None])[:, 0, 0]
         obs = self._obs.copy()
-        last_info: dict[str, Any] = {}
+        early_ends: list[tuple[NDArray, dict[str, Any]]] = []  # arms that ended before the last substep
+        info: dict[str, Any] = {}
         for j in range(repeat):
             if self.mode == "residual":
                 res = self._residual(obs, a)
@@ -191,12 +192,6 @@ class ResidualVectorEnv(VectorEnv):
                     np.log10(1.0 + np.abs(info["tracking_error"][live]) / LOG_ERROR_FLOOR), axis=1)
             errors[j, live] = info["tracking_error"][live]
             torques[j, live] = info["applied_torque"][live]
-            for key, value in info.items():  # each arm's info of its last substep
-                if not key.startswith("_"):
-                    if key not in last_info:
-                        last_info[key] = value.copy()
-                    else:
-                        last_info[key][live] = value[live]
             obs[live] = new_obs[live]
             ended = live & (term | trunc)
             terminated |= ended & term
@@ -204,8 +199,16 @@ class ResidualVectorEnv(VectorEnv):
             live &= ~ended
             if not live.any():
                 break
+            if ended.any():
+                early_ends.append((ended, info))
             if j < repeat - 1:
                 self._base_torque(obs, live)
+        # Each arm's info of its last substep: the final substep's, patched for the arms
+        # that ended before it.
+        last_info = {k: v for k, v in info.items() if not k.startswith("_")}
+        for arms, earlier in early_ends:
+            for key in last_info:
+                last_info[key][arms] = earlier[key][arms]
         done = terminated | truncated
         features = agent_features_batch(obs, self._base_tau, self.scale)
         last_info["substeps"] = {"tracking_error": errors, "applied_torque": torques}

@@ -247,6 +247,11 @@ class ArmBatch:
         self._margin = 0  # steps every arm can take before a reference refill is due
         self.sim = BulletWorld(self.dt, [a.model.params if a.payload_mass > 0 else None
                                          for a in self.arms], gui=gui)
+        # The kernels' arguments after the action: the core's own buffers, bound once.
+        self._pre_args = (self.k, self.params, self.coef, self.state, self.dt, COULOMB, VISCOUS,
+                          self.tau_apply, self.info, self.clipped)
+        self._post_args = (self.new, self.state, self.k, self.ref, self.ref_start, self.params,
+                           self.prev_tau, self.obs, self.info, self.code, self.truncated, self.dt)
 
     # ------------------------------------------------------------------ per arm
     def reset_arm(self, i: int, rng: np.random.Generator) -> NDArray:
@@ -297,8 +302,7 @@ class ArmBatch:
         """Step every arm with ``action`` (n, 3) float64 C-contiguous, finite not yet
         checked. Returns -1, or the index of the first arm whose action is not finite —
         then nothing has changed (not the simulator, not a buffer the caller reads)."""
-        bad = self._pre(action, self.k, self.params, self.coef, self.state, self.dt, COULOMB, VISCOUS, self.tau_apply, self.info,
-                        self.clipped)
+        bad = self._pre(action, *self._pre_args)
         if bad >= 0:
             return bad
         self.sim.step(self.tau_apply, self.new)
@@ -307,8 +311,7 @@ class ArmBatch:
                 self._refill(i, int(self.k[i]) + 1)  # once per 1000 steps per arm
             self._margin = int(np.min(self.ref_start + TABLE_CHUNK - self.k)) - 1
         self._margin -= 1
-        self._post(self.new, self.state, self.k, self.ref, self.ref_start, self.params,
-                   self.prev_tau, self.obs, self.info, self.code, self.truncated, self.dt)
+        self._post(*self._post_args)
         return -1
 
     def render(self) -> NDArray:
