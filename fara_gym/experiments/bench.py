@@ -317,30 +317,33 @@ def bench_residual_wrapper(n: int, repeats: int, arms: int = 16) -> dict[str, fl
             "batched_s_per_agent_step_per_arm": times["batched_s"] / arms}
 
 
-def bench_ppo_training(single_steps: int = 2048, arms: int = 16) -> dict[str, float] | None:
-    """Residual PPO agent steps per second, ``agents/hyperparams/ppo.yml`` unchanged but
-    for n_envs: 1 env (SB3's DummyVecEnv of one wrapped env) against ``arms`` arms of one
-    world; each trains for the same number of rollouts (2) with updates included."""
+def bench_ppo_training(arms: int = 16, rollouts: int = 2) -> dict[str, float] | None:
+    """Residual PPO agent steps per second of ``model.learn`` (rollouts and updates; the
+    setup excluded), ``agents/hyperparams/ppo.yml`` as ``fara-gym train`` uses it but for
+    n_envs: 1 env (SB3's DummyVecEnv of one wrapped env) against ``arms`` arms of one world."""
     try:
-        import stable_baselines3  # noqa: F401
+        import torch
+        from stable_baselines3 import PPO
+        from stable_baselines3.common.vec_env import VecNormalize
 
-        from agents.train import train
+        from agents.train import _vec_env, load_hyperparams, zero_last_layer
     except ImportError:
         return None
-    import tempfile
-
-    out: dict[str, float] = {}
+    torch.set_num_threads(1)  # as agents.train does
+    out: dict[str, float] = {"arms": arms}
     for label, n_envs in (("single", 1), ("batched", arms)):
-        with tempfile.TemporaryDirectory() as tmp:
-            from agents.train import load_hyperparams
-
-            n_steps = load_hyperparams("ppo", "residual")["n_steps"]
-            steps = 2 * n_steps * n_envs  # two rollouts and their updates
-            t0 = time.perf_counter()
-            train("residual", "ppo", steps, seed=0, out=Path(tmp) / "run", scenario="paper",
-                  eval_freq=10**9, checkpoint_freq=10**9, progress_bar=False, n_envs=n_envs)
-            out[f"{label}_steps_per_s"] = steps / (time.perf_counter() - t0)
-    out["arms"] = arms
+        hp = load_hyperparams("ppo", "residual", overrides=[f"n_envs={n_envs}"])
+        venv = VecNormalize(_vec_env("paper", "residual", hp, 0, n_envs), norm_obs=True,
+                            norm_reward=False, clip_obs=10.0)
+        kwargs = {k: v for k, v in hp.items()
+                  if k not in ("n_envs", "normalize_obs", "wrapper", "env", "batched")}
+        model = PPO("MlpPolicy", venv, seed=0, device="cpu", **kwargs)
+        zero_last_layer(model, "ppo")
+        steps = rollouts * hp["n_steps"] * n_envs
+        t0 = time.perf_counter()
+        model.learn(steps)
+        out[f"{label}_steps_per_s"] = steps / (time.perf_counter() - t0)
+        venv.close()
     return out
 
 
