@@ -59,6 +59,9 @@ class FaraAT2Env(gym.Env):
     and time-varying external torques tracks a joint-space reference at a fixed 1 ms step.
     The controller's knowledge of the arm is ``nominal_model`` = (1 − mismatch) × the
     true model (``model``); both are exposed so a controller can be built from the env.
+    The env is the batch of one of the shared core ``fara_gym.batch.ArmBatch`` (one
+    compiled call before PyBullet's step and one after); ``fara_gym.FaraAT2VectorEnv`` is
+    the batch of N and gives, per arm, exactly this env's numbers.
 
     ## Action Space
     ``Box(-1, 1, (3,), float64)``: torques normalised by ``torque_limit``, τ = a · τ_max.

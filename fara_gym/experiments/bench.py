@@ -173,24 +173,40 @@ def bench_creation(repeats: int) -> dict[str, float]:
     return {"make_s": make, "vector64_build_s": statistics.median(builds)}
 
 
-def bench_reacher(n: int, repeats: int) -> dict[str, float] | None:
-    """Gymnasium's MuJoCo ``Reacher-v5``, the peer: env.step with a fixed action, and
-    gym.make after the first. None when gymnasium[mujoco] is not installed."""
+def bench_single_vs_reacher(n: int, repeats: int) -> dict[str, float] | None:
+    """``env.step`` of ``gym.make("FaraAT2-v0")`` and of Gymnasium's MuJoCo ``Reacher-v5``
+    (the peer; both with gym.make's wrappers, fixed actions), measured in turn within each
+    repeat, and gym.make of the peer after the first. None without gymnasium[mujoco]."""
     try:
         import gymnasium as gym
         import mujoco  # noqa: F401
 
-        env = gym.make("Reacher-v5")
+        reacher = gym.make("Reacher-v5")
     except Exception:  # noqa: BLE001 - any missing piece of the optional extra
         return None
-    env.reset(seed=0)
-    action = np.zeros(env.action_space.shape, dtype=env.action_space.dtype)
-    try:  # (stepping on past the 50-step time limit is allowed and costs the same)
-        step_s = _time(lambda: env.step(action), n, repeats)
+    import fara_gym  # noqa: F401
+
+    ours = gym.make("FaraAT2-v0")
+    ours.reset(seed=0)
+    reacher.reset(seed=0)
+    a_ours = ours.unwrapped.model.gravity(ours.unwrapped.initial_position) / ours.unwrapped.torque_limit
+    a_peer = np.zeros(reacher.action_space.shape, dtype=reacher.action_space.dtype)
+    state = {"k": 0}
+
+    def step_ours():
+        state["k"] += 1
+        if state["k"] % 2000 == 0:
+            ours.reset(seed=0)
+        ours.step(a_ours)
+
+    try:  # (Reacher steps on past its 50-step limit: allowed, and the same cost)
+        times = _interleaved({"env_step_s": step_ours, "reacher_step_s": lambda: reacher.step(a_peer)},
+                             n, repeats)
     finally:
-        env.close()
-    make_s = _time(lambda: gym.make("Reacher-v5").close(), 50, repeats)
-    return {"step_s": step_s, "make_s": make_s}
+        ours.close()
+        reacher.close()
+    times["reacher_make_s"] = _time(lambda: gym.make("Reacher-v5").close(), 50, repeats)
+    return times
 
 
 def _observations(batch: int, seed: int = 0) -> np.ndarray:
@@ -415,7 +431,7 @@ def run(out: str | Path = "bench", quick: bool = False, reproduce: bool = True) 
                                "floor_s_per_step": floor}
     results["worlds"] = bench_worlds(n, repeats, WORLD_SIZES[:3] if quick else WORLD_SIZES)
     results["env_step_s"] = bench_env_step(n, repeats)
-    results["reacher"] = bench_reacher(n, repeats)
+    results["vs_reacher"] = bench_single_vs_reacher(n, repeats)
     results["creation"] = bench_creation(repeats)
     results["controllers_s_per_call"] = bench_controllers(n, repeats)
     results["model_s_per_call"] = bench_model(n, repeats)
@@ -457,13 +473,15 @@ def table(r: dict) -> str:
             lines.append(row(f"   {k} separate one-arm worlds: floor per arm (× one world)",
                              w["separate_worlds_floor_s"] / k, w["separate_worlds_floor_s"] / w["floor_s"]))
     lines.append(row("2. env.step, fixed action (× floor)", r["env_step_s"], r["env_step_s"] / floor))
-    if r.get("reacher"):
-        rs = r["reacher"]["step_s"]
-        lines.append(row("2. Reacher-v5 env.step (× floor)", rs, rs / floor))
-        lines.append(f"   env.step / Reacher-v5 env.step = {r['env_step_s'] / rs:.2f}")
+    if r.get("vs_reacher"):
+        v = r["vs_reacher"]
+        lines.append(row("2. gym.make('FaraAT2-v0').step (in turn with the next)", v["env_step_s"], 1.0))
+        lines.append(row("2. gym.make('Reacher-v5').step (MuJoCo peer)", v["reacher_step_s"],
+                         v["reacher_step_s"] / v["env_step_s"]))
+        lines.append(f"   FaraAT2-v0 step / Reacher-v5 step = {v['env_step_s'] / v['reacher_step_s']:.2f}")
     c = r["creation"]
     lines.append(f"2. gym.make after the first: FaraAT2-v0 {c['make_s'] * 1e3:.2f} ms"
-                 + (f", Reacher-v5 {r['reacher']['make_s'] * 1e3:.2f} ms" if r.get("reacher") else "")
+                 + (f", Reacher-v5 {r['vs_reacher']['reacher_make_s'] * 1e3:.2f} ms" if r.get("vs_reacher") else "")
                  + f"; 64-arm vector env built in {c['vector64_build_s']:.3f} s")
     for name, by_batch in r["controllers_s_per_call"].items():
         for b, s in by_batch.items():
@@ -533,8 +551,8 @@ def plot_worlds(r: dict, path: Path) -> None:
                               ("vector_afxtsmc_s", "vector env + AFxTSMC", "s-")):
         ax.loglog(sizes, [r["worlds"][str(k)][key] / k * 1e6 for k in sizes], style, label=label)
     ax.axhline(r["env_step_s"] * 1e6, color="C3", ls=":", label="single env.step")
-    if r.get("reacher"):
-        ax.axhline(r["reacher"]["step_s"] * 1e6, color="C4", ls="-.", label="Reacher-v5 env.step")
+    if r.get("vs_reacher"):
+        ax.axhline(r["vs_reacher"]["reacher_step_s"] * 1e6, color="C4", ls="-.", label="Reacher-v5 env.step")
     ax.set_xlabel("arms N in one PyBullet world")
     ax.set_ylabel("cost per arm and step [µs]")
     ax.set_title("Per-arm cost of a step against N")
