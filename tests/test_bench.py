@@ -1,0 +1,42 @@
+"""The benchmark's optional peer and its report (the timings themselves are not tested)."""
+
+from __future__ import annotations
+
+import sys
+
+from fara_gym.experiments import bench
+
+
+def test_the_peer_is_skipped_cleanly_without_mujoco(monkeypatch):
+    monkeypatch.setitem(sys.modules, "mujoco", None)  # import mujoco -> ImportError
+    assert bench.bench_single_vs_reacher(10, 1) is None
+
+
+def _results(peer: bool) -> dict:
+    world = {"floor_s": 64e-6, "vector_s": 80e-6, "vector_afxtsmc_s": 100e-6}
+    return {
+        "machine": {"cpu": "x", "cpus": 2, "python": "3.11", "numpy": "2"},
+        "repeats": 1, "floor_s_per_step": 5e-6,
+        "worlds": {"1": dict(world), "64": dict(world, separate_worlds_floor_s=128e-6)},
+        "env_step_s": 20e-6,
+        "vs_reacher": {"env_step_s": 22e-6, "reacher_step_s": 44e-6, "reacher_make_s": 2e-3}
+        if peer else None,
+        "creation": {"make_s": 5e-4, "vector64_build_s": 0.2},
+        "controllers_s_per_call": {"A4": {"1": 1e-5, "64": 6.4e-5}},
+        "model_s_per_call": {"1": 1e-5},
+        "episode_env_afxtsmc": {"duration_s": 30.0, "wall_s": 1.0, "real_time_factor": 30.0},
+        "residual_sac_s_per_agent_step": None, "residual_wrapper": None,
+        "ppo_residual_training": None,
+        "example2_batch": {"duration_s": 3.0, "singles_sequential_s": 2.0, "batch_s": 2.1},
+        "reproduce_wall_s": None,
+    }
+
+
+def test_the_table_reports_ratios_with_and_without_the_peer(tmp_path):
+    with_peer = bench.table(_results(True))
+    assert "Reacher-v5" in with_peer and "= 0.50" in with_peer
+    assert "N=64 arms in one world" in with_peer and "1.25" in with_peer  # 80/64 µs
+    without = bench.table(_results(False))
+    assert "Reacher" not in without and "N=64" in without
+    bench.plot_worlds(_results(False), tmp_path / "w.png")
+    assert (tmp_path / "w.png").stat().st_size > 1000
