@@ -14,7 +14,7 @@ same seed and options (tested bit for bit).
 
 from __future__ import annotations
 
-from typing import Any, Protocol, Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -261,7 +261,7 @@ class ArmBatch:
         arm = self.arms[i]
         if arm.reference_kind == "random":
             self.references[i] = random_reference(rng)
-        table = self._tables[i] = ReferenceTable(self.references[i], self.dt,
+        self._tables[i] = ReferenceTable(self.references[i], self.dt,
                                                  arm.reference_derivatives, chunk=TABLE_CHUNK)
         q0 = arm.initial_position.copy()
         if arm.initial_position_noise > 0:

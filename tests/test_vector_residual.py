@@ -125,6 +125,7 @@ def test_sb3_adapter_matches_dummy_vec_env():
     theirs.close()
 
 
+@pytest.mark.slow
 def test_batched_training_is_the_per_env_training_bit_for_bit(tmp_path):
     """PPO with n_envs=2 through the one-world vector env and through SB3's DummyVecEnv of
     single envs: the same observations, rewards and dones, so the same trained weights."""

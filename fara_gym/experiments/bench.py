@@ -465,9 +465,9 @@ def table(r: dict) -> str:
     for size, w in r["worlds"].items():
         k = int(size)
         lines.append(row(f"1. N={k} arms in one world: PyBullet floor, per arm", w["floor_s"] / k, 1.0))
-        lines.append(row(f"   vector env step, per arm (× that floor)", w["vector_s"] / k,
+        lines.append(row("   vector env step, per arm (× that floor)", w["vector_s"] / k,
                          w["vector_s"] / w["floor_s"]))
-        lines.append(row(f"   vector env + AFxTSMC, per arm (× that floor)", w["vector_afxtsmc_s"] / k,
+        lines.append(row("   vector env + AFxTSMC, per arm (× that floor)", w["vector_afxtsmc_s"] / k,
                          w["vector_afxtsmc_s"] / w["floor_s"]))
         if "separate_worlds_floor_s" in w:
             lines.append(row(f"   {k} separate one-arm worlds: floor per arm (× one world)",
