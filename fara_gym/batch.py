@@ -262,7 +262,7 @@ class ArmBatch:
         if arm.reference_kind == "random":
             self.references[i] = random_reference(rng)
         self._tables[i] = ReferenceTable(self.references[i], self.dt,
-                                                 arm.reference_derivatives, chunk=TABLE_CHUNK)
+                                         arm.reference_derivatives, chunk=TABLE_CHUNK)
         q0 = arm.initial_position.copy()
         if arm.initial_position_noise > 0:
             q0 += rng.uniform(-arm.initial_position_noise, arm.initial_position_noise, size=3)
