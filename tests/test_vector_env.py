@@ -26,10 +26,18 @@ EPS = np.finfo(np.float64).eps
 
 
 # ---------------------------------------------------------------------- recorded numbers
-@pytest.mark.parametrize("name", list(CASES))
-def test_env_reproduces_the_numbers_recorded_before_the_core(name):
+BACKEND_CASES = [(name, None) for name in CASES] + [
+    (name, "numpy") for name in ("fixed", "a4", "a4_payload_random", "diverge_velocity",
+                                 "non_finite")]
+
+
+@pytest.mark.parametrize("name, force", BACKEND_CASES)
+def test_env_reproduces_the_numbers_recorded_before_the_core(name, force, monkeypatch):
     """Every observation, flag, reason and info field of today's env equals the recording
-    made on main before the batched core (tests/data/make_env_reference.py), per backend."""
+    made on main before the batched core (tests/data/make_env_reference.py), per backend
+    (the default one, and the numpy reference forced by FARA_GYM_BACKEND=numpy)."""
+    if force is not None:
+        monkeypatch.setenv("FARA_GYM_BACKEND", force)
     backend = kernels.backend()
     ref = np.load(DATA / f"env_reference_{backend}.npz")
     got = run_case(FaraAT2Env, CASES[name])
