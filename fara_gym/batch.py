@@ -254,16 +254,17 @@ class ArmBatch:
                            self.prev_tau, self.obs, self.info, self.code, self.truncated, self.dt)
 
     # ------------------------------------------------------------------ per arm
-    def reset_arm(self, i: int, rng: np.random.Generator) -> NDArray:
+    def reset_arm(self, i: int, rng: np.random.Generator, q0: NDArray | None = None) -> NDArray:
         """Start arm ``i``'s episode, drawing from ``rng`` exactly what a single env draws
-        from its ``np_random`` (the random reference, then the initial noise); returns
-        its observation row (a view)."""
+        from its ``np_random`` (the random reference, then the initial noise), from ``q0``
+        (3,) [rad] if given (validated by the caller) or the arm's ``initial_position``;
+        returns its observation row (a view)."""
         arm = self.arms[i]
         if arm.reference_kind == "random":
             self.references[i] = random_reference(rng)
         self._tables[i] = ReferenceTable(self.references[i], self.dt,
                                          arm.reference_derivatives, chunk=TABLE_CHUNK)
-        q0 = arm.initial_position.copy()
+        q0 = (arm.initial_position if q0 is None else np.asarray(q0, dtype=np.float64)).copy()
         if arm.initial_position_noise > 0:
             q0 += rng.uniform(-arm.initial_position_noise, arm.initial_position_noise, size=3)
         self.state[i, :3], self.state[i, 3:] = q0, 0.0

@@ -36,6 +36,37 @@ LIBRARY_CASES = [
     ("env weight negative", lambda: FaraAT2Env(w_pos=-1), "w_pos"),
     ("env max velocity", lambda: FaraAT2Env(max_velocity=0), "max_velocity"),
     ("env render mode", lambda: FaraAT2Env(render_mode="vr"), "render_mode"),
+    # strict types (issue 17): a bool is a bool, a number is not a string
+    ("env disturbance 'no'", lambda: FaraAT2Env(disturbance="no"), "disturbance must be True or False"),
+    ("env disturbance 'False'", lambda: FaraAT2Env(disturbance="False"), "disturbance must be True or False"),
+    ("env disturbance nan", lambda: FaraAT2Env(disturbance=np.nan), "disturbance must be True or False"),
+    ("env disturbance list", lambda: FaraAT2Env(disturbance=[0, 0, 0]), "disturbance must be True or False"),
+    ("env disturbance 1", lambda: FaraAT2Env(disturbance=1), "disturbance must be True or False"),
+    ("env friction 'none'", lambda: FaraAT2Env(friction="none"), "friction must be True or False"),
+    ("env friction None", lambda: FaraAT2Env(friction=None), "friction must be True or False"),
+    ("env initial text", lambda: FaraAT2Env(initial_position="abc"), "initial_position must be a number"),
+    ("env initial numeric text", lambda: FaraAT2Env(initial_position=["0.1", 0, 0]), "initial_position"),
+    ("env initial bools", lambda: FaraAT2Env(initial_position=[True, False, True]), "initial_position"),
+    ("env mismatch numeric text", lambda: FaraAT2Env(mismatch="0.1"), "mismatch must be a number"),
+    ("env mismatch bool", lambda: FaraAT2Env(mismatch=True), "mismatch must be a number"),
+    ("env payload text", lambda: FaraAT2Env(payload_mass="10"), "payload_mass"),
+    ("env torque dict", lambda: FaraAT2Env(torque_limit={"a": 1}), "torque_limit"),
+    # physical ranges and cross-field checks
+    ("env initial far", lambda: FaraAT2Env(initial_position=[100, 0, 0]), "within max_position"),
+    ("env bound below start", lambda: FaraAT2Env(max_position=0.1), "within max_position"),
+    ("env noise beyond bound", lambda: FaraAT2Env(max_position=0.3, initial_position_noise=0.2),
+     "within max_position"),
+    ("env torque 1e308", lambda: FaraAT2Env(torque_limit=1e308), "torque_limit"),
+    ("env torque one huge", lambda: FaraAT2Env(torque_limit=[1000, 1e9, 1000]), "torque_limit"),
+    ("env weight huge", lambda: FaraAT2Env(w_rate=1e300), "w_rate"),
+    ("env disturbance scale huge", lambda: FaraAT2Env(disturbance_scale=1e6), "disturbance_scale"),
+    ("env episode beyond time bound", lambda: FaraAT2Env(episode_length_s=1e9), "episode_length_s"),
+    ("env max position huge", lambda: FaraAT2Env(max_position=1e9), "max_position"),
+    # reset options: the documented key, validated, or a refusal; never ignored
+    ("reset unknown option", lambda: FaraAT2Env().reset(options={"reference": "random"}), "unknown key"),
+    ("reset options not a dict", lambda: FaraAT2Env().reset(options=[1, 2]), "reset options must be a mapping"),
+    ("reset start far", lambda: FaraAT2Env().reset(options={"initial_position": [9, 0, 0]}), "within max_position"),
+    ("reset start text", lambda: FaraAT2Env().reset(options={"initial_position": "zero"}), "initial_position"),
     # model
     ("model scale zero", lambda: RobotModel(scale=0.0), "scale"),
     ("model scaled nan", lambda: RobotModel().scaled(np.nan), "factor"),
@@ -102,6 +133,17 @@ CLI_CASES = [
     ("reproduce duration", ["reproduce", "--duration", "-1"], "duration"),
     ("reproduce experiments", ["reproduce", "--experiments", "example9"], "unknown experiment"),
     ("reproduce jobs", ["reproduce", "--jobs", "0"], "--jobs"),
+    ("reproduce seed -1", ["reproduce", "--out", "X", "--seed", "-1"], "--seed"),
+    ("reproduce seed 2**32", ["reproduce", "--out", "X", "--seed", str(2**32)], "--seed"),
+    ("reproduce duration 1e-9", ["reproduce", "--out", "X", "--duration", "1e-9"], "--duration"),
+    ("reproduce duration 0.0004", ["reproduce", "--out", "X", "--duration", "0.0004"], "--duration"),
+    ("reproduce duration 1e12", ["reproduce", "--out", "X", "--duration", "1e12"], "--duration"),
+    ("reproduce experiments twice", ["reproduce", "--out", "X", "--experiments", "example2,example2"],
+     "more than once"),
+    ("reproduce experiments overlap", ["reproduce", "--out", "X", "--experiments",
+                                       "variants,example1,variants"], "more than once"),
+    ("reproduce out empty", ["reproduce", "--out", ""], "--out"),
+    ("reproduce jobs huge", ["reproduce", "--out", "X", "--jobs", "100000"], "--jobs"),
     ("train timesteps", ["train", "--out", "X", "--timesteps", "0"], "timesteps"),
     ("train algo", ["train", "--out", "X", "--algo", "dqn"], "algo"),
     ("train mode", ["train", "--out", "X", "--mode", "hybrid"], "mode"),
@@ -149,6 +191,15 @@ class _nothing:
         return False
 
 
+@pytest.mark.parametrize("value", ["garbage", "Numba"])
+def test_cli_refuses_a_bad_backend_in_one_line(value, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("FARA_GYM_BACKEND", value)
+    assert main(["reproduce", "--out", str(tmp_path / "X"), "--duration", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "FARA_GYM_BACKEND" in err[0], err
+    assert not (tmp_path / "X").exists()
+
+
 def test_cli_error_as_a_process_has_no_traceback():
     proc = subprocess.run([sys.executable, "-m", "fara_gym", "evaluate", "--controllers", "A9"],
                           capture_output=True, text=True)
@@ -159,3 +210,92 @@ def test_cli_error_as_a_process_has_no_traceback():
 def test_the_table_is_large_enough():
     # The reliability issue asks for at least 40 distinct cases.
     assert len(LIBRARY_CASES) + len(ACTION_CASES) + len(CLI_CASES) >= 40
+
+
+# ---------------------------------------------------------------- reproduce, as a library call
+def _reproduce(out, **kw):
+    from fara_gym.experiments.reproduce import reproduce
+
+    return reproduce(out, **{"duration_s": 2.0, "experiments": ("example2",), "jobs": 1,
+                             "figures": False, **kw})
+
+
+REPRODUCE_CASES = [
+    ("seed -1", {"seed": -1}, "--seed"),
+    ("seed 2**32", {"seed": 2**32}, "--seed"),
+    ("seed float", {"seed": 1.5}, "--seed"),
+    ("seed text", {"seed": "0"}, "--seed"),
+    ("duration 1e-9", {"duration_s": 1e-9}, "--duration"),
+    ("duration 0.0004", {"duration_s": 0.0004}, "--duration"),
+    ("duration 1.5", {"duration_s": 1.5}, "--duration"),
+    ("duration 1e12", {"duration_s": 1e12}, "--duration"),
+    ("duration nan", {"duration_s": float("nan")}, "--duration"),
+    ("duration text", {"duration_s": "30"}, "--duration"),
+    ("experiments duplicate", {"experiments": ("example2", "example2")}, "more than once"),
+    ("experiments unknown", {"experiments": ("example2", "example7")}, "unknown experiment"),
+    ("experiments empty", {"experiments": ()}, "--experiments"),
+    ("experiments a string", {"experiments": "example2"}, "--experiments"),
+    ("jobs 0", {"jobs": 0}, "--jobs"),
+    ("jobs 1000", {"jobs": 1000}, "--jobs"),
+]
+
+
+@pytest.mark.parametrize("case, kw, match", REPRODUCE_CASES, ids=[c[0] for c in REPRODUCE_CASES])
+def test_reproduce_refuses_before_any_work(case, kw, match, tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=match):
+        _reproduce(out, **kw)
+    assert not out.exists(), "work started before the input was checked"
+
+
+def _read_only(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    return ro
+
+
+OUT_CASES = [
+    ("out empty", lambda tmp: "", "--out"),
+    ("out blank", lambda tmp: "   ", "--out"),
+    ("out a file", lambda tmp: (tmp / "f").write_text("x") and tmp / "f", "is a file"),
+    ("out under a file", lambda tmp: (tmp / "f").write_text("x") and tmp / "f" / "sub", "is a file"),
+    ("out read-only", _read_only, "not writable"),
+    ("out under read-only", lambda tmp: _read_only(tmp) / "sub", "not writable"),
+    ("out None", lambda tmp: None, "--out"),
+    ("out on a pseudo file system", lambda tmp: _unwritable_system_folder() / "results", "not writable"),
+]
+
+
+def _unwritable_system_folder():
+    # /sys refuses new entries even to root (sysfs): a folder no permission bit describes.
+    from pathlib import Path
+
+    p = Path("/sys/kernel")
+    try:
+        (p / "fara-gym-probe").mkdir()
+    except OSError:
+        return p
+    (p / "fara-gym-probe").rmdir()
+    pytest.skip("no unwritable system folder here")
+
+
+@pytest.mark.parametrize("case, make, match", OUT_CASES, ids=[c[0] for c in OUT_CASES])
+def test_output_folders_are_checked_before_any_work(case, make, match, tmp_path):
+    import os
+
+    if "read-only" in case and os.geteuid() == 0:
+        pytest.skip("root may write into a read-only folder (see the pseudo file system case)")
+    out = make(tmp_path)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    with pytest.raises(ValueError, match=match):
+        _reproduce(out)
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
+@pytest.mark.parametrize("value", ["garbage", "NUMBA", ""])
+def test_reproduce_refuses_a_bad_backend_before_any_work(value, tmp_path, monkeypatch):
+    monkeypatch.setenv("FARA_GYM_BACKEND", value)
+    with pytest.raises(ValueError, match="FARA_GYM_BACKEND"):
+        _reproduce(tmp_path / "out")
+    assert not (tmp_path / "out").exists()

@@ -31,6 +31,26 @@ BACKEND_CASES = [(name, None) for name in CASES] + [
                                  "non_finite")]
 
 
+# Options beyond the validated bounds (torque_limit ≤ 1e5 N·m, max_velocity ≤ 1e4 rad/s,
+# max_position ≤ 1e3 rad) that the recording used to reach a NaN state: written into the
+# core's parameter row instead, which is all the step reads.
+FORCED = ("torque_limit", "max_velocity", "max_position")
+
+
+def force_parameters(batch, i: int, **values) -> None:
+    for name, value in values.items():
+        batch.params[i, PARAM.slice(name) if name == "torque_limit" else getattr(PARAM, name)] = value
+
+
+def _env_forcing(**options):
+    forced = {k: options.pop(k) for k in FORCED
+              if k in options and np.max(options[k]) > {"torque_limit": 1e5, "max_velocity": 1e4,
+                                                        "max_position": 1e3}[k]}
+    env = FaraAT2Env(**options)
+    force_parameters(env._batch, 0, **forced)
+    return env
+
+
 @pytest.mark.parametrize("name, force", BACKEND_CASES)
 def test_env_reproduces_the_numbers_recorded_before_the_core(name, force, monkeypatch):
     """Every observation, flag, reason and info field of today's env equals the recording
@@ -40,7 +60,7 @@ def test_env_reproduces_the_numbers_recorded_before_the_core(name, force, monkey
         monkeypatch.setenv("FARA_GYM_BACKEND", force)
     backend = kernels.backend()
     ref = np.load(DATA / f"env_reference_{backend}.npz")
-    got = run_case(FaraAT2Env, CASES[name])
+    got = run_case(_env_forcing, CASES[name])
     payload = CASES[name]["options"].get("payload_mass", 0.0) > 0
     for key, value in got.items():
         expected = ref[f"{name}/{key}"]
@@ -166,8 +186,9 @@ ARM_OPTIONS = [
     {"reference": "random", "initial_position_noise": 0.1},
     {"mismatch": 0.4, "disturbance_scale": 2.0, "episode_length_s": 0.12},
     {"max_velocity": 0.3},  # diverges, is reset, diverges again
-    {"torque_limit": 1.79e308, "max_velocity": 1e308, "max_position": 1e308},  # NaN state
+    {},  # forced to a NaN state (NAN_FORCE)
 ]
+NAN_FORCE = {"torque_limit": 1.79e308, "max_velocity": 1e308, "max_position": 1e308}
 NAN_ACTION = np.array([1.0, -1.0, 1.0])  # with torque_limit ~1.8e308: PyBullet overflows
 
 
@@ -177,9 +198,11 @@ def _policy(label, env):
     return (controllers.ComputedTorque if label == "CT" else controllers.METHODS[label]).from_env(env)
 
 
-def _single_trajectory(label, options, seed, steps, max_steps):
+def _single_trajectory(label, options, seed, steps, max_steps, nan_arm=False):
     """A single env run as a NEXT_STEP autoreset vector env runs each arm."""
     env = gym.make("FaraAT2-v0", max_episode_steps=max_steps, **options)
+    if nan_arm:
+        force_parameters(env.unwrapped._batch, 0, **NAN_FORCE)
     policy = _policy(label, env)
     obs, _ = env.reset(seed=seed)
     start, pending = np.ones(1, dtype=bool), False
@@ -192,7 +215,7 @@ def _single_trajectory(label, options, seed, steps, max_steps):
         else:
             a, _ = policy.predict(np.nan_to_num(obs)[None], episode_start=start)
             start = np.zeros(1, dtype=bool)
-            if "torque_limit" in options:
+            if nan_arm:
                 a[0] = NAN_ACTION
             obs, r, term, trunc, info = env.step(a[0])
             d = info["lumped_disturbance"]
@@ -210,6 +233,7 @@ def test_arm_i_of_a_batch_is_the_single_env_bit_for_bit(label):
     n, steps, max_steps, seed = len(ARM_OPTIONS), 260, 200, 11
     venv = gym.make_vec("FaraAT2-v0", num_envs=n, vectorization_mode="vector_entry_point",
                         max_episode_steps=max_steps, arm_options=ARM_OPTIONS)
+    force_parameters(venv.unwrapped._batch, 5, **NAN_FORCE)
     policies = [_policy(label, venv.unwrapped.arms[i]) for i in range(n)]  # one per arm's model
     obs, _ = venv.reset(seed=seed)
     start = np.ones(n, dtype=bool)
@@ -228,7 +252,7 @@ def test_arm_i_of_a_batch_is_the_single_env_bit_for_bit(label):
     assert batch["terminated"][:, 4].sum() >= 2 and batch["terminated"][:, 5].any()
     assert batch["truncated"][:, 3].any() and batch["truncated"][:, 0].any()
     for i, options in enumerate(ARM_OPTIONS):
-        single = _single_trajectory(label, options, seed + i, steps, max_steps)
+        single = _single_trajectory(label, options, seed + i, steps, max_steps, nan_arm=i == 5)
         for key in single:
             np.testing.assert_array_equal(batch[key][:, i], single[key], err_msg=f"arm {i} {key}")
 
@@ -330,7 +354,8 @@ def test_a_reused_world_gives_the_numbers_of_a_fresh_one():
     fresh, c1 = run()
     assert c1 in idle_clients()
     # Same arm, other options: it gets c1's world, and leaves it in a NaN state.
-    poisoned = FaraAT2Env(torque_limit=1.79e308, max_velocity=1e308, max_position=1e308)
+    poisoned = FaraAT2Env()
+    force_parameters(poisoned._batch, 0, **NAN_FORCE)
     assert poisoned._sim.client == c1
     poisoned.reset(seed=0)
     *_, info = poisoned.step(np.array([1.0, -1.0, 1.0]))
