@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from fara_gym.batch import ArmBatch
 from fara_gym.env import FaraAT2Env
 from fara_gym.kernels import INFO
+from fara_gym.validation import check_keys, check_vector3
 
 _STEP_KEYS = tuple(name for name, width in INFO.fields if width == 3) + (
     "reward_tracking", "reward_velocity", "reward_torque_rate", "action_clipped",
@@ -138,6 +139,19 @@ class FaraAT2VectorEnv(VectorEnv):
             if len(seeds) != n:
                 raise ValueError(f"seed must be None, an int or a list of {n} seeds, got {seed!r}")
         mask = np.ones(n, dtype=np.bool_)
+        starts: list[NDArray | None] = [None] * n
+        if options is not None:
+            check_keys("reset options", options, ("reset_mask", "initial_position"))
+            if "initial_position" in options:  # (3,) for every arm or (N, 3), this episode
+                q0 = np.asarray(options["initial_position"], dtype=np.float64)
+                rows = np.broadcast_to(q0, (n, 3)) if q0.shape == (3,) else q0
+                if rows.shape != (n, 3):
+                    raise ValueError(f"reset options initial_position must have shape (3,) or "
+                                     f"({n}, 3), got {q0.shape}")
+                starts = [arm._check_start(check_vector3(f"reset options initial_position[{i}]",
+                                                         rows[i]),
+                                           f"reset options initial_position[{i}]")
+                          for i, arm in enumerate(self.arms)]
         if options is not None and "reset_mask" in options:
             mask = options["reset_mask"]
             if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,)
@@ -150,7 +164,7 @@ class FaraAT2VectorEnv(VectorEnv):
         for i in np.flatnonzero(mask):
             if seeds[i] is not None or self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random(seeds[i])
-            self._batch.reset_arm(i, self._rngs[i])
+            self._batch.reset_arm(i, self._rngs[i], starts[i])
         self._autoreset[mask] = False
         time = np.where(mask, 0.0, self.time)
         return self._batch.obs.copy(), {"time": time, "_time": mask.copy()}

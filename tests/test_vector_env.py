@@ -364,3 +364,21 @@ def test_a_reused_world_gives_the_numbers_of_a_fresh_one():
     again, c2 = run()
     assert c2 == c1
     np.testing.assert_array_equal(again, fresh)
+
+
+def test_vector_reset_options_follow_the_single_env():
+    venv = FaraAT2VectorEnv(num_envs=2)
+    single = FaraAT2Env()
+    q0 = np.array([0.1, -0.2, 0.3])
+    obs, _ = venv.reset(seed=1, options={"initial_position": q0})
+    obs1, _ = single.reset(seed=1, options={"initial_position": q0})
+    np.testing.assert_array_equal(obs[0], obs1)
+    np.testing.assert_array_equal(obs[1, :3], q0)
+    with pytest.raises(ValueError, match="unknown key"):
+        venv.reset(options={"initial_positon": q0})
+    with pytest.raises(ValueError, match="max_position"):
+        venv.reset(options={"initial_position": [[0.0, 0.0, 0.0], [9.0, 0.0, 0.0]]})
+    with pytest.raises(ValueError, match=r"shape \(3,\) or \(2, 3\)"):
+        venv.reset(options={"initial_position": np.zeros((3, 3))})
+    venv.close()
+    single.close()
