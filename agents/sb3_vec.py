@@ -73,7 +73,12 @@ class SB3VecEnv(VecEnv):
 
     def env_method(self, method_name: str, *method_args: Any, indices: Any = None,
                    **method_kwargs: Any) -> list[Any]:
-        raise AttributeError(f"{method_name}: the arms of one world have no per-env methods")
+        """``venv.<method_name>(i, *args, **kwargs)`` for each arm i of ``indices``: the
+        per-arm methods of the vector env (e.g. ``restore_reset_rng``)."""
+        method = getattr(self.venv, method_name, None)
+        if method is None:
+            raise AttributeError(f"the vector env has no per-arm method {method_name!r}")
+        return [method(i, *method_args, **method_kwargs) for i in self._get_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
         return [False] * len(self._get_indices(indices))

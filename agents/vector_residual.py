@@ -109,6 +109,10 @@ class ResidualVectorEnv(VectorEnv):
         """``name`` of every arm (``torque_limit``, ``nominal_model``, ``dt``, …)."""
         return self.inner.get_attr(name)
 
+    def restore_reset_rng(self, i: int, state: dict) -> None:
+        """Arm ``i``'s generator back to ``state`` (see ``FaraAT2VectorEnv``)."""
+        self.inner.restore_reset_rng(i, state)
+
     # ------------------------------------------------------------------ base controller
     def _base_torque(self, obs: NDArray, write: NDArray) -> None:
         """One base-controller call per group for every arm; τ_base kept for ``write``.

@@ -30,6 +30,8 @@ class _ArmOptions(FaraAT2Env):
     """One arm's options, validated exactly as ``FaraAT2Env`` validates them, without a
     simulator of its own (the vector env's world holds every arm)."""
 
+    reset_rng_state = None  # the arm generator's state at the start of its latest reset
+
     def _attach(self, render_mode: str | None) -> None:
         pass
 
@@ -164,7 +166,7 @@ class FaraAT2VectorEnv(VectorEnv):
         for i in np.flatnonzero(mask):
             if seeds[i] is not None or self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random(seeds[i])
-            self._batch.reset_arm(i, self._rngs[i], starts[i])
+            self._reset_arm(i, starts[i])
         self._autoreset[mask] = False
         time = np.where(mask, 0.0, self.time)
         return self._batch.obs.copy(), {"time": time, "_time": mask.copy()}
@@ -195,7 +197,7 @@ class FaraAT2VectorEnv(VectorEnv):
         if resetting is not None and resetting.any():
             stepped = ~resetting
             for i in np.flatnonzero(resetting):
-                batch.reset_arm(i, self._rngs[i])
+                self._reset_arm(i)
             reward[resetting] = 0.0
             terminated[resetting] = truncated[resetting] = False
             for key in _STEP_KEYS:
@@ -210,13 +212,26 @@ class FaraAT2VectorEnv(VectorEnv):
             final_obs = np.full(n, None, dtype=object)
             for i in np.flatnonzero(done):
                 final_obs[i] = obs[i].copy()
-                obs[i] = batch.reset_arm(i, self._rngs[i])
+                obs[i] = self._reset_arm(i)
             final_info = {k: v.copy() for k, v in infos.items() if not k.startswith("_")}
             final_info.update({"_" + k: done.copy() for k in list(final_info)})
             infos.update(final_obs=final_obs, _final_obs=done.copy(), final_info=final_info,
                          _final_info=done.copy())
         self._autoreset = done
         return obs, reward, terminated, truncated, infos
+
+    def _reset_arm(self, i: int, q0: NDArray | None = None) -> NDArray:
+        # Recorded so that a resumed training run can redo this reset exactly
+        # (agents.checkpoints reads ``get_attr("reset_rng_state")``).
+        self.arms[i].reset_rng_state = self._rngs[i].bit_generator.state
+        return self._batch.reset_arm(i, self._rngs[i], q0)
+
+    def restore_reset_rng(self, i: int, state: dict) -> None:
+        """Put arm ``i``'s generator back to ``state`` (a ``bit_generator.state``): its
+        next seedless reset draws what the reset recorded with that state drew."""
+        if self._rngs[i] is None:
+            self._rngs[i], _ = seeding.np_random(None)
+        self._rngs[i].bit_generator.state = state
 
     def _check_actions(self, actions: ArrayLike) -> NDArray:
         n = self.num_envs

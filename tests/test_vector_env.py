@@ -382,3 +382,19 @@ def test_vector_reset_options_follow_the_single_env():
         venv.reset(options={"initial_position": np.zeros((3, 3))})
     venv.close()
     single.close()
+
+
+def test_a_recorded_reset_rng_state_redoes_the_reset():
+    """What agents.checkpoints needs for an exact resume: each arm's generator state at
+    its latest reset, and a way back to it."""
+    venv = FaraAT2VectorEnv(num_envs=2, reference="random", initial_position_noise=0.05)
+    venv.reset(seed=3)
+    first, _ = venv.reset()  # seedless: draws a new reference and start per arm
+    states = venv.get_attr("reset_rng_state")
+    assert all(s is not None for s in states)
+    venv.reset()  # moves on
+    for i, state in enumerate(states):
+        venv.restore_reset_rng(i, state)
+    again, _ = venv.reset()
+    np.testing.assert_array_equal(again, first)
+    venv.close()
