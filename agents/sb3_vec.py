@@ -87,20 +87,24 @@ class SB3VecEnv(VecEnv):
         return [None] * self.num_envs
 
 
-def make_vec_env(scenarios: Sequence[str], mode: str, wrapper: dict, env_options: dict | None,
+def make_vec_env(scenarios: Sequence[str], mode: str, config: Any, env_options: dict | None,
                  seed: int, n_envs: int) -> VecEnv:
     """The training ``VecEnv`` of ``n_envs`` arms in one PyBullet world: arm i runs
-    scenario ``scenarios[i % len(scenarios)]`` (as ``agents.train``'s per-process envs do),
-    composed with the base controller by ``ResidualVectorEnv``; seeded with seed + i at
-    the first reset."""
+    scenario ``scenarios[i % len(scenarios)]`` with ``env_options`` on top (as
+    ``agents.envs.make_agent_env`` builds each env of the per-env path, 30 s episodes unless
+    ``episode_length_s`` says otherwise), composed by ``ResidualVectorEnv`` with
+    ``config`` (an ``agents.config.ResidualConfig``); seeded with seed + i at the first reset."""
+    from agents.envs import DEFAULT_EPISODE_S
     from agents.scenarios import scenario_kwargs
     from agents.vector_residual import ResidualVectorEnv
-    from controllers import AFxTSMC
     from fara_gym.vector_env import FaraAT2VectorEnv
 
-    arms = [{**scenario_kwargs(scenarios[i % len(scenarios)]), **(env_options or {})}
-            for i in range(n_envs)]
+    arms = []
+    for i in range(n_envs):
+        options = {**scenario_kwargs(scenarios[i % len(scenarios)]), **(env_options or {})}
+        options.setdefault("episode_length_s", DEFAULT_EPISODE_S)
+        arms.append(options)
     inner = FaraAT2VectorEnv(num_envs=n_envs, autoreset_mode="Disabled", arm_options=arms)
-    venv = SB3VecEnv(ResidualVectorEnv(inner, mode=mode, base_factory=AFxTSMC.from_env, **wrapper))
+    venv = SB3VecEnv(ResidualVectorEnv(inner, mode=mode, config=config))
     venv.seed(seed)
     return venv

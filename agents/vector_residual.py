@@ -1,11 +1,13 @@
 """Residual (or pure) RL over the native vector env: the base controller batched over N arms.
 
-``ResidualVectorEnv`` is ``ControllerActionWrapper`` for a whole ``FaraAT2VectorEnv``:
-the same composition τ = τ_base + M(q)·(g·scale·a) (or τ = scale·a in pure mode), the same
-action repeat, reward terms and agent observation, but one base-controller ``predict``
-for all N arms per physics step (one per group of arms that share a nominal model), and
-one vector-env step. Arm i gives bit for bit what ``ControllerActionWrapper`` over a
-single env gives with the same seed, options and agent actions (tested).
+``ResidualVectorEnv`` is the agent's wrapper stack (``agents.wrappers.wrap_agent_env``:
+``ResidualAction``/``TorqueAction``, ``RewardShaping``, ``ActionRepeat``,
+``AgentObservation``) for a whole ``FaraAT2VectorEnv``: the same composition
+τ = τ_base + M(q)·(g·scale·a) (or τ = scale·a in pure mode), action repeat, reward terms
+and agent observation, but one base-controller ``predict`` for all N arms per physics step
+(one per group of arms that share a nominal model), and one vector-env step. Arm i gives
+bit for bit what that stack over a single env gives with the same seed, options and agent
+actions (tested).
 
 An arm whose episode ends inside an agent step is not used for the rest of that step
 (its further physics substeps are discarded) and is reset at the end of it; the episode's
@@ -23,7 +25,8 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from numpy.typing import ArrayLike, NDArray
 
-from agents.wrappers import LOG_ERROR_FLOOR, MODES, OBS_DIM_AGENT, RESIDUAL_SPACES
+from agents.config import ResidualConfig
+from agents.wrappers import LOG_ERROR_FLOOR, OBS_DIM_AGENT
 from fara_gym.spaces import OBS
 
 
@@ -59,31 +62,27 @@ class ResidualVectorEnv(VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
 
-    def __init__(self, venv: Any, mode: str = "residual",
-                 base_factory: Callable[[Any], Any] | None = None, action_repeat: int = 10,
-                 scale: ArrayLike = 20.0, gate_error: float | None = None,
-                 action_penalty: float = 0.0, log_error_weight: float = 0.0,
-                 hide_residual: bool = False, residual_space: str = "torque") -> None:
-        # The one validation of these options is the single-env wrapper's: build one.
-        from agents.wrappers import ControllerActionWrapper
+    def __init__(self, venv: Any, mode: str = "residual", config: ResidualConfig | None = None,
+                 base_factory: Callable[[Any], Any] | None = None) -> None:
+        from controllers import METHODS
+        from fara_gym.validation import check_choice
 
+        from agents.config import MODES
+
+        check_choice("mode", mode, MODES)
+        config = config or ResidualConfig()
         inner = venv.unwrapped
         if inner.autoreset_mode != AutoresetMode.DISABLED:
             raise ValueError("ResidualVectorEnv needs a FaraAT2VectorEnv with "
                              f"autoreset_mode=DISABLED, got {inner.autoreset_mode}")
-        probe = ControllerActionWrapper(inner.arms[0], mode=mode,
-                                        base_factory=(lambda env: None) if base_factory else None,
-                                        action_repeat=action_repeat, scale=scale,
-                                        gate_error=gate_error, action_penalty=action_penalty,
-                                        log_error_weight=log_error_weight,
-                                        hide_residual=hide_residual, residual_space=residual_space)
-        assert mode in MODES and residual_space in RESIDUAL_SPACES
+        base_factory = base_factory or METHODS[config.base].from_env
         self.venv, self.inner = venv, inner
         self.num_envs = n = inner.num_envs
-        self.mode, self.action_repeat, self.scale = mode, probe.action_repeat, probe.scale
-        self.gate_error, self.action_penalty = gate_error, probe.action_penalty
-        self.log_error_weight, self.hide_residual = probe.log_error_weight, probe.hide_residual
-        self.residual_space = residual_space
+        self.mode, self.action_repeat = mode, config.action_repeat
+        self.scale = config.scale_vector
+        self.gate_error, self.action_penalty = config.gate_error, config.action_penalty
+        self.log_error_weight, self.hide_residual = config.log_error_weight, config.hide_residual
+        self.residual_space = config.residual_space
         self.torque_limit = np.stack([a.torque_limit for a in inner.arms])  # (n, 3)
         self._nominal = [a.nominal_model for a in inner.arms]
         # Arms that share a nominal model share one base controller (one predict per step).
@@ -178,7 +177,8 @@ class ResidualVectorEnv(VectorEnv):
         errors = np.full((repeat, n, 3), np.nan)
         torques = np.full((repeat, n, 3), np.nan)
         # −w Σa² per physics step, as the single wrapper's float(a @ a) (a dot of 3 terms).
-        penalty = self.action_penalty * (a[:, None, :] @ a[:, :, None])[:, 0, 0]
+        shaping = bool(self.action_penalty or self.log_error_weight)
+        penalty = -self.action_penalty * (a[:, None, :] @ a[:, :, None])[:, 0, 0]
         obs = self._obs.copy()
         early_ends: list[tuple[NDArray, dict[str, Any]]] = []  # arms that ended before the last substep
         info: dict[str, Any] = {}
@@ -190,10 +190,11 @@ class ResidualVectorEnv(VectorEnv):
             else:
                 tau = self.scale * a
             new_obs, reward, term, trunc, info = self.venv.step(tau / self.torque_limit)
-            total[live] += reward[live] - penalty[live]
-            if self.log_error_weight:
-                total[live] -= self.log_error_weight * np.sum(
-                    np.log10(1.0 + np.abs(info["tracking_error"][live]) / LOG_ERROR_FLOOR), axis=1)
+            if shaping:  # as RewardShaping: reward + (−w Σa²) + (−w' Σ log10(1 + |e|/1e-7))
+                log_term = -self.log_error_weight * np.sum(
+                    np.log10(1.0 + np.abs(info["tracking_error"]) / LOG_ERROR_FLOOR), axis=1)
+                reward = reward + penalty + log_term
+            total[live] += reward[live]
             errors[j, live] = info["tracking_error"][live]
             torques[j, live] = info["applied_torque"][live]
             obs[live] = new_obs[live]

@@ -47,7 +47,8 @@ def _check_display() -> None:
     import ctypes.util
 
     display = os.environ.get("DISPLAY")
-    hint = "use render_mode='rgb_array' for headless frames"
+    hint = ("use render_mode='rgb_array' for headless frames (Gymnasium's check_env: pass "
+            "skip_render_check=True, or run under xvfb-run)")
     if not display:
         raise RuntimeError(f"render_mode='human' needs a display (DISPLAY is not set); {hint}")
     lib = ctypes.util.find_library("X11")

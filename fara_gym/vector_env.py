@@ -150,7 +150,7 @@ class FaraAT2VectorEnv(VectorEnv):
                 if rows.shape != (n, 3):
                     raise ValueError(f"reset options initial_position must have shape (3,) or "
                                      f"({n}, 3), got {q0.shape}")
-                starts = [arm._check_start(check_vector3(f"reset options initial_position[{i}]",
+                starts = [arm.check_start(check_vector3(f"reset options initial_position[{i}]",
                                                          rows[i]),
                                            f"reset options initial_position[{i}]")
                           for i, arm in enumerate(self.arms)]
@@ -207,6 +207,9 @@ class FaraAT2VectorEnv(VectorEnv):
             infos["_" + key] = stepped
         infos["_time"] = self._all
         obs = batch.obs.copy()
+        if terminated.any():  # as the single env: a run-away arm's last observation clipped
+            obs[terminated] = np.clip(obs[terminated], self.observation_space.low[terminated],
+                                      self.observation_space.high[terminated])
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
             final_obs = np.full(n, None, dtype=object)

@@ -62,6 +62,13 @@ def test_env_reproduces_the_numbers_recorded_before_the_core(name, force, monkey
     ref = np.load(DATA / f"env_reference_{backend}.npz")
     got = run_case(_env_forcing, CASES[name])
     payload = CASES[name]["options"].get("payload_mass", 0.0) > 0
+    # Since the recording, a terminated step's observation is clipped into
+    # observation_space (agents' normalisers see bounded values; info keeps the truth).
+    space = _env_forcing(**CASES[name]["options"]).observation_space
+    ref = dict(ref)
+    ref[f"{name}/obs"] = np.where(ref[f"{name}/terminated"][:, None],
+                                  np.clip(ref[f"{name}/obs"], space.low, space.high),
+                                  ref[f"{name}/obs"])
     for key, value in got.items():
         expected = ref[f"{name}/{key}"]
         assert value.shape == expected.shape, key
@@ -329,7 +336,9 @@ def test_vector_env_options_are_validated(kwargs, match):
 def test_make_vec_uses_the_native_vector_env():
     venv = gym.make_vec("FaraAT2-v0", num_envs=3, vectorization_mode="vector_entry_point")
     assert isinstance(venv.unwrapped, FaraAT2VectorEnv)
-    assert venv.unwrapped.max_episode_steps == fara_gym.EPISODE_STEPS
+    # The registered 30 s episode is the arms' own episode_length_s, as for the single env.
+    assert venv.unwrapped.max_episode_steps is None
+    assert venv.unwrapped.get_attr("episode_length_s") == (fara_gym.EPISODE_S,) * 3
     assert venv.action_space.shape == (3, 3) and venv.observation_space.shape == (3, 19)
     obs, info = venv.reset(seed=0)
     assert obs.shape == (3, 19) and venv.observation_space.contains(obs)

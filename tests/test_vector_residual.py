@@ -1,14 +1,14 @@
-"""The residual composition over the vector env against ControllerActionWrapper over single
-envs, and the SB3 VecEnv adapter."""
+"""The residual composition over the vector env against the agent's wrapper stack over
+single envs (agents.wrappers.wrap_agent_env), and the SB3 VecEnv adapter."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from agents.config import ResidualConfig
 from agents.vector_residual import ResidualVectorEnv, agent_features_batch
-from agents.wrappers import ControllerActionWrapper, agent_features
-from controllers import AFxTSMC
+from agents.wrappers import agent_features, wrap_agent_env
 from fara_gym.env import FaraAT2Env
 from fara_gym.vector_env import FaraAT2VectorEnv
 
@@ -23,7 +23,7 @@ DESIGN = dict(action_repeat=10, scale=10.0, gate_error=0.001, action_penalty=0.0
 def _batched(mode, wrapper, steps, actions):
     venv = ResidualVectorEnv(FaraAT2VectorEnv(num_envs=len(OPTIONS), arm_options=OPTIONS,
                                               autoreset_mode="Disabled"),
-                             mode=mode, base_factory=AFxTSMC.from_env, **wrapper)
+                             mode=mode, config=ResidualConfig(**wrapper))
     obs, _ = venv.reset(seed=3)
     rec = {"obs": [obs], "reward": [], "done": [], "final": []}
     for k in range(steps):
@@ -47,8 +47,7 @@ def test_arm_i_is_the_single_env_wrapper_bit_for_bit(mode, space):
     done = np.array(batch["done"])
     assert done[:, 0].sum() >= 10 and done[:, 3].any()  # ends inside agent steps happened
     for i, options in enumerate(OPTIONS):
-        env = ControllerActionWrapper(FaraAT2Env(**options), mode=mode,
-                                      base_factory=AFxTSMC.from_env, **wrapper)
+        env = wrap_agent_env(FaraAT2Env(**options), mode, ResidualConfig(**wrapper))
         obs, _ = env.reset(seed=3 + i)
         obs_rec, rewards = [obs], []
         for k in range(steps):
@@ -77,13 +76,13 @@ def test_agent_features_batch_is_agent_features_row_by_row():
 
 def test_the_residual_vector_env_needs_disabled_autoreset_and_valid_options():
     with pytest.raises(ValueError, match="DISABLED"):
-        ResidualVectorEnv(FaraAT2VectorEnv(num_envs=2), base_factory=AFxTSMC.from_env)
+        ResidualVectorEnv(FaraAT2VectorEnv(num_envs=2))
     inner = FaraAT2VectorEnv(num_envs=2, autoreset_mode="Disabled")
+    with pytest.raises(ValueError, match="mode"):
+        ResidualVectorEnv(inner, mode="hybrid")
     with pytest.raises(ValueError, match="residual_space"):
-        ResidualVectorEnv(inner, base_factory=AFxTSMC.from_env, residual_space="joint")
-    with pytest.raises(ValueError, match="action_repeat"):
-        ResidualVectorEnv(inner, base_factory=AFxTSMC.from_env, action_repeat=0)
-    venv = ResidualVectorEnv(inner, base_factory=AFxTSMC.from_env)
+        ResidualVectorEnv(inner, config=ResidualConfig(residual_space="joint"))
+    venv = ResidualVectorEnv(inner)
     venv.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(2, 3\)"):
         venv.step(np.zeros((3, 3)))
@@ -100,10 +99,9 @@ def test_sb3_adapter_matches_dummy_vec_env():
     wrapper = dict(DESIGN, residual_space="decoupled")
     ours = SB3VecEnv(ResidualVectorEnv(
         FaraAT2VectorEnv(num_envs=2, arm_options=opts, autoreset_mode="Disabled"),
-        base_factory=AFxTSMC.from_env, **wrapper))
-    theirs = DummyVecEnv([lambda o=o: ControllerActionWrapper(FaraAT2Env(**o),
-                                                              base_factory=AFxTSMC.from_env,
-                                                              **wrapper) for o in opts])
+        config=ResidualConfig(**wrapper)))
+    theirs = DummyVecEnv([lambda o=o: wrap_agent_env(FaraAT2Env(**o), "residual",
+                                                     ResidualConfig(**wrapper)) for o in opts])
     for venv in (ours, theirs):
         venv.seed(5)
     o1, o2 = ours.reset(), theirs.reset()
@@ -138,18 +136,21 @@ def test_batched_training_is_the_per_env_training_bit_for_bit(tmp_path):
     from agents.sb3_vec import SB3VecEnv
     from agents.train import _vec_env, train
 
+    from agents.train import load_hyperparams
+
+    cfg = load_hyperparams("ppo", "residual")
     for batched, cls in ((True, SB3VecEnv), (False, DummyVecEnv)):  # the two paths differ
-        venv = _vec_env("paper", "residual", {"wrapper": {}, "batched": batched}, 0, 2)
+        venv = _vec_env("paper", cfg, 0, 2, batched)
         assert isinstance(venv, cls)
         venv.close()
-    fast = ["env.episode_length_s=0.3", "n_steps=32", "batch_size=32", "n_epochs=1",
+    fast = ["env_kwargs.episode_length_s=0.3", "n_steps=32", "batch_size=32", "n_epochs=1",
             "policy_kwargs.net_arch=[8, 8]"]
     weights = {}
     for batched in (True, False):
         out = tmp_path / str(batched)
         train("residual", "ppo", 128, seed=0, out=out, scenario="paper+payload",
-              overrides=[*fast, f"batched={str(batched).lower()}"], eval_freq=10_000,
-              checkpoint_freq=10_000, progress_bar=False, n_envs=2)
+              overrides=fast, eval_freq=10_000, checkpoint_freq=10_000, progress_bar=False,
+              n_envs=2, batched=batched)
         weights[batched] = PPO.load(str(out / "model.zip"), device="cpu").policy.state_dict()
     for key, value in weights[True].items():
         assert torch.equal(value, weights[False][key]), key
