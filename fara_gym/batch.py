@@ -14,7 +14,7 @@ same seed and options (tested bit for bit).
 
 from __future__ import annotations
 
-from typing import Protocol, Sequence
+from typing import Any, Protocol, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -279,6 +279,27 @@ class ArmBatch:
         o[OBS.torque], o[OBS.time] = 0.0, 0.0
         self.code[i], self.truncated[i] = OK, False
         return o
+
+    def arm_state(self, i: int) -> dict[str, Any]:
+        """Arm ``i``'s episode state (copies): what ``restore_arm`` puts back."""
+        return {"reference": self.references[i], "k": int(self.k[i]),
+                "state": self.state[i].copy(), "prev_tau": self.prev_tau[i].copy(),
+                "obs": self.obs[i].copy()}
+
+    def restore_arm(self, i: int, saved: dict[str, Any]) -> None:
+        """Put arm ``i`` back into the episode state ``saved`` (from ``arm_state``): the
+        simulator, the reference table from that step on, the observation."""
+        arm = self.arms[i]
+        self.references[i] = saved["reference"]
+        self._tables[i] = ReferenceTable(saved["reference"], self.dt, arm.reference_derivatives,
+                                         chunk=TABLE_CHUNK)
+        self.k[i] = saved["k"]
+        self.state[i] = saved["state"]
+        self.prev_tau[i] = saved["prev_tau"]
+        self.obs[i] = saved["obs"]
+        self.sim.reset(i, self.state[i, :3], self.state[i, 3:])
+        self._refill(i, int(self.k[i]))
+        self._margin = 0  # recomputed at the next step
 
     def _refill(self, i: int, k0: int) -> None:
         self.ref[i] = self._tables[i].block(k0)

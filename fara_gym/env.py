@@ -248,8 +248,7 @@ class FaraAT2Env(gym.Env):
                             "(PyBullet allows one GUI per process); make a new env instead")
         return {"init_kwargs": self._init_kwargs, "spec": self.spec,
                 "np_random": self._np_random, "np_random_seed": self._np_random_seed,
-                "reference": self._reference, "step_count": self._step_count, "q": self._q,
-                "qd": self._qd, "prev_tau": self._prev_tau, "obs": self._obs,
+                "arm": self._batch.arm_state(0),
                 "render_size": (self.render_width, self.render_height)}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -259,13 +258,8 @@ class FaraAT2Env(gym.Env):
         self.spec = state["spec"]
         self._np_random = copy.deepcopy(state["np_random"])
         self._np_random_seed = state["np_random_seed"]
-        self._reference = state["reference"]
-        self._table = ReferenceTable(self._reference, self.dt, self.reference_derivatives)
-        self._step_count = state["step_count"]
-        self._q, self._qd = state["q"].copy(), state["qd"].copy()
-        self._prev_tau, self._obs = state["prev_tau"].copy(), state["obs"].copy()
+        self._batch.restore_arm(0, copy.deepcopy(state["arm"]))
         self.render_width, self.render_height = state["render_size"]
-        self._sim.reset(self._q, self._qd)
 
     def close(self) -> None:
         self._batch.close()

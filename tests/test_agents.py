@@ -218,7 +218,7 @@ def test_scenario_mix_cycles_through_the_vector_env_slots():
     with pytest.raises(ValueError, match="unknown scenario"):
         scenario_names("paper+moon")
     venv = _vec_env("paper+payload", load_hyperparams("sac", "residual"), seed=0, n_envs=2)
-    masses = [e.unwrapped.payload_mass for e in venv.envs]
+    masses = list(venv.get_attr("payload_mass"))  # (arms of one world or one env per slot)
     venv.close()
     assert masses == [0.0, 10.0]
 
