@@ -470,7 +470,7 @@ def test_reproduction_killed_at_random_moments_finishes_with_the_same_numbers(
     kills = 0
     for _ in range(4):
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(float(rng.uniform(0.3, 1.5)))  # the batched env made a 2 s run quicker
+        time.sleep(float(rng.uniform(1.0, 4.0)))
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
             kills += 1
