@@ -90,12 +90,24 @@ def _env_wrapper(spec: Any):
     return apply
 
 
-def _vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int):
+def _vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int, batched: bool = True,
+             log=print):
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     names = scenario_names(scenario)
     kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
+    if n_envs > 1 and batched and not cfg.env_wrapper:
+        # N arms in one PyBullet world, the base controller batched over them.
+        from agents.config import split_env_kwargs
+        from agents.sb3_vec import make_vec_env
+        from agents.vector_residual import unbatched_reason
+
+        _, config, env_options = split_env_kwargs(kwargs, cfg.mode)
+        reason = unbatched_reason(config, names)
+        if reason is None:
+            return make_vec_env(names, cfg.mode, config, env_options, seed, n_envs)
+        log(f"fara-gym train: {n_envs} envs on the per-env path: {reason}")
     wrapper = _env_wrapper(cfg.env_wrapper)
 
     from agents.checkpoints import RecordResetRng
@@ -148,7 +160,8 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
           scenario: str | None = None, hyperparams: str | Path | None = None,
           overrides: list[str] | None = None, eval_freq: int = 5000, eval_episodes: int = 1,
           checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True,
-          log=print, snapshot_steps: tuple[int, ...] = ()) -> Path | None:
+          log=print, snapshot_steps: tuple[int, ...] = (), n_envs: int | None = None,
+          batched: bool = True) -> Path | None:
     """Train one agent; return the output folder (None if there was nothing to train).
 
     ``snapshot_steps``: agent steps at which the agent is also saved as ``out/budget_<n>/``
@@ -168,7 +181,8 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
     check_seed("--seed", seed)
     if not all(isinstance(n, (int, np.integer)) and n > 0 for n in snapshot_steps):
         raise ValueError(f"snapshot_steps must be positive agent steps, got {snapshot_steps!r}")
-    cfg = load_hyperparams(algo, mode, hyperparams, overrides)
+    cfg = load_hyperparams(algo, mode, hyperparams,
+                           [*(overrides or []), *([f"n_envs={n_envs}"] if n_envs is not None else [])])
     scenario = scenario or cfg.env_kwargs.get("scenario", "paper")
     names = scenario_names(scenario)
     timesteps = timesteps or cfg.n_timesteps
@@ -243,7 +257,7 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
 
     config = {"mode": mode, "algo": algo, "env_id": MODES[mode], "timesteps": timesteps,
               "seed": seed, "scenario": scenario, "hyperparams": block}
-    venv = _vec_env(scenario, cfg, seed, cfg.n_envs)
+    venv = _vec_env(scenario, cfg, seed, cfg.n_envs, batched, log=log)
     eval_env = _vec_env(names[-1], cfg, seed + 1000, 1)
     normalize = cfg.normalize is not False
     if normalize:

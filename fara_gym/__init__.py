@@ -10,7 +10,7 @@ from fara_gym.model import ArmParameters, RobotModel
 from fara_gym.spaces import OBS, OBS_DIM, action_to_torque, torque_to_action
 
 __all__ = ["ArmParameters", "RobotModel", "OBS", "OBS_DIM", "action_to_torque",
-           "torque_to_action", "FaraAT2Env"]
+           "torque_to_action", "FaraAT2Env", "FaraAT2VectorEnv"]
 __version__ = "0.1.0"
 
 EPISODE_STEPS = 30_000  # 30 s at the paper's 1 ms step
@@ -21,6 +21,7 @@ if "FaraAT2-v0" not in registry:
     # would silently win over `gym.make(..., episode_length_s=31)`. `max_episode_steps=n`
     # still adds one (and so can only shorten an episode).
     register(id="FaraAT2-v0", entry_point="fara_gym.env:FaraAT2Env",
+             vector_entry_point="fara_gym.vector_env:FaraAT2VectorEnv",
              kwargs={"episode_length_s": EPISODE_S})
 # The agents' tasks (residual RL on top of a base controller, pure RL). Entry points are
 # strings, so this does not import `agents` (a layer above): Gymnasium imports it on make.
@@ -36,4 +37,7 @@ def __getattr__(name: str):
     if name == "FaraAT2Env":
         from fara_gym.env import FaraAT2Env
         return FaraAT2Env
+    if name == "FaraAT2VectorEnv":
+        from fara_gym.vector_env import FaraAT2VectorEnv
+        return FaraAT2VectorEnv
     raise AttributeError(name)

@@ -8,11 +8,11 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fara_gym.disturbances import friction_torque
-from fara_gym.model import RobotModel
-from fara_gym.plants import DEFAULT_PLANT, PlantReading, file_arm, get_plant
-from fara_gym.references import DERIVATIVE_MODES, ReferenceTable, random_reference
-from fara_gym.sim import BulletArm
+from fara_gym.batch import INFO_ARRAYS, INFO_SCALARS, ArmBatch
+from fara_gym.kernels import INFO
+from fara_gym.model import ArmParameters, RobotModel
+from fara_gym.plants import DEFAULT_PLANT, PlantReading, get_plant
+from fara_gym.references import DERIVATIVE_MODES
 from fara_gym.spaces import OBS, OBS_DIM
 from fara_gym.validation import (ValidationError, check_bool, check_choice, check_keys,
                                  check_number, check_vector3)
@@ -54,6 +54,9 @@ class FaraAT2Env(gym.Env):
     and time-varying external torques tracks a joint-space reference at a fixed 1 ms step.
     The controller's knowledge of the arm is ``nominal_model`` = (1 − mismatch) × the
     true model (``model``); both are exposed so a controller can be built from the env.
+    The env is the batch of one of the shared core ``fara_gym.batch.ArmBatch`` (one
+    compiled call before PyBullet's step and one after); ``fara_gym.FaraAT2VectorEnv`` is
+    the batch of N and gives, per arm, exactly this env's numbers.
 
     ## Action Space
     ``Box(-1, 1, (3,), float64)``: torques normalised by ``torque_limit``, τ = a · τ_max.
@@ -169,7 +172,7 @@ class FaraAT2Env(gym.Env):
                                     strict_low=True)
         self.max_position = _scalar("max_position", max_position, 0.0, MAX_POSITION_BOUND,
                                     strict_low=True)
-        self._check_start(self.initial_position, "initial_position")
+        self.check_start(self.initial_position, "initial_position")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of "
                              f"{self.metadata['render_modes']}, got {render_mode!r}")
@@ -182,18 +185,12 @@ class FaraAT2Env(gym.Env):
 
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float64)
         self.observation_space = gym.spaces.Box(*self._observation_bounds(), dtype=np.float64)
+        self._attach(render_mode)
 
-        # The packaged URDF holds the default reading; any other arm is loaded rewritten.
-        custom = self.payload_mass > 0 or not np.array_equal(arm.com, file_arm().com)
-        self._sim = BulletArm(self.dt, gui=render_mode == "human",
-                              params=self.model.params if custom else None)
-        self._reference = self.plant.reference()
-        self._table = ReferenceTable(self._reference, self.dt, self.reference_derivatives)
-        self._step_count = 0
-        self._q = np.zeros(3)
-        self._qd = np.zeros(3)
-        self._prev_tau = np.zeros(3)
-        self._obs = np.zeros(OBS_DIM)
+    def _attach(self, render_mode: str | None) -> None:
+        """Build the simulator: this env is the batch of one of the shared core."""
+        self._batch = ArmBatch([self], self.dt, gui=render_mode == "human")
+        self._action = np.empty((1, 3))  # the core's action buffer
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -204,77 +201,44 @@ class FaraAT2Env(gym.Env):
         if options is not None:
             check_keys("reset options", options, RESET_OPTIONS)
             if "initial_position" in options:
-                q0 = self._check_start(_vector3("reset options initial_position",
+                q0 = self.check_start(_vector3("reset options initial_position",
                                                 options["initial_position"]),
                                        "reset options initial_position")
         super().reset(seed=seed)
-        if self.reference_kind == "random":
-            self._reference = random_reference(self.np_random)
-        self._table = ReferenceTable(self._reference, self.dt, self.reference_derivatives)
-        if self.initial_position_noise > 0:
-            q0 += self.np_random.uniform(-self.initial_position_noise,
-                                         self.initial_position_noise, size=3)
-        self._q, self._qd = q0, np.zeros(3)
-        self._sim.reset(self._q, self._qd)
-        self._step_count = 0
-        self._prev_tau = np.zeros(3)
-        self._obs = self._observation()
-        return self._obs.copy(), {"time": 0.0}
+        obs = self._batch.reset_arm(0, self.np_random, q0)
+        return obs.copy(), {"time": 0.0}
 
     def step(self, action: ArrayLike):
         if self._sim.client < 0:
             self._check_open("step")
-        a = self._check_action(action)
-        clipped = np.abs(a) > 1.0
-        tau = (np.clip(a, -1.0, 1.0) if clipped.any() else a) * self.torque_limit
-        t = self.time
-        q, qd = self._q, self._qd
-        tau_d = self.disturbance_scale * self.plant.disturbance(t) if self.disturbance else np.zeros(3)
-        f_r = friction_torque(qd) if self.friction else np.zeros(3)
-        lumped = self._lumped_disturbance(q, qd, tau, f_r + tau_d)
-
-        self._sim.step(tau - f_r - tau_d)
-        self._step_count += 1
-        q_new, qd_new = self._sim.state()
-
-        reason = self._divergence(q_new, qd_new)
-        if reason and not (np.all(np.isfinite(q_new)) and np.all(np.isfinite(qd_new))):
-            obs = self._obs.copy()  # never hand NaN to the caller
-        else:
-            self._q, self._qd = q_new, qd_new
-            obs = self._obs = self._observation(prev_tau=tau)
-        e = obs[OBS.q] - obs[OBS.q_ref]
-        ed = obs[OBS.qd] - obs[OBS.qd_ref]
-        rate = (tau - self._prev_tau) / self.torque_limit
-        terms = {
-            "reward_tracking": -self.w_pos * float(e @ e),
-            "reward_velocity": -self.w_vel * float(ed @ ed),
-            "reward_torque_rate": -self.w_rate * float(rate @ rate),
-        }
-        self._prev_tau = tau.copy()  # info hands tau to the caller
-        truncated = (self.episode_length_s is not None
-                     and self.time >= self.episode_length_s - 0.5 * self.dt)
-        info = {
-            "time": self.time,
-            "tracking_error": e,
-            "velocity_error": ed,
-            "applied_torque": tau,
-            "disturbance_torque": tau_d,
-            "friction_torque": f_r,
-            "lumped_disturbance": lumped,
-            "action_clipped": clipped,
-            "termination_reason": reason,
-            **terms,
-        }
+        self._action[0] = self._check_action(action)
+        batch = self._batch
+        if batch.step(self._action) >= 0:
+            raise ValueError(f"action must be finite (no NaN or inf), got {self._action[0]}")
+        reason = batch.reason(0) if batch.code.item(0) else ""
+        info = self._info(reason)
         if self.render_mode == "human":
             self.render()
+        obs = batch.obs[0].copy()  # the caller may modify it without touching the env's state
         if reason:
             # A run-away arm overshoots the bound it is stopped at (q̇ = 50.36 > 50 rad/s):
             # the last observation is clipped into observation_space (info keeps the truth).
             obs = np.clip(obs, self.observation_space.low, self.observation_space.high)
-        else:
-            obs = obs.copy()  # the caller may modify it without touching the env's state
-        return obs, float(sum(terms.values())), bool(reason), bool(truncated), info
+        return obs, self._reward(), bool(reason), bool(batch.truncated[0]), info
+
+    def _reward(self) -> float:
+        """This step's reward: reward_tracking + reward_velocity + reward_torque_rate."""
+        return float(self._batch.info[0, INFO.reward])
+
+    def _info(self, reason: str) -> dict[str, Any]:
+        """This step's info: arrays (3,) of one fresh copy of the core's row, and scalars."""
+        row = self._batch.info[0].copy()
+        info = {name: row[sl] for name, sl in INFO_ARRAYS}
+        info["action_clipped"] = self._batch.clipped[0].copy()
+        for name, col in INFO_SCALARS:
+            info[name] = row.item(col)
+        info["termination_reason"] = reason
+        return info
 
     render_width, render_height = 480, 360  # px of an "rgb_array" frame
 
@@ -293,8 +257,7 @@ class FaraAT2Env(gym.Env):
                             "(PyBullet allows one GUI per process); make a new env instead")
         return {"init_kwargs": self._init_kwargs, "spec": self.spec,
                 "np_random": self._np_random, "np_random_seed": self._np_random_seed,
-                "reference": self._reference, "step_count": self._step_count, "q": self._q,
-                "qd": self._qd, "prev_tau": self._prev_tau, "obs": self._obs,
+                "arm": self._batch.arm_state(0),
                 "render_size": (self.render_width, self.render_height)}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -304,16 +267,16 @@ class FaraAT2Env(gym.Env):
         self.spec = state["spec"]
         self._np_random = copy.deepcopy(state["np_random"])
         self._np_random_seed = state["np_random_seed"]
-        self._reference = state["reference"]
-        self._table = ReferenceTable(self._reference, self.dt, self.reference_derivatives)
-        self._step_count = state["step_count"]
-        self._q, self._qd = state["q"].copy(), state["qd"].copy()
-        self._prev_tau, self._obs = state["prev_tau"].copy(), state["obs"].copy()
+        self._batch.restore_arm(0, copy.deepcopy(state["arm"]))
         self.render_width, self.render_height = state["render_size"]
-        self._sim.reset(self._q, self._qd)
 
     def close(self) -> None:
-        self._sim.close()
+        self._batch.close()
+
+    @property
+    def _sim(self):
+        """The PyBullet world of this env's one arm (``fara_gym.sim.BulletWorld``)."""
+        return self._batch.sim
 
     # ------------------------------------------------------------------ helpers
     def _check_open(self, what: str) -> None:
@@ -321,7 +284,7 @@ class FaraAT2Env(gym.Env):
             raise RuntimeError(f"FaraAT2Env.{what}() after close(): the simulator is "
                                f"disconnected; make a new env")
 
-    def _check_start(self, q0: NDArray, name: str) -> NDArray:
+    def check_start(self, q0: NDArray, name: str) -> NDArray:
         """A start state inside the divergence bound: |q0| + noise ≤ max_position."""
         reach = float(np.abs(q0).max()) + self.initial_position_noise
         if reach > self.max_position:
@@ -333,17 +296,18 @@ class FaraAT2Env(gym.Env):
     @property
     def time(self) -> float:
         """Simulated time of the current state [s]."""
-        return self._step_count * self.dt
+        return int(self._batch.k[0]) * self.dt
 
     @property
     def tracking_error(self) -> NDArray:
         """q − q_d (3,) [rad] of the current observation."""
-        return self._obs[OBS.q] - self._obs[OBS.q_ref]
+        obs = self._batch.obs[0]
+        return obs[OBS.q] - obs[OBS.q_ref]
 
     @property
     def reference(self):
         """The reference of the current episode (``fara_gym.references.SinusoidReference``)."""
-        return self._reference
+        return self._batch.references[0]
 
     def _observation_bounds(self) -> tuple[NDArray, NDArray]:
         # Finite where the env enforces a bound (q and q̇ end the episode beyond them; the
@@ -358,33 +322,9 @@ class FaraAT2Env(gym.Env):
         low[OBS.time] = 0.0
         return low, high
 
-    def _observation(self, prev_tau: NDArray | None = None) -> NDArray:
-        pos, vel, acc = self._table.at(self._step_count)
-        tau = np.zeros(3) if prev_tau is None else prev_tau
-        return np.concatenate((self._q, self._qd, pos, vel, acc, tau, [self.time]))
-
-    def _lumped_disturbance(self, q: NDArray, qd: NDArray, tau: NDArray,
-                            resist: NDArray) -> NDArray:
-        """The paper's D (eq. 4) [rad/s²]: true q̈ minus what the nominal model predicts.
-
-        D = q̈ − Ŵ⁻¹(τ − ĥ), with q̈ = W⁻¹(τ − h − f_r − τ_d) from the true model, which is
-        the acceleration PyBullet's step applies (checked in the tests).
-        """
-        if self.nominal_model.params is self.model.params:
-            # Ŵ = s W, ĥ = s h: D = W⁻¹(τ − h − f_r − τ_d) − W⁻¹(τ/s − h), one solve, no h.
-            s = self.nominal_model.scale / self.model.scale
-            rhs = tau * (1.0 - 1.0 / s) - resist
-            return self.model.mass_solve(q, rhs)
-        w, h = self.model.dynamics(q, qd)
-        qdd = np.linalg.solve(w, tau - h - resist)
-        w_n, h_n = self.nominal_model.dynamics(q, qd)
-        return qdd - np.linalg.solve(w_n, tau - h_n)
-
     def _check_action(self, action: ArrayLike) -> NDArray:
         if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == (3,):
-            if np.isfinite(action).all():  # the common case, checked cheaply
-                return action
-            raise ValueError(f"action must be finite (no NaN or inf), got {action}")
+            return action  # the common case; finiteness is checked by the core's step
         try:
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError):
@@ -394,13 +334,3 @@ class FaraAT2Env(gym.Env):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite (no NaN or inf), got {a}")
         return a
-
-    def _divergence(self, q: NDArray, qd: NDArray) -> str:
-        vmax, pmax = float(np.abs(qd).max()), float(np.abs(q).max())
-        if vmax <= self.max_velocity and pmax <= self.max_position:  # the common case, one test
-            return ""
-        if not (np.isfinite(vmax) and np.isfinite(pmax)):
-            return "non-finite state"
-        if vmax > self.max_velocity:
-            return f"joint velocity {vmax:.3g} rad/s exceeds max_velocity={self.max_velocity}"
-        return f"joint position {pmax:.3g} rad exceeds max_position={self.max_position:.4g}"

@@ -127,6 +127,11 @@ class PlantReading:
                          a21 * np.sin(t - np.pi) + a22 * np.cos(2.0 * t - np.pi / 2.0),
                          a31 * np.sin(1.5 * t) + a32 * np.cos(2.0 * t - np.pi / 2.0)), axis=-1)
 
+    def disturbance_amplitudes(self) -> NDArray:
+        """(3, 2) signed amplitudes [N·m] of the two terms of each τ_d,i (what the batched
+        env core's kernels evaluate ``disturbance`` from)."""
+        return np.asarray(self._amp, dtype=np.float64).reshape(3, 2)
+
     def flips(self) -> tuple[str, ...]:
         """The characters this reading reads differently from ``"as_printed"``, named."""
         out = []

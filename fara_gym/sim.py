@@ -8,6 +8,7 @@ inertia recomputed from collision shapes, joint velocity caps.
 
 from __future__ import annotations
 
+import atexit
 import os
 import re
 import tempfile
@@ -63,72 +64,168 @@ def _check_display() -> None:
     x11.XCloseDisplay(handle)
 
 
-class BulletArm:
-    """The FARA-AT2 in its own PyBullet client.
+_URDF_CACHE: dict[bytes, str] = {}
+
+
+def _params_key(params: ArmParameters) -> bytes:
+    return b"".join(np.ascontiguousarray(a).tobytes() for a in
+                    (params.joint_origins, params.com, params.mass, params.inertia))
+
+
+# Inertia from the file; visual shapes parsed once per world and shared by its arms.
+_LOAD_FLAGS = pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_ENABLE_CACHED_GRAPHICS_SHAPES
+ARM_SPACING = 3.0  # m between the bases of the arms of one world (reach ≈ 0.7 m)
+
+
+def _urdf_file(params: ArmParameters | None) -> str:
+    """A temporary URDF file of the arm with ``params``' inertia (the caller deletes it);
+    the text is built once per distinct parameters and process."""
+    key = b"" if params is None else _params_key(params)
+    text = _URDF_CACHE.get(key)
+    if text is None:
+        text = _URDF_CACHE[key] = URDF_PATH.read_text() if params is None else _urdf_with_inertia(params)
+    fd, path = tempfile.mkstemp(suffix=".urdf")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    return path
+
+
+def _load_arm(client: int, path: str, index: int = 0) -> int:
+    """Load arm ``index`` of a world from the URDF at ``path`` into ``client`` as a pure
+    torque plant; returns its body id.
+
+    Arms stand on a grid ``ARM_SPACING`` apart (arm 0 at the origin): overlapping arms
+    would cost the broadphase N² pairs at every step (measured: 64 arms at one point 3.4×
+    slower per arm than spread out), and a fixed base's position does not enter PyBullet's
+    joint-space dynamics (bit for bit the numbers of a lone arm at the origin, tested).
+    Collision filtering is off, so arms never touch whatever their poses."""
+    base = [ARM_SPACING * (index % 16), ARM_SPACING * (index // 16), 0.0]
+    body = pb.loadURDF(path, base, useFixedBase=True, flags=_LOAD_FLAGS,
+                       physicsClientId=client)
+    for link in [-1, *range(N_JOINTS)]:
+        pb.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0,
+                          jointDamping=0.0, maxJointVelocity=1e6, physicsClientId=client)
+        pb.setCollisionFilterGroupMask(body, link, 0, 0, physicsClientId=client)
+    pb.setJointMotorControlArray(body, list(range(N_JOINTS)), pb.VELOCITY_CONTROL,
+                                 forces=[0.0] * N_JOINTS, physicsClientId=client)
+    return body
+
+
+# Idle worlds of closed envs, keyed by the arms' parameters: PyBullet's connect costs
+# ~20 ms and a URDF load ~2 ms, which is what made gym.make("FaraAT2-v0") slow; a closed
+# env's world (its arms reset to q = q̇ = 0, as after a load) is handed to the next env
+# built with the same arms. Bounded, and disconnected at exit.
+_IDLE: dict[tuple[bytes, ...], list[tuple[int, list[int]]]] = {}
+_IDLE_PER_KEY = 2
+_IDLE_MAX_ARMS = 256
+
+
+def idle_clients() -> set[int]:
+    """PyBullet clients of closed envs kept for reuse (no env holds them)."""
+    return {c for worlds in _IDLE.values() for c, _ in worlds}
+
+
+def drain_idle() -> None:
+    """Disconnect every idle world (at exit, or to free them)."""
+    for worlds in _IDLE.values():
+        for c, _ in worlds:
+            if pb.getConnectionInfo(c)["isConnected"]:
+                pb.disconnect(c)
+    _IDLE.clear()
+
+
+atexit.register(drain_idle)
+
+
+def _idle_arms() -> int:
+    return sum(len(bodies) for worlds in _IDLE.values() for _, bodies in worlds)
+
+
+class BulletWorld:
+    """N FARA-AT2 arms in one PyBullet client, stepped together by one ``stepSimulation``.
+
+    The arms do not touch (collision filtering off, bases ``ARM_SPACING`` apart) and each
+    is its own multibody, so PyBullet integrates each exactly as if it were alone (tested
+    bit for bit); what is paid once per world is
+    the ``stepSimulation`` call, what is paid per arm are the two per-body calls
+    (``setJointMotorControlArray``, ``getJointStates``) — the floor of this design.
 
     Args:
         dt: physics step [s].
+        params: one entry per arm: link inertia to load instead of the file's (e.g. with a
+            payload), or None for the packaged URDF.
         gui: open a window (``pybullet.GUI``) instead of ``pybullet.DIRECT``.
-        params: link inertia to load instead of the file's (e.g. with a payload); the
-            packaged URDF is rewritten to a temporary file for the load.
     """
 
-    def __init__(self, dt: float, gui: bool = False, params: ArmParameters | None = None) -> None:
+    def __init__(self, dt: float, params: list[ArmParameters | None], gui: bool = False) -> None:
         self.dt = float(dt)
         self.client = -1
         if gui:
             # PyBullet's GUI calls exit() when it finds no X server; fail politely instead.
             _check_display()
+        self.joints = list(range(N_JOINTS))
+        self._key = None if gui else (repr(self.dt).encode(),) + tuple(
+            b"" if p is None else _params_key(p) for p in params)
+        idle = _IDLE.get(self._key) if self._key is not None else None
+        if idle:
+            self.client, self.bodies = idle.pop()
+            self.n_arms = len(self.bodies)
+            return
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.client < 0:
             raise RuntimeError("could not connect to PyBullet")
         c = self.client  # a new client starts with an empty world
-        pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
-        pb.setTimeStep(self.dt, physicsClientId=c)
-        path = str(URDF_PATH)
-        if params is not None:
-            fd, path = tempfile.mkstemp(suffix=".urdf")
-            with os.fdopen(fd, "w") as f:
-                f.write(_urdf_with_inertia(params))
         try:
-            self.body = pb.loadURDF(path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                                    physicsClientId=c)
-        finally:
-            if params is not None:
-                os.unlink(path)
-        self.joints = list(range(N_JOINTS))
-        for link in [-1, *self.joints]:
-            pb.changeDynamics(self.body, link, linearDamping=0.0, angularDamping=0.0,
-                              jointDamping=0.0, maxJointVelocity=1e6, physicsClientId=c)
-        pb.setJointMotorControlArray(self.body, self.joints, pb.VELOCITY_CONTROL,
-                                     forces=[0.0] * N_JOINTS, physicsClientId=c)
+            pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
+            pb.setTimeStep(self.dt, physicsClientId=c)
+            files: dict[bytes, str] = {}  # one file per distinct arm of this world
+            try:
+                for p in params:
+                    key = b"" if p is None else _params_key(p)
+                    if key not in files:
+                        files[key] = _urdf_file(p)
+                self.bodies = [_load_arm(c, files[b"" if p is None else _params_key(p)], i)
+                               for i, p in enumerate(params)]
+            finally:
+                for path in files.values():
+                    os.unlink(path)
+        except BaseException:
+            self.close()
+            raise
+        self.n_arms = len(self.bodies)
 
-    def reset(self, q: NDArray, qd: NDArray) -> None:
-        """Set joint positions [rad] and velocities [rad/s], each (3,)."""
+    def reset(self, i: int, q: NDArray, qd: NDArray) -> None:
+        """Set arm ``i``'s joint positions [rad] and velocities [rad/s], each (3,)."""
         for j in self.joints:
-            pb.resetJointState(self.body, j, float(q[j]), float(qd[j]), physicsClientId=self.client)
+            pb.resetJointState(self.bodies[i], j, float(q[j]), float(qd[j]),
+                               physicsClientId=self.client)
 
-    def step(self, tau: NDArray) -> None:
-        """Apply joint torques (3,) [N·m] for one step; PyBullet forgets them afterwards."""
-        pb.setJointMotorControlArray(self.body, self.joints, pb.TORQUE_CONTROL,
-                                     forces=tau.tolist(), physicsClientId=self.client)
-        pb.stepSimulation(physicsClientId=self.client)
+    def step(self, tau: NDArray, out: NDArray) -> None:
+        """Apply joint torques ``tau`` (n_arms, 3) [N·m] for one step and write every
+        arm's new (q, q̇) into ``out`` (n_arms, 6) [rad, rad/s]."""
+        c, joints, torque = self.client, self.joints, pb.TORQUE_CONTROL
+        control, get = pb.setJointMotorControlArray, pb.getJointStates
+        if self.n_arms == 1:  # the single env: no loops, no list building
+            body = self.bodies[0]
+            control(body, joints, torque, forces=tau[0].tolist(), physicsClientId=c)
+            pb.stepSimulation(physicsClientId=c)
+            s0, s1, s2 = get(body, joints, physicsClientId=c)
+            out[0] = (s0[0], s1[0], s2[0], s0[1], s1[1], s2[1])
+            return
+        for body, forces in zip(self.bodies, tau.tolist()):
+            control(body, joints, torque, forces=forces, physicsClientId=c)
+        pb.stepSimulation(physicsClientId=c)
+        # One flat list and one array conversion for the whole world.
+        flat = []
+        for body in self.bodies:
+            s0, s1, s2 = get(body, joints, physicsClientId=c)
+            flat += (s0[0], s1[0], s2[0], s0[1], s1[1], s2[1])
+        out.ravel()[:] = flat
 
-    def state(self) -> tuple[NDArray, NDArray]:
-        """Joint positions [rad] and velocities [rad/s], each (3,)."""
-        states = pb.getJointStates(self.body, self.joints, physicsClientId=self.client)
-        q = np.array([s[0] for s in states])
-        qd = np.array([s[1] for s in states])
-        return q, qd
-
-    def mass_matrix(self, q: NDArray) -> NDArray:
-        """PyBullet's own W(q) (3, 3), for cross-checks."""
-        return np.array(pb.calculateMassMatrix(self.body, q.tolist(), physicsClientId=self.client))
-
-    def inverse_dynamics(self, q: NDArray, qd: NDArray, qdd: NDArray) -> NDArray:
-        """PyBullet's own τ = W q̈ + Q q̇ + g (3,), for cross-checks."""
-        return np.array(pb.calculateInverseDynamics(self.body, q.tolist(), qd.tolist(),
-                                                    qdd.tolist(), physicsClientId=self.client))
+    def state(self, i: int = 0) -> tuple[NDArray, NDArray]:
+        """Arm ``i``'s joint positions [rad] and velocities [rad/s], each (3,)."""
+        states = pb.getJointStates(self.bodies[i], self.joints, physicsClientId=self.client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
     def render(self, width: int = 480, height: int = 360) -> NDArray:
         """An RGB frame (height, width, 3) uint8 from the headless tiny renderer."""
@@ -142,8 +239,58 @@ class BulletArm:
         return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3]
 
     def close(self) -> None:
-        """Disconnect; safe to call more than once."""
-        if self.client >= 0:
-            if pb.getConnectionInfo(self.client)["isConnected"]:
-                pb.disconnect(self.client)
-            self.client = -1
+        """Release the world: kept idle for the next env with the same arms (arms reset
+        to q = q̇ = 0) or disconnected; safe to call more than once."""
+        if self.client < 0:
+            return
+        c, self.client = self.client, -1
+        if not pb.getConnectionInfo(c)["isConnected"]:
+            return
+        idle = _IDLE.setdefault(self._key, []) if self._key is not None else None
+        if (idle is not None and len(idle) < _IDLE_PER_KEY
+                and _idle_arms() + len(self.bodies) <= _IDLE_MAX_ARMS):
+            for body in self.bodies:
+                for j in self.joints:
+                    pb.resetJointState(body, j, 0.0, 0.0, physicsClientId=c)
+            idle.append((c, self.bodies))
+        else:
+            pb.disconnect(c)
+
+
+    def mass_matrix(self, q: NDArray, arm: int = 0) -> NDArray:
+        """PyBullet's own W(q) (3, 3) of arm ``arm``, for cross-checks."""
+        return np.array(pb.calculateMassMatrix(self.bodies[arm], np.asarray(q).tolist(),
+                                               physicsClientId=self.client))
+
+    def inverse_dynamics(self, q: NDArray, qd: NDArray, qdd: NDArray, arm: int = 0) -> NDArray:
+        """PyBullet's own τ = W q̈ + Q q̇ + g (3,) of arm ``arm``, for cross-checks."""
+        return np.array(pb.calculateInverseDynamics(
+            self.bodies[arm], np.asarray(q).tolist(), np.asarray(qd).tolist(),
+            np.asarray(qdd).tolist(), physicsClientId=self.client))
+
+
+class BulletArm(BulletWorld):
+    """One FARA-AT2 in its own PyBullet client (a world of one arm), with PyBullet's own
+    dynamics for cross-checks.
+
+    Args:
+        dt: physics step [s].
+        gui: open a window (``pybullet.GUI``) instead of ``pybullet.DIRECT``.
+        params: link inertia to load instead of the file's (e.g. with a payload); the
+            packaged URDF is rewritten to a temporary file for the load.
+    """
+
+    def __init__(self, dt: float, gui: bool = False, params: ArmParameters | None = None) -> None:
+        super().__init__(dt, [params], gui=gui)
+        self.body = self.bodies[0]
+        self._out = np.empty((1, 6))
+
+    def reset(self, q: NDArray, qd: NDArray) -> None:  # type: ignore[override]
+        """Set joint positions [rad] and velocities [rad/s], each (3,)."""
+        super().reset(0, q, qd)
+
+    def step(self, tau: NDArray) -> None:  # type: ignore[override]
+        """Apply joint torques (3,) [N·m] for one step; PyBullet forgets them afterwards."""
+        super().step(np.asarray(tau, dtype=np.float64)[None], self._out)
+
+

@@ -1,0 +1,191 @@
+"""The residual composition over the vector env against the agent's wrapper stack over
+single envs (agents.wrappers.wrap_agent_env), and the SB3 VecEnv adapter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.config import ResidualConfig
+from agents.vector_residual import ResidualVectorEnv, agent_features_batch
+from agents.wrappers import agent_features, wrap_agent_env
+from fara_gym.env import FaraAT2Env
+from fara_gym.vector_env import FaraAT2VectorEnv
+
+# Arms that end inside an agent step (truncation at 15.5 ms, a divergence), a payload, and
+# a nominal model of their own (mismatch 0.4: a second base-controller group).
+OPTIONS = [{"episode_length_s": 0.0155}, {"payload_mass": 10.0, "episode_length_s": 0.2},
+           {"mismatch": 0.4, "disturbance_scale": 2.0}, {"max_velocity": 0.3}]
+DESIGN = dict(action_repeat=10, scale=10.0, gate_error=0.001, action_penalty=0.01,
+              log_error_weight=0.1, hide_residual=True)
+
+
+def _batched(mode, wrapper, steps, actions):
+    venv = ResidualVectorEnv(FaraAT2VectorEnv(num_envs=len(OPTIONS), arm_options=OPTIONS,
+                                              autoreset_mode="Disabled"),
+                             mode=mode, config=ResidualConfig(**wrapper))
+    obs, _ = venv.reset(seed=3)
+    rec = {"obs": [obs], "reward": [], "done": [], "final": []}
+    for k in range(steps):
+        obs, r, term, trunc, info = venv.step(actions[k])
+        rec["obs"].append(obs)
+        rec["reward"].append(r)
+        rec["done"].append(term | trunc)
+        rec["final"].append([info["final_obs"][i] if "final_obs" in info and info["_final_obs"][i]
+                             else None for i in range(len(OPTIONS))])
+    venv.close()
+    return rec
+
+
+@pytest.mark.parametrize("mode, space", [("residual", "decoupled"), ("residual", "torque"),
+                                         ("residual", "acceleration"), ("pure", "torque")])
+def test_arm_i_is_the_single_env_wrapper_bit_for_bit(mode, space):
+    steps, n = 40, len(OPTIONS)
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, n, 3))
+    wrapper = dict(DESIGN, residual_space=space) if mode == "residual" else {"scale": 300.0}
+    batch = _batched(mode, wrapper, steps, actions)
+    done = np.array(batch["done"])
+    assert done[:, 0].sum() >= 10 and done[:, 3].any()  # ends inside agent steps happened
+    for i, options in enumerate(OPTIONS):
+        env = wrap_agent_env(FaraAT2Env(**options), mode, ResidualConfig(**wrapper))
+        obs, _ = env.reset(seed=3 + i)
+        obs_rec, rewards = [obs], []
+        for k in range(steps):
+            obs, r, term, trunc, _ = env.step(actions[k, i])
+            rewards.append(r)
+            assert (term or trunc) == done[k, i]
+            if term or trunc:
+                np.testing.assert_array_equal(batch["final"][k][i], obs)
+                obs, _ = env.reset()
+            obs_rec.append(obs)
+        env.close()
+        np.testing.assert_array_equal(np.array(batch["obs"])[:, i], np.array(obs_rec))
+        np.testing.assert_array_equal(np.array(batch["reward"])[:, i], np.array(rewards))
+
+
+def test_agent_features_batch_is_agent_features_row_by_row():
+    rng = np.random.default_rng(1)
+    obs = rng.normal(0, 1, size=(50, 19))
+    obs[:, 18] = rng.uniform(0, 30, size=50)
+    tau = rng.normal(0, 100, size=(50, 3))
+    scale = np.array([10.0, 20.0, 30.0])
+    batch = agent_features_batch(obs, tau, scale)
+    for i in range(50):
+        np.testing.assert_array_equal(batch[i], agent_features(obs[i], tau[i], scale))
+
+
+def test_the_residual_vector_env_needs_disabled_autoreset_and_valid_options():
+    with pytest.raises(ValueError, match="DISABLED"):
+        ResidualVectorEnv(FaraAT2VectorEnv(num_envs=2))
+    inner = FaraAT2VectorEnv(num_envs=2, autoreset_mode="Disabled")
+    with pytest.raises(ValueError, match="mode"):
+        ResidualVectorEnv(inner, mode="hybrid")
+    with pytest.raises(ValueError, match="residual_space"):
+        ResidualVectorEnv(inner, config=ResidualConfig(residual_space="joint"))
+    venv = ResidualVectorEnv(inner)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(2, 3\)"):
+        venv.step(np.zeros((3, 3)))
+    venv.close()
+
+
+def test_sb3_adapter_matches_dummy_vec_env():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.sb3_vec import SB3VecEnv
+
+    opts = OPTIONS[:2]
+    wrapper = dict(DESIGN, residual_space="decoupled")
+    ours = SB3VecEnv(ResidualVectorEnv(
+        FaraAT2VectorEnv(num_envs=2, arm_options=opts, autoreset_mode="Disabled"),
+        config=ResidualConfig(**wrapper)))
+    theirs = DummyVecEnv([lambda o=o: wrap_agent_env(FaraAT2Env(**o), "residual",
+                                                     ResidualConfig(**wrapper)) for o in opts])
+    for venv in (ours, theirs):
+        venv.seed(5)
+    o1, o2 = ours.reset(), theirs.reset()
+    np.testing.assert_array_equal(o1, o2)
+    actions = np.random.default_rng(2).uniform(-1, 1, size=(30, 2, 3)).astype(np.float32)
+    for a in actions:
+        o1, r1, d1, i1 = ours.step(a)
+        o2, r2, d2, i2 = theirs.step(a)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(d1, d2)
+        for k in np.flatnonzero(d1):
+            np.testing.assert_array_equal(i1[k]["terminal_observation"], i2[k]["terminal_observation"])
+            assert i1[k]["TimeLimit.truncated"] == i2[k]["TimeLimit.truncated"]
+    assert d1.dtype == bool and ours.get_attr("dt") == [0.001, 0.001]
+    ends = [info["episode"] for info in i1 if "episode" in info]  # Monitor's statistics
+    assert ends and all(e["l"] >= 1 for e in ends)
+    ours.close()
+    theirs.close()
+
+
+@pytest.mark.slow
+def test_batched_training_is_the_per_env_training_bit_for_bit(tmp_path):
+    """PPO with n_envs=2 through the one-world vector env and through SB3's DummyVecEnv of
+    single envs: the same observations, rewards and dones, so the same trained weights."""
+    pytest.importorskip("stable_baselines3")
+    import torch
+    from stable_baselines3 import PPO
+
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.sb3_vec import SB3VecEnv
+    from agents.train import _vec_env, train
+
+    from agents.train import load_hyperparams
+    from agents.vector_residual import UNBATCHED_OPTIONS
+
+    # The options the batched stack does not implement, switched off (with any of them on,
+    # training takes the per-env path: test_unbatched_options_take_the_per_env_path).
+    plain = [f"env_kwargs.{k}={v}" for k, v in UNBATCHED_OPTIONS.items()]
+    cfg = load_hyperparams("ppo", "residual", overrides=plain)
+    for batched, cls in ((True, SB3VecEnv), (False, DummyVecEnv)):  # the two paths differ
+        venv = _vec_env("paper", cfg, 0, 2, batched)
+        assert isinstance(venv, cls)
+        venv.close()
+    fast = ["env_kwargs.episode_length_s=0.3", "n_steps=32", "batch_size=32", "n_epochs=1",
+            "policy_kwargs.net_arch=[8, 8]", *plain]
+    weights = {}
+    for batched in (True, False):
+        out = tmp_path / str(batched)
+        train("residual", "ppo", 128, seed=0, out=out, scenario="paper+payload",
+              overrides=fast, eval_freq=10_000, checkpoint_freq=10_000, progress_bar=False,
+              n_envs=2, batched=batched)
+        weights[batched] = PPO.load(str(out / "model.zip"), device="cpu").policy.state_dict()
+    for key, value in weights[True].items():
+        assert torch.equal(value, weights[False][key]), key
+    import json
+
+    assert json.loads((tmp_path / "True" / "config.json").read_text())["hyperparams"]["n_envs"] == 2
+
+
+@pytest.mark.parametrize("option, value", [("gate_floor", 0.005), ("active_after_s", 1.5),
+                                           ("residual_filter_s", 0.2), ("features", "no_time")])
+def test_unbatched_options_take_the_per_env_path(option, value):
+    """A residual option the batched stack does not implement must not be silently dropped:
+    training falls back to SB3's per-env path (said in the log), and the vector env refuses."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.config import ResidualConfig
+    from agents.train import _vec_env, load_hyperparams
+    from agents.vector_residual import UNBATCHED_OPTIONS, ResidualVectorEnv
+
+    off = {k: v for k, v in UNBATCHED_OPTIONS.items() if k != option}
+    overrides = [f"env_kwargs.{k}={v}" for k, v in off.items()] + [f"env_kwargs.{option}={value}"]
+    if option == "gate_floor":
+        overrides.append("env_kwargs.gate_error=0.005")
+    cfg = load_hyperparams("ppo", "residual", overrides=overrides)
+    said = []
+    venv = _vec_env("paper", cfg, 0, 2, True, log=said.append)
+    try:
+        assert isinstance(venv, DummyVecEnv) and option in said[0], said
+    finally:
+        venv.close()
+    with pytest.raises(ValueError, match=option):
+        ResidualVectorEnv(None, "residual", ResidualConfig(**{option: value, **(
+            {"gate_error": 0.005} if option == "gate_floor" else {})}))
