@@ -224,16 +224,17 @@ def run_study(out: str | Path, grid=DEFAULT_GRID, designs: dict[str, Design] | N
     cluster (``ray start --head`` on one machine, ``ray start --address`` on the others;
     ``out`` must then be a folder every node sees); None: Ray in this process, ``cpus``
     logical CPUs (default: all). One CPU per trial."""
+    out = Path(out).resolve()
+    # Every input checked first: a bad one is named whether or not Ray is installed.
+    suite(suite_name)
+    if not duration_s > 1.5:
+        raise ValueError(f"duration must be > 1.5 s (the steady-state window starts there), got {duration_s}")
+    specs = grid_specs(grid, designs)
     try:
         import ray
         from ray import tune
     except ImportError:
         raise ValueError("the RL study needs Ray Tune: pip install \".[study]\"") from None
-    out = Path(out).resolve()
-    suite(suite_name)  # a bad name fails before Ray starts
-    if not duration_s > 1.5:
-        raise ValueError(f"duration must be > 1.5 s (the steady-state window starts there), got {duration_s}")
-    specs = grid_specs(grid, designs)
     study = {"out": str(out), "suite": suite_name, "duration_s": float(duration_s)}
     out.mkdir(parents=True, exist_ok=True)
     (out / "runs").mkdir(exist_ok=True)

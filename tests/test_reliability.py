@@ -466,11 +466,18 @@ def test_reproduction_killed_at_random_moments_finishes_with_the_same_numbers(
     out = tmp_path / "rep"
     cmd = [sys.executable, "-m", "fara_gym", "reproduce", "--out", str(out), "--duration", "2",
            "--jobs", "2", "--no-figures", "--experiments", "example2"]
+    # The kill moments are fractions of how long this command takes here, uninterrupted,
+    # measured now (a fixed window in seconds missed every run on a quiet machine, and would
+    # on a slow one kill only at start-up).
+    start = time.monotonic()
+    subprocess.run([*cmd[:5], str(tmp_path / "timing"), *cmd[6:]], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    whole = time.monotonic() - start
     rng = np.random.default_rng(170)
     kills = 0
     for _ in range(4):
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(float(rng.uniform(1.0, 4.0)))
+        time.sleep(float(rng.uniform(0.1, 0.9)) * whole)
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
             kills += 1

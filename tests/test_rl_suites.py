@@ -174,7 +174,7 @@ def test_gate_opens_above_the_floor_and_only_after_the_start_time():
     env = ControllerActionWrapper(FaraAT2Env(), scale=10.0,
                                   gate_error=5e-3, **GATED)
     env.reset(seed=0)
-    obs = env.unwrapped._obs.copy()
+    obs = env.unwrapped._batch.obs[0].copy()
     a = np.ones(3)
     obs[OBS.time] = 2.0
     obs[OBS.q] = obs[OBS.q_ref] + np.array([0.0, 0.0, 4.9e-3])    # every joint inside the floor
@@ -208,7 +208,7 @@ def test_no_time_features_do_not_see_the_clock():
     env = ControllerActionWrapper(FaraAT2Env(), features="no_time")
     obs, _ = env.reset(seed=0)
     assert obs.shape == env.observation_space.shape == (18,)
-    raw = env.unwrapped._obs.copy()
+    raw = env.unwrapped._batch.obs[0].copy()
     late = raw.copy()
     late[OBS.time] = 7.3
     from agents.wrappers import agent_features
