@@ -40,3 +40,16 @@ def test_the_table_reports_ratios_with_and_without_the_peer(tmp_path):
     assert "Reacher" not in without and "N=64" in without
     bench.plot_worlds(_results(False), tmp_path / "w.png")
     assert (tmp_path / "w.png").stat().st_size > 1000
+
+
+def test_the_rl_measurements_run_on_the_shipped_configuration():
+    # They read agents/hyperparams and the agents' API: a change there must not leave
+    # `fara-gym bench` broken behind a green suite (it once indexed the old dict block).
+    import pytest
+
+    pytest.importorskip("stable_baselines3")
+    wrapper = bench.bench_residual_wrapper(60, 1, arms=2)
+    assert wrapper["arms"] == 2 and wrapper["single_s_per_agent_step"] > 0
+    assert wrapper["batched_s_per_agent_step_per_arm"] > 0
+    ppo = bench.bench_ppo_training(arms=2, rollouts=1)
+    assert ppo["single_steps_per_s"] > 0 and ppo["batched_steps_per_s"] > 0

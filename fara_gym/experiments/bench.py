@@ -308,23 +308,41 @@ def bench_residual_sac(n: int, repeats: int) -> float | None:
         env.close()
 
 
+def _batchable_config(n_envs: int = 1):
+    """The shipped PPO residual block with the options the batched stack does not implement
+    switched off (``agents.vector_residual.UNBATCHED_OPTIONS``), so that the single-env and
+    the batched paths run the same design and are timed like for like."""
+    from agents.config import split_env_kwargs
+    from agents.train import load_hyperparams
+    from agents.vector_residual import UNBATCHED_OPTIONS
+
+    cfg = load_hyperparams("ppo", "residual", overrides=[
+        f"n_envs={n_envs}", *(f"env_kwargs.{k}={v}" for k, v in UNBATCHED_OPTIONS.items())])
+    kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
+    _, config, env_options = split_env_kwargs(kwargs, "residual")
+    return cfg, config, env_options
+
+
 def bench_residual_wrapper(n: int, repeats: int, arms: int = 16) -> dict[str, float] | None:
-    """Per agent step and arm: the residual composition (the default design: 10 physics
-    steps with AFxTSMC, decoupled residual, hidden from the observer) over one env
-    (``ControllerActionWrapper``) and over ``arms`` arms of one world (``ResidualVectorEnv``)."""
+    """Per agent step and arm: the residual composition of the shipped PPO design (10
+    physics steps with AFxTSMC, decoupled residual hidden from the observer; the options
+    the batched stack lacks switched off on both sides) over one env (the agent's wrapper
+    stack) and over ``arms`` arms of one world (``ResidualVectorEnv``)."""
     try:
-        from agents.train import load_hyperparams, make_env
+        from agents.envs import make_agent_env
         from agents.vector_residual import ResidualVectorEnv
     except ImportError:
         return None
     from controllers import AFxTSMC
     from fara_gym.vector_env import FaraAT2VectorEnv
 
-    wrapper = load_hyperparams("ppo", "residual")["wrapper"]
-    single = make_env("paper", "residual", wrapper)
+    cfg, config, env_options = _batchable_config()
+    single = make_agent_env("residual", scenario="paper", **{k: v for k, v in cfg.env_kwargs.items()
+                                                              if k != "scenario"})
     single.reset(seed=0)
-    batched = ResidualVectorEnv(FaraAT2VectorEnv(num_envs=arms, autoreset_mode="Disabled"),
-                                base_factory=AFxTSMC.from_env, **wrapper)
+    batched = ResidualVectorEnv(FaraAT2VectorEnv(num_envs=arms, autoreset_mode="Disabled",
+                                                 **env_options),
+                                "residual", config, base_factory=AFxTSMC.from_env)
     batched.reset(seed=0)
     a1 = np.full(3, 0.1, dtype=np.float32)
     an = np.full((arms, 3), 0.1, dtype=np.float32)
@@ -338,27 +356,25 @@ def bench_residual_wrapper(n: int, repeats: int, arms: int = 16) -> dict[str, fl
 
 def bench_ppo_training(arms: int = 16, rollouts: int = 2) -> dict[str, float] | None:
     """Residual PPO agent steps per second of ``model.learn`` (rollouts and updates; the
-    setup excluded), ``agents/hyperparams/ppo.yml`` as ``fara-gym train`` uses it but for
-    n_envs: 1 env (SB3's DummyVecEnv of one wrapped env) against ``arms`` arms of one world."""
+    setup excluded), the shipped PPO block as ``fara-gym train`` uses it (the options the
+    batched stack lacks switched off) for 1 env (SB3's DummyVecEnv of one wrapped env)
+    against ``arms`` arms of one world."""
     try:
         import torch
         from stable_baselines3 import PPO
         from stable_baselines3.common.vec_env import VecNormalize
 
-        from agents.train import _vec_env, load_hyperparams, zero_last_layer
+        from agents.train import _vec_env, resolve_policy
     except ImportError:
         return None
     torch.set_num_threads(1)  # as agents.train does
     out: dict[str, float] = {"arms": arms}
     for label, n_envs in (("single", 1), ("batched", arms)):
-        hp = load_hyperparams("ppo", "residual", overrides=[f"n_envs={n_envs}"])
-        venv = VecNormalize(_vec_env("paper", "residual", hp, 0, n_envs), norm_obs=True,
+        cfg, _, _ = _batchable_config(n_envs)
+        venv = VecNormalize(_vec_env("paper", cfg, 0, n_envs), norm_obs=True,
                             norm_reward=False, clip_obs=10.0)
-        kwargs = {k: v for k, v in hp.items()
-                  if k not in ("n_envs", "normalize_obs", "wrapper", "env", "batched")}
-        model = PPO("MlpPolicy", venv, seed=0, device="cpu", **kwargs)
-        zero_last_layer(model, "ppo")
-        steps = rollouts * hp["n_steps"] * n_envs
+        model = PPO(resolve_policy(cfg.policy), venv, seed=0, device="cpu", **cfg.algo_kwargs)
+        steps = rollouts * cfg.algo_kwargs["n_steps"] * n_envs
         t0 = time.perf_counter()
         model.learn(steps)
         out[f"{label}_steps_per_s"] = steps / (time.perf_counter() - t0)
