@@ -135,9 +135,17 @@ def bench_env_step(n: int, repeats: int) -> float:
 
     env = FaraAT2Env(episode_length_s=None)
     env.reset(seed=0)
-    action = np.zeros(3)
-    # Gravity compensation keeps the arm near its start, so n steps stay far from the bounds.
-    action[:] = env.model.gravity(env.initial_position) / env.torque_limit
+    try:
+        return _time(_holding_step(env), n, repeats)
+    finally:
+        env.close()
+
+
+def _holding_step(env) -> Callable[[], Any]:
+    """One ``env.step`` per call under gravity compensation, which keeps the arm near its
+    start, reset every 2000 calls, so any number of calls stays far from the bounds."""
+    base = env.unwrapped
+    action = base.model.gravity(base.initial_position) / base.torque_limit
     state = {"k": 0}
 
     def step():
@@ -146,10 +154,7 @@ def bench_env_step(n: int, repeats: int) -> float:
             env.reset(seed=0)
         env.step(action)
 
-    try:
-        return _time(step, n, repeats)
-    finally:
-        env.close()
+    return step
 
 
 def bench_creation(repeats: int) -> dict[str, float]:
@@ -189,15 +194,8 @@ def bench_single_vs_reacher(n: int, repeats: int) -> dict[str, float] | None:
     ours = gym.make("FaraAT2-v0")
     ours.reset(seed=0)
     reacher.reset(seed=0)
-    a_ours = ours.unwrapped.model.gravity(ours.unwrapped.initial_position) / ours.unwrapped.torque_limit
+    step_ours = _holding_step(ours)
     a_peer = np.zeros(reacher.action_space.shape, dtype=reacher.action_space.dtype)
-    state = {"k": 0}
-
-    def step_ours():
-        state["k"] += 1
-        if state["k"] % 2000 == 0:
-            ours.reset(seed=0)
-        ours.step(a_ours)
 
     try:  # (Reacher steps on past its 50-step limit: allowed, and the same cost)
         times = _interleaved({"env_step_s": step_ours, "reacher_step_s": lambda: reacher.step(a_peer)},
