@@ -139,13 +139,6 @@ def resolve_policy(name: str) -> Any:
         raise ValueError(f"policy {name!r} is not an importable class") from None
 
 
-def zero_last_layer(model: Any, algo: str) -> None:
-    """Make the deterministic action exactly 0 (``agents.policies.zero_actor_mean``)."""
-    from agents.policies import zero_actor_mean
-
-    zero_actor_mean(model.policy)
-
-
 def _final_model_steps(out: Path) -> int | None:
     """Agent steps of the finished run in ``out`` (its ``model.zip``), or None."""
     if not (out / "model.zip").is_file():
