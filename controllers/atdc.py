@@ -8,6 +8,8 @@ import numpy as np
 
 from controllers.base import ControllerPolicy, StepModel
 from controllers.config import NON_NEGATIVE, POSITIVE, check_fields
+from controllers.laws import (as_record, as_struct, atdc_adapt, atdc_law, atdc_step, atdc_surface,
+                              record_type)
 
 DECAY_READINGS = ("proportional", "exponential")
 
@@ -59,8 +61,35 @@ class ATDCConfig:
         return replace(cls(), w_bar=4.0)
 
 
+# What the laws read: the numeric fields and the decay reading as a flag.
+ATDCParams = record_type(ATDCConfig, "ATDCParams", derived=("decay_proportional",))
+
+
 class ATDC(ControllerPolicy):
+    """A3. The laws are ``controllers.laws.atdc_surface``, ``atdc_adapt`` (eq. 35) and
+    ``atdc_law``; with a numba-backed nominal model each call is one compiled step
+    (``controllers.laws.atdc_step``) calling the same laws."""
+
     config_class = ATDCConfig
+
+    def __init__(self, nominal_model, dt, torque_limit, config: ATDCConfig | None = None):
+        super().__init__(nominal_model, dt, torque_limit, config)
+        self.params = as_record(ATDCParams, self.config,
+                                decay_proportional=self.config.decay == "proportional")
+        self._struct = as_struct(self.params)
+
+    def _compute_torque(self, obs, reset):
+        if self.nominal_model.backend != "numba":
+            return super()._compute_torque(obs, reset)
+        model = self.nominal_model
+        out = np.empty((6, obs.shape[0], 3))
+        atdc_step(obs, np.ascontiguousarray(reset, dtype=np.bool_), *model.basis_coefficients,
+                  model.scale, self._struct, self.dt, self.integral, self.gain, self._qd_prev,
+                  self._started, out)
+        s, gain, u_eq, u_r, tau, n_hat = out
+        self.internals = {"s": s, "gain": gain, "u_eq": u_eq, "u_r": u_r, "torque": tau,
+                          "n_hat": n_hat}
+        return tau
 
     def _allocate(self, n):
         self.integral = np.zeros((n, 3))  # ∫e dt [rad·s]
@@ -74,26 +103,22 @@ class ATDC(ControllerPolicy):
         self._started[mask] = False
 
     def _control(self, m: StepModel, reset):
-        c, dt = self.config, self.dt
+        p, dt = self.params, self.dt
         e, ed = -m.e1, -m.e2
         self.integral = self.integral + dt * e
-        s = ed + c.kd * e + c.kp * self.integral
+        s = atdc_surface(e, ed, self.integral, p)
         # Time-delay estimate of everything but W̄ p̈; on an episode's first step there is
         # no delayed sample yet, so the nominal bias ĥ stands in.
         qdd_prev = (m.qd - self._qd_prev) / dt
-        n_hat = np.where(self._started[:, None], m.tau_prev - c.w_bar * qdd_prev, m.h)
+        n_hat = np.where(self._started[:, None], m.tau_prev - p.w_bar * qdd_prev, m.h)
         # Adaptive switching gain, updated with this step's s before it is used.
-        big = np.linalg.norm(s, axis=-1, keepdims=True) >= c.rho
-        if c.decay == "proportional":
-            rate = np.abs(s) / (c.iota * c.rho)
-        else:
-            rate = np.full_like(s, 1.0 / c.alpha)
-        self.gain = np.where(big, self.gain + dt * np.abs(s) / c.alpha,
-                             self.gain * np.exp(-rate * dt))
-        u_eq = n_hat + c.w_bar * (m.qdd_ref + c.kd * ed + c.kp * e)
-        u_r = c.w_bar * (c.lambda3 * s + self.gain * np.sign(s))
+        big = np.linalg.norm(s, axis=-1, keepdims=True) >= p.rho
+        self.gain = atdc_adapt(self.gain, np.abs(s), big, p, dt)
+        a_eq, u_r = atdc_law(e, ed, s, self.gain, m.qdd_ref, p)
+        u_eq = n_hat + a_eq
         tau = u_eq + u_r
-        self._qd_prev = m.qd.copy()
+        # In place: the compiled step (same arrays) and this path share the state.
+        self._qd_prev[...] = m.qd
         self._started[:] = True
         self.internals = {"s": s, "gain": self.gain.copy(), "u_eq": u_eq, "u_r": u_r,
                           "torque": tau, "n_hat": n_hat}

@@ -141,7 +141,8 @@ class ControllerPolicy(ABC):
         module docstring). Raises ``ValueError`` for a wrong shape, NaN/inf, an empty batch
         or a batch size other than the running one (call ``reset()`` first).
         """
-        obs = np.asarray(observation, dtype=np.float64)
+        # C-contiguous: the compiled steps take it as is.
+        obs = np.ascontiguousarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         obs = obs.reshape(1, -1) if single else obs
         if obs.ndim != 2 or obs.shape[1] != OBS_DIM:

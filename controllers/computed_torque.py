@@ -4,8 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from controllers.base import ControllerPolicy, StepModel
 from controllers.config import POSITIVE, check_fields
+from controllers.laws import as_record, as_struct, computed_torque_law, computed_torque_step, record_type
 
 
 @dataclass(frozen=True)
@@ -20,11 +23,30 @@ class ComputedTorqueConfig:
         check_fields(self, {"kp": POSITIVE, "kd": POSITIVE})
 
 
+ComputedTorqueParams = record_type(ComputedTorqueConfig, "ComputedTorqueParams")
+
+
 class ComputedTorque(ControllerPolicy):
+    """CT. The law is ``controllers.laws.computed_torque_law``; with a numba-backed nominal
+    model each call is one compiled step (``controllers.laws.computed_torque_step``)."""
+
     config_class = ComputedTorqueConfig
 
+    def __init__(self, nominal_model, dt, torque_limit, config: ComputedTorqueConfig | None = None):
+        super().__init__(nominal_model, dt, torque_limit, config)
+        self.params = as_record(ComputedTorqueParams, self.config)
+        self._struct = as_struct(self.params)
+
+    def _compute_torque(self, obs, reset):
+        if self.nominal_model.backend != "numba":
+            return super()._compute_torque(obs, reset)
+        model = self.nominal_model
+        out = np.empty((1, obs.shape[0], 3))
+        computed_torque_step(obs, *model.basis_coefficients, model.scale, self._struct, out)
+        self.internals = {"torque": out[0]}
+        return out[0]
+
     def _control(self, m: StepModel, reset):
-        c = self.config
-        tau = m.torque(m.qdd_ref - c.kd * m.e2 - c.kp * m.e1)
+        tau = m.torque(computed_torque_law(m.e1, m.e2, m.qdd_ref, self.params))
         self.internals = {"torque": tau}
         return tau

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.laws import floored_abs, spow
 from controllers.base import ControllerPolicy, StepModel
+from controllers.laws import as_record, as_struct, ftsmc_law, ftsmc_step, record_type
 from controllers.config import POSITIVE, check_fields
 
 
@@ -38,15 +38,34 @@ class FTSMCConfig:
                             "e_floor": POSITIVE})
 
 
+FTSMCParams = record_type(FTSMCConfig, "FTSMCParams")  # what ``ftsmc_law`` reads
+
+
 class FTSMC(ControllerPolicy):
+    """A1. The law is ``controllers.laws.ftsmc_law``; with a numba-backed nominal model each
+    call is one compiled step (``controllers.laws.ftsmc_step``) calling the same law."""
+
     config_class = FTSMCConfig
 
+    def __init__(self, nominal_model, dt, torque_limit, config: FTSMCConfig | None = None):
+        super().__init__(nominal_model, dt, torque_limit, config)
+        self.params = as_record(FTSMCParams, self.config)
+        self._struct = as_struct(self.params)
+
+    def _compute_torque(self, obs, reset):
+        if self.nominal_model.backend != "numba":
+            return super()._compute_torque(obs, reset)
+        model = self.nominal_model
+        out = np.empty((4, obs.shape[0], 3))
+        ftsmc_step(obs, *model.basis_coefficients, model.scale, self._struct, out)
+        s, u_eq, u_r, tau = out
+        self.internals = {"s": s, "u_eq": u_eq, "u_r": u_r, "torque": tau}
+        return tau
+
     def _control(self, m: StepModel, reset):
-        c = self.config
-        s = m.e2 + c.alpha1 * m.e1 + c.gamma1 * spow(m.e1, c.omega1)
-        damping = c.alpha1 + c.gamma1 * c.omega1 * floored_abs(m.e1, c.e_floor) ** (c.omega1 - 1.0)
-        u_eq = m.torque(m.qdd_ref - damping * m.e2)
-        u_r = (m.w @ (-(c.lambda1 * s + c.kappa1 * np.sign(s)))[..., None])[..., 0]
+        s, a_eq, a_r = ftsmc_law(m.e1, m.e2, m.qdd_ref, self.params)
+        u_eq = m.torque(a_eq)
+        u_r = (m.w @ a_r[..., None])[..., 0]
         tau = u_eq + u_r
         self.internals = {"s": s, "u_eq": u_eq, "u_r": u_r, "torque": tau}
         return tau

@@ -145,6 +145,110 @@ def fxtdo_advance(q_prev, qd_prev, v2, d_hat, nominal, g, dt):
     return q_prev + dt * qd_prev, v2 + dt * (nominal + d_hat + g.xi1 * psi1), d_hat + dt * g.xi2 * psi2
 
 
+# ---------------------------------------------------------------------- A1, A2, A3, CT, SMC
+# Each returns accelerations (rad/s²): u = ĥ + Ŵ a_eq + Ŵ a_r for the model-based laws. The
+# numpy path applies Ŵ with numpy's matmul, the compiled steps below with a 3×3 loop.
+@jitable
+def ftsmc_law(e1, e2, qdd_ref, p):
+    """A1 (FTSMC, eq. 31): s = ė1 + α1 e1 + γ1 [e1]^ω1,
+    a_eq = p̈_d − (α1 + γ1 ω1 max(|e1|, e_floor)^(ω1−1)) ė1, a_r = −(Λ1 s + κ1 sign(s)).
+    Args (..., 3): e1 [rad], e2 [rad/s], qdd_ref [rad/s²]; p: ``FTSMCParams``. Returns (s, a_eq, a_r)."""
+    s = e2 + p.alpha1 * e1 + p.gamma1 * spow(e1, p.omega1)
+    damping = p.alpha1 + p.gamma1 * p.omega1 * floored_abs(e1, p.e_floor) ** (p.omega1 - 1.0)
+    a_eq = qdd_ref - damping * e2
+    a_r = -(p.lambda1 * s + p.kappa1 * np.sign(s))
+    return s, a_eq, a_r
+
+
+@jitable
+def ntsmc_law(e1, e2, qdd_ref, p):
+    """A2 (NTSMC, eq. 32), r = j/l: F = (1 + e1²)^r arctan(e1), s = F + ϖ2 [ė1]^r,
+    a_eq = p̈_d − (l/(ϖ2 j)) F'(e1) [ė1]^(2−r), a_r = −(Λ2 s + κ2 sign(s)).
+    Args as ``ftsmc_law``; p: ``NTSMCParams``. Returns (s, a_eq, a_r)."""
+    r = p.j / p.l
+    f = (1.0 + e1**2) ** r * np.arctan(e1)
+    f_prime = (1.0 + e1**2) ** (r - 1.0) * (1.0 + 2.0 * r * e1 * np.arctan(e1))
+    s = f + p.varpi2 * spow(e2, r)
+    a_eq = qdd_ref - (p.l / (p.varpi2 * p.j)) * f_prime * spow(e2, 2.0 - r)
+    a_r = -(p.lambda2 * s + p.kappa2 * np.sign(s))
+    return s, a_eq, a_r
+
+
+@jitable
+def computed_torque_law(e1, e2, qdd_ref, p):
+    """CT: a = p̈_d − K_d ė1 − K_p e1 (..., 3) [rad/s²]; p: ``ComputedTorqueParams``."""
+    return qdd_ref - p.kd * e2 - p.kp * e1
+
+
+def clip_unit(x):
+    """``np.clip(x, -1, 1)``; compiled, the scalar form (numba's np.clip takes arrays only)."""
+    return np.clip(x, -1.0, 1.0)
+
+
+if HAVE_NUMBA:  # pragma: no cover - compiled
+    @_overload(clip_unit)
+    def _clip_unit_compiled(x):
+        if isinstance(x, _nb_types.Float):
+            return lambda x: min(max(x, -1.0), 1.0)
+        return lambda x: np.clip(x, -1.0, 1.0)
+
+
+@jitable
+def smc_law(e1, e2, qdd_ref, p):
+    """Example 1's SMC: s = ė1 + c e1, a = p̈_d − c ė1 − k sat(s/φ) (or k sign(s) when
+    ``p.saturation`` is false). Args as ``ftsmc_law``; p: ``SMCParams``. Returns (s, a)."""
+    s = e2 + p.c * e1
+    if p.saturation:
+        switch = clip_unit(s / p.boundary_layer)
+    else:
+        switch = np.sign(s)
+    return s, qdd_ref - p.c * e2 - p.k * switch
+
+
+@jitable
+def atdc_surface(e, ed, integral, p):
+    """A3's s = ė + K_d e + K_p ∫e dt, with its own sign convention e = p_d − p (..., 3)."""
+    return ed + p.kd * e + p.kp * integral
+
+
+@jitable
+def atdc_decay_rate(abs_s, p):
+    """Rate [1/s] of A3's decay branch (eq. 35): |s|/(ι ρ) (``"proportional"``) or 1/α.
+    ``abs_s * 0.0 + 1/α`` is 1/α exactly for finite |s|, in the shape of |s|."""
+    if p.decay_proportional:
+        return abs_s / (p.iota * p.rho)
+    return abs_s * 0.0 + 1.0 / p.alpha
+
+
+@jitable
+def atdc_growth(gain, abs_s, p, dt):
+    """K̂ after one explicit step of A3's growth branch K̇ = |s|/α."""
+    return gain + dt * abs_s / p.alpha
+
+
+@jitable
+def atdc_adapt(gain, abs_s, big, p, dt):
+    """Eq. 35: growth where ``big`` (‖s‖ ≥ ρ, (..., 1) or scalar), else the decay branch
+    integrated exactly (K ← K·exp(−rate·dt)); both branches evaluated, then selected."""
+    return select(big, atdc_growth(gain, abs_s, p, dt),
+                  gain * np.exp(-atdc_decay_rate(abs_s, p) * dt))
+
+
+@jitable
+def atdc_adapt_one(gain, abs_s, big, p, dt):
+    """``atdc_adapt`` for one element, evaluating only the branch it takes."""
+    if big:
+        return atdc_growth(gain, abs_s, p, dt)
+    return gain * np.exp(-atdc_decay_rate(abs_s, p) * dt)
+
+
+@jitable
+def atdc_law(e, ed, s, gain, qdd_ref, p):
+    """A3's torques apart from the time-delay estimate N̂ (..., 3) [N·m]:
+    u_eq − N̂ = W̄ (p̈_d + K_d ė + K_p e), u_r = W̄ (Λ3 s + K̂ sign(s))."""
+    return p.w_bar * (qdd_ref + p.kd * ed + p.kp * e), p.w_bar * (p.lambda3 * s + gain * np.sign(s))
+
+
 # ---------------------------------------------------------------------- A4 (AFxTSMC)
 @jitable
 def afxtsmc_law(e1, e2, qdd_ref, d_hat, theta, p):
@@ -267,6 +371,155 @@ def afxtsmc_step(obs, reset, cw, cg, scale, p_struct, g_struct, dt, v1, v2, d_ha
             theta[b, i] = afxtsmc_adapt_one(theta[b, i], out[1, b, i], s_gain[i], p, dt)
 
 
+# ---------------------------------------------------------------------- compiled steps of A1–A3, CT, SMC
+# Same structure as ``afxtsmc_step``: the nominal model of each environment, then the law
+# functions above one element at a time, then the 3×3 products. Each writes the controller's
+# internals into ``out`` (k, n, 3) in the order its class documents.
+@njit
+def _model_torques(w, h, a_eq, a_r, out, b, k_eq, k_r, k_tau):  # pragma: no cover - compiled
+    """out[k_eq] = ĥ + Ŵ a_eq, out[k_r] = Ŵ a_r, out[k_tau] = their sum, for environment b."""
+    for i in range(3):
+        ue = h[i] + (w[i, 0] * a_eq[0] + w[i, 1] * a_eq[1] + w[i, 2] * a_eq[2])
+        ur = w[i, 0] * a_r[0] + w[i, 1] * a_r[1] + w[i, 2] * a_r[2]
+        out[k_eq, b, i], out[k_r, b, i], out[k_tau, b, i] = ue, ur, ue + ur
+
+
+@njit
+def ftsmc_step(obs, cw, cg, scale, p_struct, out):  # pragma: no cover - compiled
+    """A1 for a batch: obs (n, 19); out (4, n, 3): s, u_eq, u_r, τ."""
+    p = p_struct[0]
+    phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
+    w, h, a_eq, a_r = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3)
+    for b in range(obs.shape[0]):
+        dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, phi, d2, d3, w, h)
+        for i in range(3):
+            out[0, b, i], a_eq[i], a_r[i] = ftsmc_law(obs[b, _Q + i] - obs[b, _Q_REF + i],
+                                                      obs[b, _QD + i] - obs[b, _QD_REF + i],
+                                                      obs[b, _QDD_REF + i], p)
+        _model_torques(w, h, a_eq, a_r, out, b, 1, 2, 3)
+
+
+@njit
+def ntsmc_step(obs, cw, cg, scale, p_struct, out):  # pragma: no cover - compiled
+    """A2 for a batch: obs (n, 19); out (4, n, 3): s, u_eq, u_r, τ."""
+    p = p_struct[0]
+    phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
+    w, h, a_eq, a_r = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3)
+    for b in range(obs.shape[0]):
+        dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, phi, d2, d3, w, h)
+        for i in range(3):
+            out[0, b, i], a_eq[i], a_r[i] = ntsmc_law(obs[b, _Q + i] - obs[b, _Q_REF + i],
+                                                      obs[b, _QD + i] - obs[b, _QD_REF + i],
+                                                      obs[b, _QDD_REF + i], p)
+        _model_torques(w, h, a_eq, a_r, out, b, 1, 2, 3)
+
+
+@njit
+def computed_torque_step(obs, cw, cg, scale, p_struct, out):  # pragma: no cover - compiled
+    """CT for a batch: obs (n, 19); out (1, n, 3): τ."""
+    p = p_struct[0]
+    phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
+    w, h, a = np.empty((3, 3)), np.empty(3), np.empty(3)
+    for b in range(obs.shape[0]):
+        dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, phi, d2, d3, w, h)
+        for i in range(3):
+            a[i] = computed_torque_law(obs[b, _Q + i] - obs[b, _Q_REF + i],
+                                       obs[b, _QD + i] - obs[b, _QD_REF + i], obs[b, _QDD_REF + i], p)
+        for i in range(3):
+            out[0, b, i] = h[i] + (w[i, 0] * a[0] + w[i, 1] * a[1] + w[i, 2] * a[2])
+
+
+@njit
+def atdc_step(obs, reset, cw, cg, scale, p_struct, dt, integral, gain, qd_prev, started,
+              out):  # pragma: no cover - compiled
+    """A3 for a batch: obs (n, 19), reset (n,) bool; the state integral, gain, qd_prev
+    (n, 3) and started (n,) bool updated in place; out (6, n, 3): s, K̂ (after this step's
+    update), u_eq, u_r, τ, N̂. The nominal model is evaluated only where N̂ needs ĥ (an
+    episode's first step)."""
+    p = p_struct[0]
+    phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
+    w, h = np.empty((3, 3)), np.empty(3)
+    for b in range(obs.shape[0]):
+        if reset[b]:
+            started[b] = False
+            for i in range(3):
+                integral[b, i], gain[b, i] = 0.0, p.k0
+        if not started[b]:
+            dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, phi, d2, d3, w, h)
+        norm2 = 0.0
+        for i in range(3):
+            e = -(obs[b, _Q + i] - obs[b, _Q_REF + i])
+            ed = -(obs[b, _QD + i] - obs[b, _QD_REF + i])
+            integral[b, i] = integral[b, i] + dt * e
+            s = atdc_surface(e, ed, integral[b, i], p)
+            out[0, b, i] = s
+            norm2 += s * s
+        big = np.sqrt(norm2) >= p.rho
+        for i in range(3):
+            e = -(obs[b, _Q + i] - obs[b, _Q_REF + i])
+            ed = -(obs[b, _QD + i] - obs[b, _QD_REF + i])
+            qd = obs[b, _QD + i]
+            s = out[0, b, i]
+            if started[b]:
+                n_hat = obs[b, _TORQUE + i] - p.w_bar * ((qd - qd_prev[b, i]) / dt)
+            else:
+                n_hat = h[i]
+            gain[b, i] = atdc_adapt_one(gain[b, i], abs(s), big, p, dt)
+            a_eq, u_r = atdc_law(e, ed, s, gain[b, i], obs[b, _QDD_REF + i], p)
+            u_eq = n_hat + a_eq
+            out[1, b, i], out[2, b, i], out[3, b, i] = gain[b, i], u_eq, u_r
+            out[4, b, i], out[5, b, i] = u_eq + u_r, n_hat
+            qd_prev[b, i] = qd
+        started[b] = True
+
+
+@njit
+def smc_step(obs, reset, cw, cg, scale, p_struct, kinds, tosmo_structs, fxtdo_structs, dt,
+             v1, v2, d_hat, q_prev, qd_prev, w_prev, h_prev, out):  # pragma: no cover - compiled
+    """Example 1's SMC with its observers, for a batch: obs (n, 19), reset (n,) bool.
+    kinds (k,): 0 = a TOSMO (gains ``tosmo_structs[j]``), 1 = the FxTDO
+    (``fxtdo_structs[j]``); the observers' public state v1, v2, d_hat, q_prev, qd_prev
+    (k, n, 3), w_prev (k, n, 3, 3), h_prev (k, n, 3) updated in place, as
+    ``_Observer.step`` does; out (2 + k, n, 3): s, τ, then D̂ of each observer."""
+    p = p_struct[0]
+    phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
+    w, h, a, nominal = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3)
+    k_obs = kinds.shape[0]
+    for b in range(obs.shape[0]):
+        q = obs[b, _Q:_Q + 3]
+        qd = obs[b, _QD:_QD + 3]
+        dynamics_one(q, qd, cw, cg, scale, phi, d2, d3, w, h)
+        if k_obs > 0:
+            # One solve for Ŵ⁻¹(u − ĥ) of the previous step, shared by every observer.
+            solve3_one(w_prev[0, b], obs[b, _TORQUE] - h_prev[0, b, 0],
+                       obs[b, _TORQUE + 1] - h_prev[0, b, 1], obs[b, _TORQUE + 2] - h_prev[0, b, 2],
+                       nominal)
+        for j in range(k_obs):
+            for i in range(3):
+                if kinds[j] == 0:
+                    v1[j, b, i], v2[j, b, i], d_hat[j, b, i] = tosmo_advance(
+                        q_prev[j, b, i], v1[j, b, i], v2[j, b, i], d_hat[j, b, i], nominal[i],
+                        tosmo_structs[j], dt)
+                else:
+                    v1[j, b, i], v2[j, b, i], d_hat[j, b, i] = fxtdo_advance(
+                        q_prev[j, b, i], qd_prev[j, b, i], v2[j, b, i], d_hat[j, b, i], nominal[i],
+                        fxtdo_structs[j], dt)
+                if reset[b]:
+                    v1[j, b, i], v2[j, b, i], d_hat[j, b, i] = q[i], qd[i], 0.0
+                q_prev[j, b, i], qd_prev[j, b, i], h_prev[j, b, i] = q[i], qd[i], h[i]
+                for m in range(3):
+                    w_prev[j, b, i, m] = w[i, m]
+                out[2 + j, b, i] = d_hat[j, b, i]
+        for i in range(3):
+            out[0, b, i], a[i] = smc_law(q[i] - obs[b, _Q_REF + i], qd[i] - obs[b, _QD_REF + i],
+                                         obs[b, _QDD_REF + i], p)
+        for i in range(3):
+            out[1, b, i] = h[i] + (w[i, 0] * a[0] + w[i, 1] * a[1] + w[i, 2] * a[2])
+
+
 __all__ = ["record_type", "as_record", "spow", "floored_abs", "select", "tosmo_advance", "fxtdo_advance",
            "afxtsmc_law", "afxtsmc_growth", "afxtsmc_decay_rate", "afxtsmc_adapt",
-           "afxtsmc_adapt_one", "afxtsmc_step"]
+           "afxtsmc_adapt_one", "afxtsmc_step", "ftsmc_law", "ntsmc_law", "computed_torque_law",
+           "clip_unit", "smc_law", "atdc_surface", "atdc_decay_rate", "atdc_growth", "atdc_adapt",
+           "atdc_adapt_one", "atdc_law", "ftsmc_step", "ntsmc_step", "computed_torque_step",
+           "atdc_step", "smc_step"]

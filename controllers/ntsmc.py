@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.laws import spow
 from controllers.base import ControllerPolicy, StepModel
+from controllers.laws import as_record, as_struct, ntsmc_law, ntsmc_step, record_type
 from controllers.config import POSITIVE, check_fields
 
 
@@ -43,18 +43,34 @@ class NTSMCConfig:
             raise ValueError(f"j/l must be in (1, 2), got j={self.j}, l={self.l}")
 
 
+NTSMCParams = record_type(NTSMCConfig, "NTSMCParams")  # what ``ntsmc_law`` reads (j, l as floats)
+
+
 class NTSMC(ControllerPolicy):
+    """A2. The law is ``controllers.laws.ntsmc_law``; with a numba-backed nominal model each
+    call is one compiled step (``controllers.laws.ntsmc_step``) calling the same law."""
+
     config_class = NTSMCConfig
 
+    def __init__(self, nominal_model, dt, torque_limit, config: NTSMCConfig | None = None):
+        super().__init__(nominal_model, dt, torque_limit, config)
+        self.params = as_record(NTSMCParams, self.config)
+        self._struct = as_struct(self.params)
+
+    def _compute_torque(self, obs, reset):
+        if self.nominal_model.backend != "numba":
+            return super()._compute_torque(obs, reset)
+        model = self.nominal_model
+        out = np.empty((4, obs.shape[0], 3))
+        ntsmc_step(obs, *model.basis_coefficients, model.scale, self._struct, out)
+        s, u_eq, u_r, tau = out
+        self.internals = {"s": s, "u_eq": u_eq, "u_r": u_r, "torque": tau}
+        return tau
+
     def _control(self, m: StepModel, reset):
-        c = self.config
-        r = c.j / c.l
-        e = m.e1
-        f = (1.0 + e**2) ** r * np.arctan(e)
-        f_prime = (1.0 + e**2) ** (r - 1.0) * (1.0 + 2.0 * r * e * np.arctan(e))
-        s = f + c.varpi2 * spow(m.e2, r)
-        u_eq = m.torque(m.qdd_ref - (c.l / (c.varpi2 * c.j)) * f_prime * spow(m.e2, 2.0 - r))
-        u_r = (m.w @ (-(c.lambda2 * s + c.kappa2 * np.sign(s)))[..., None])[..., 0]
+        s, a_eq, a_r = ntsmc_law(m.e1, m.e2, m.qdd_ref, self.params)
+        u_eq = m.torque(a_eq)
+        u_r = (m.w @ a_r[..., None])[..., 0]
         tau = u_eq + u_r
         self.internals = {"s": s, "u_eq": u_eq, "u_r": u_r, "torque": tau}
         return tau

@@ -12,7 +12,8 @@ import numpy as np
 
 from controllers.base import ControllerPolicy, StepModel
 from controllers.config import POSITIVE, check_fields
-from controllers.observers import make_observer
+from controllers.laws import as_record, as_struct, record_type, smc_law, smc_step
+from controllers.observers import FxTDO, FxTDOParams, TOSMO, TOSMOParams, make_observer
 
 REACHING_LAWS = ("saturation", "sign")
 
@@ -46,8 +47,17 @@ class SMCConfig:
             raise ValueError(f"reaching must be one of {REACHING_LAWS}, got {self.reaching!r}")
 
 
+SMCParams = record_type(SMCConfig, "SMCParams", derived=("saturation",))  # what ``smc_law`` reads
+_OBSERVER_STATE = ("v1", "v2", "d_hat", "q_prev", "qd_prev", "w_prev", "h_prev")
+
+
 class ConventionalSMC(ControllerPolicy):
-    """Conventional SMC; ``observers`` names the observers run beside it (Example 1)."""
+    """Conventional SMC; ``observers`` names the observers run beside it (Example 1).
+
+    The laws are ``controllers.laws.smc_law`` and the observers' ``tosmo_advance`` /
+    ``fxtdo_advance``; with a numba-backed nominal model each call is one compiled step
+    (``controllers.laws.smc_step``) for the controller and all its observers, whose public
+    state arrays are then views of one stacked array per field (updated in place)."""
 
     config_class = SMCConfig
 
@@ -55,21 +65,49 @@ class ConventionalSMC(ControllerPolicy):
                  observers: tuple[str, ...] = ("observer1", "observer2", "observer3")):
         super().__init__(nominal_model, dt, torque_limit, config)
         self.observers = {name: make_observer(name, self.dt) for name in observers}
+        self.params = as_record(SMCParams, self.config, saturation=self.config.reaching == "saturation")
+        self._struct = as_struct(self.params)
+        # The compiled step's gains: a TOSMO record and an FxTDO record per observer (the
+        # one its kind does not read is zeros).
+        obs = list(self.observers.values())
+        self._kinds = np.array([0 if isinstance(o, TOSMO) else 1 for o in obs], dtype=np.int64)
+        zero_t, zero_f = TOSMOParams(0.0, 0.0, 0.0, 0.0), FxTDOParams(0.0, 0.0, 0.0)
+        self._tosmo = np.concatenate([as_struct(o.params if isinstance(o, TOSMO) else zero_t) for o in obs]
+                                     or [as_struct(zero_t)[:0]])
+        self._fxtdo = np.concatenate([as_struct(o.params if isinstance(o, FxTDO) else zero_f) for o in obs]
+                                     or [as_struct(zero_f)[:0]])
 
     def _allocate(self, n):
         for obs in self.observers.values():
             obs.allocate(n)
+        if self.nominal_model.backend == "numba":
+            obs = list(self.observers.values())
+            self._stacked = tuple(np.stack([getattr(o, f) for o in obs]) if obs
+                                  else np.zeros((0, n, 3, 3) if f == "w_prev" else (0, n, 3))
+                                  for f in _OBSERVER_STATE)
+            for j, o in enumerate(obs):
+                for f, arr in zip(_OBSERVER_STATE, self._stacked):
+                    setattr(o, f, arr[j])
+
+    def _compute_torque(self, obs, reset):
+        if self.nominal_model.backend != "numba":
+            return super()._compute_torque(obs, reset)
+        model = self.nominal_model
+        out = np.empty((2 + len(self.observers), obs.shape[0], 3))
+        smc_step(obs, np.ascontiguousarray(reset, dtype=np.bool_), *model.basis_coefficients,
+                 model.scale, self._struct, self._kinds, self._tosmo, self._fxtdo, self.dt,
+                 *self._stacked, out)
+        self.internals = {f"d_hat_{name}": out[2 + j] for j, name in enumerate(self.observers)}
+        self.internals.update(s=out[0], torque=out[1])
+        return out[1]
 
     def _control(self, m: StepModel, reset):
-        c = self.config
         # Every observer sees the same loop: one solve for Ŵ⁻¹(u − ĥ) of the previous step.
         first = next(iter(self.observers.values()), None)
         nominal = first.nominal_acceleration(m) if first is not None else None
         for name, obs in self.observers.items():
             self.internals[f"d_hat_{name}"] = obs.step(m, reset, nominal).copy()
-        s = m.e2 + c.c * m.e1
-        switch = (np.clip(s / c.boundary_layer, -1.0, 1.0) if c.reaching == "saturation"
-                  else np.sign(s))
-        tau = m.torque(m.qdd_ref - c.c * m.e2 - c.k * switch)
+        s, a = smc_law(m.e1, m.e2, m.qdd_ref, self.params)
+        tau = m.torque(a)
         self.internals.update(s=s, torque=tau)
         return tau

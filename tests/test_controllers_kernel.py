@@ -96,3 +96,86 @@ def test_per_element_adaptation_is_the_array_adaptation(name):
     # numpy's array exp may dispatch to SIMD code and its scalar exp not: ≤ 1 ulp apart,
     # so θ̂ ≤ 3 rad/s² agrees to 2 ulp of its value.
     np.testing.assert_allclose(one, both, rtol=4.5e-16, atol=0)
+
+
+# ---------------------------------------------------------------------- A1–A3, CT, SMC
+def _compiled_cases():
+    from controllers import (ATDC, ATDCConfig, ComputedTorque, ConventionalSMC, FTSMC, FTSMCConfig,
+                             NTSMC, SMCConfig)
+    from controllers.atdc import DECAY_READINGS as ATDC_DECAY
+    from controllers.smc import REACHING_LAWS
+
+    cases = {"A1": (FTSMC, None, {}), "A2": (NTSMC, None, {}), "CT": (ComputedTorque, None, {}),
+             # e_floor above the replay's smallest |e1| so that both sides of the floor run.
+             "A1_floor": (FTSMC, FTSMCConfig(e_floor=1e-4), {}),
+             "A3_paper": (ATDC, ATDCConfig.paper(), {}),
+             # ρ = 1 rad/s: ‖s‖ crosses it during the replay's transients (both branches).
+             **{f"A3_{d}": (ATDC, ATDCConfig(decay=d, rho=1.0), {}) for d in ATDC_DECAY},
+             **{f"SMC_{r}": (ConventionalSMC, SMCConfig(reaching=r), {}) for r in REACHING_LAWS},
+             "SMC_no_observers": (ConventionalSMC, None, {"observers": ()}),
+             "SMC_observer2_first": (ConventionalSMC, None, {"observers": ("observer2", "observer3")})}
+    return cases
+
+
+def _replay_with(cls, config, model, obs, extra):
+    ctrl = cls(model, 1e-3, np.full(3, 1000.0), config, **extra)
+    out: dict[str, list] = {}
+    for k in range(len(obs)):
+        action, _ = ctrl.predict(obs[k][None], episode_start=np.array([k in (0, 600)]))
+        for name, value in {"action": action, **ctrl.internals}.items():
+            out.setdefault(name, []).append(np.array(value[0], dtype=np.float64))
+    return ctrl, {name: np.stack(v) for name, v in out.items()}
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.parametrize("name", list(_compiled_cases()))
+def test_compiled_steps_of_a1_a3_ct_smc_match_numpy(name, monkeypatch):
+    data = np.load(OBS_FILE)
+    cls, config, extra = _compiled_cases()[name]
+    out, ctrls = {}, {}
+    for backend in ("numba", "numpy"):
+        monkeypatch.setenv("FARA_GYM_BACKEND", backend)
+        model = nominal_model(data)
+        assert model.backend == backend
+        ctrls[backend], out[backend] = _replay_with(cls, config, model, data["obs"], extra)
+    fast, ref = out["numba"], out["numpy"]
+    assert set(fast) == set(ref)
+    if name.startswith("A3_") and name != "A3_paper":
+        # Both branches of eq. 35 ran (‖s‖ on both sides of ρ).
+        big = np.linalg.norm(ref["s"], axis=-1) >= config.rho
+        assert big.any() and (~big).any()
+    if name == "A1_floor":
+        small = np.abs(data["obs"][:, 0:3] - data["obs"][:, 6:9]) < config.e_floor
+        assert small.any() and (~small).any()
+    for key in ref:
+        # The compiled steps call the same law functions; they differ from numpy in the
+        # nominal model's sums (reordered), the 3×3 products (a loop, not BLAS), the
+        # observers' solve (cofactors, not LAPACK) and libm's pow/exp/arctan where numpy's
+        # SIMD loops differ by ≤ 1 ulp (measured: ~5% of arguments). Over this 750-step
+        # replay (open loop: no feedback amplifies a difference) the largest difference
+        # measured is 5.0e-16 of a quantity's peak (A2's u_eq); 1e-13 of the peak (≥ 1)
+        # is 200× that, and a wrong branch, parameter, slot or sign differs by orders of
+        # magnitude more.
+        scale = max(np.abs(ref[key]).max(), 1.0)
+        np.testing.assert_allclose(fast[key], ref[key], rtol=0, atol=1e-13 * scale, err_msg=key)
+    if cls.__name__ == "ConventionalSMC":
+        # The observers' public state stays current through the compiled step.
+        for o_name, o in ctrls["numba"].observers.items():
+            r = ctrls["numpy"].observers[o_name]
+            for f in ("v1", "v2", "d_hat", "q_prev", "h_prev"):
+                np.testing.assert_allclose(getattr(o, f), getattr(r, f), rtol=0,
+                                           atol=1e-13 * max(np.abs(getattr(r, f)).max(), 1.0), err_msg=f)
+
+
+def test_compiled_cases_cover_every_branching_field():
+    from controllers import ATDCConfig, SMCConfig
+
+    # A string reading of A3 or the SMC selects a branch of its law: each value is a case above.
+    names = " ".join(_compiled_cases())
+    for cfg, prefix in ((ATDCConfig, "A3_"), (SMCConfig, "SMC_")):
+        for f in dataclasses.fields(cfg):
+            if f.type == "str":
+                from controllers.atdc import DECAY_READINGS as A
+                from controllers.smc import REACHING_LAWS as R
+                for value in {"decay": A, "reaching": R}[f.name]:
+                    assert f"{prefix}{value}" in names
