@@ -17,6 +17,13 @@ from fara_gym.spaces import OBS, OBS_DIM
 from fara_gym.validation import (ValidationError, check_bool, check_choice, check_keys,
                                  check_number, check_vector3)
 
+# ``_info``'s layout: the (3,) fields of the core's info row come first, in INFO_ARRAYS'
+# order (checked here, so a reordered INFO cannot silently mislabel a field).
+_INFO_ARRAY_NAMES = tuple(name for name, _ in INFO_ARRAYS)
+assert all(sl == slice(3 * i, 3 * i + 3) for i, (_, sl) in enumerate(INFO_ARRAYS))
+_INFO_SCALAR_COLUMNS = tuple((name, col - 3 * len(INFO_ARRAYS)) for name, col in INFO_SCALARS)
+_REWARD_COLUMN = INFO.reward - 3 * len(INFO_ARRAYS)
+
 REFERENCES = ("paper", "random")
 MAX_TIME_S = 1e5  # s: the observation bound on time (1e8 steps), far beyond any episode
 MAX_REFERENCE_ACCELERATION = 100.0  # rad/s²: the references here stay below ~3
@@ -191,6 +198,10 @@ class FaraAT2Env(gym.Env):
         """Build the simulator: this env is the batch of one of the shared core."""
         self._batch = ArmBatch([self], self.dt, gui=render_mode == "human")
         self._action = np.empty((1, 3))  # the core's action buffer
+        # Views of the core's row for ``_info``: the (3,) fields as rows of one (k, 3) block
+        # (one copy, unpacked into row views), the scalar columns read with one tolist().
+        self._info_block = self._batch.info[0, :3 * len(INFO_ARRAYS)].reshape(len(INFO_ARRAYS), 3)
+        self._info_rest = self._batch.info[0, 3 * len(INFO_ARRAYS):]
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -224,20 +235,18 @@ class FaraAT2Env(gym.Env):
             # A run-away arm overshoots the bound it is stopped at (q̇ = 50.36 > 50 rad/s):
             # the last observation is clipped into observation_space (info keeps the truth).
             obs = np.clip(obs, self.observation_space.low, self.observation_space.high)
-        return obs, self._reward(), bool(reason), bool(batch.truncated[0]), info
-
-    def _reward(self) -> float:
-        """This step's reward: reward_tracking + reward_velocity + reward_torque_rate."""
-        return float(self._batch.info[0, INFO.reward])
+        return obs, self._last_reward, bool(reason), batch.truncated.item(0), info
 
     def _info(self, reason: str) -> dict[str, Any]:
-        """This step's info: arrays (3,) of one fresh copy of the core's row, and scalars."""
-        row = self._batch.info[0].copy()
-        info = {name: row[sl] for name, sl in INFO_ARRAYS}
+        """This step's info: arrays (3,) (rows of one fresh copy of the core's (3,) fields),
+        and scalars; also sets ``_last_reward`` (this step's reward, a float)."""
+        info = dict(zip(_INFO_ARRAY_NAMES, self._info_block.copy()))
         info["action_clipped"] = self._batch.clipped[0].copy()
-        for name, col in INFO_SCALARS:
-            info[name] = row.item(col)
+        rest = self._info_rest.tolist()
+        for name, col in _INFO_SCALAR_COLUMNS:
+            info[name] = rest[col]
         info["termination_reason"] = reason
+        self._last_reward = rest[_REWARD_COLUMN]
         return info
 
     render_width, render_height = 480, 360  # px of an "rgb_array" frame
