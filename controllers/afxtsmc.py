@@ -135,12 +135,11 @@ class AFxTSMC(ControllerPolicy):
         self._structs = (as_struct(self.params), as_struct(self.observer.params))  # compiled step's copy
 
     def _compute_torque(self, obs, reset):
-        if self.nominal_model.backend != "numba":
+        if not self._compiled:
             return super()._compute_torque(obs, reset)
-        o, model = self.observer, self.nominal_model
+        o = self.observer
         out = np.empty((7, obs.shape[0], 3))
-        afxtsmc_step(np.ascontiguousarray(obs), np.ascontiguousarray(reset, dtype=np.bool_),
-                     *model.basis_coefficients, model.scale, *self._structs, self.dt,
+        afxtsmc_step(obs, reset, *self._model_args, *self._structs, self.dt,
                      o.v1, o.v2, o.d_hat, o.q_prev, o.qd_prev, o.w_prev, o.h_prev, self.theta, out)
         tau, s, ups, gain, d_hat, u_eq, u_r = out
         self.internals = {"s": s, "upsilon": ups, "gain": gain, "d_hat": d_hat, "u_eq": u_eq,

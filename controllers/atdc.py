@@ -79,13 +79,11 @@ class ATDC(ControllerPolicy):
         self._struct = as_struct(self.params)
 
     def _compute_torque(self, obs, reset):
-        if self.nominal_model.backend != "numba":
+        if not self._compiled:
             return super()._compute_torque(obs, reset)
-        model = self.nominal_model
         out = np.empty((6, obs.shape[0], 3))
-        atdc_step(obs, np.ascontiguousarray(reset, dtype=np.bool_), *model.basis_coefficients,
-                  model.scale, self._struct, self.dt, self.integral, self.gain, self._qd_prev,
-                  self._started, out)
+        atdc_step(obs, reset, *self._model_args, self._struct, self.dt, self.integral, self.gain,
+                  self._qd_prev, self._started, out)
         s, gain, u_eq, u_r, tau, n_hat = out
         self.internals = {"s": s, "gain": gain, "u_eq": u_eq, "u_r": u_r, "torque": tau,
                           "n_hat": n_hat}

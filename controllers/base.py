@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fara_gym.model import RobotModel
-from fara_gym.spaces import OBS, OBS_DIM, torque_to_action
+from fara_gym.spaces import OBS, OBS_DIM
 
 
 @dataclass
@@ -55,6 +55,9 @@ class StepModel:
     def torque(self, acceleration: NDArray) -> NDArray:
         """u = ĥ + Ŵ a: the torque that makes the nominal model accelerate by ``a`` (n, 3)."""
         return self.h + (self.w @ acceleration[..., None])[..., 0]
+
+
+_TIME = OBS.time.start  # the observation's time column
 
 
 def _episode_flags(episode_start: Any, n: int) -> NDArray:
@@ -111,6 +114,10 @@ class ControllerPolicy(ABC):
         if not (np.all(np.isfinite(limit)) and np.all(limit > 0)):
             raise ValueError(f"torque_limit must be finite and > 0 N·m, got {torque_limit}")
         self.nominal_model = nominal_model
+        # A compiled step (numba-backed model) takes the model as these arrays, read once.
+        self._compiled = nominal_model.backend == "numba"
+        self._model_args = ((*nominal_model.basis_coefficients, nominal_model.scale)
+                            if self._compiled else ())
         self.dt = float(dt)
         self.torque_limit = limit.copy()
         self.n_envs = 0  # 0: no episode running; the next call fixes the batch size
@@ -152,13 +159,17 @@ class ControllerPolicy(ABC):
         if n == 0:
             raise ValueError(f"observation is an empty batch (shape (0, {OBS_DIM})): pass the "
                              f"observations of at least one environment")
-        if not np.all(np.isfinite(obs)):
+        if not np.isfinite(obs).all():
             raise ValueError("observation contains NaN or inf")
         if self.n_envs not in (0, n):
             raise ValueError(f"observation holds {n} environments but this controller is running "
                              f"{self.n_envs}; call reset() before changing the batch size")
-        start = _episode_flags(episode_start, n)
-        time = obs[:, OBS.time][:, 0]
+        if (type(episode_start) is np.ndarray and episode_start.dtype == np.bool_
+                and episode_start.shape == (n,)):
+            start = episode_start  # the common case (a rollout's, SB3's flags): nothing to check
+        else:
+            start = _episode_flags(episode_start, n)
+        time = obs[:, _TIME]
         if self.n_envs == 0:
             self.n_envs = n
             self._allocate(n)
@@ -167,8 +178,8 @@ class ControllerPolicy(ABC):
             # A new episode shows in the observation itself: its time restarts at 0.
             reset = start | (time == 0.0) | (time < self._time)
         self._time = time.copy()
-        tau = self.compute_torque(obs, reset)
-        action = torque_to_action(tau, self.torque_limit)
+        tau = self._compute_torque(obs, reset)  # compute_torque's check holds: n == n_envs
+        action = tau / self.torque_limit  # fara_gym.spaces.torque_to_action, tau is float64
         return (action[0] if single else action), None
 
     @final
@@ -185,7 +196,8 @@ class ControllerPolicy(ABC):
         if obs.shape[0] != self.n_envs or obs.shape[0] == 0:
             raise ValueError(f"compute_torque got {obs.shape[0]} environments but the state is "
                              f"allocated for {self.n_envs}; call predict (which allocates it) first")
-        return self._compute_torque(obs, reset)
+        return self._compute_torque(np.ascontiguousarray(obs, dtype=np.float64),
+                                    np.ascontiguousarray(reset, dtype=np.bool_))
 
     # ------------------------------------------------------------------ hooks
     def _allocate(self, n: int) -> None:

@@ -38,11 +38,10 @@ class ComputedTorque(ControllerPolicy):
         self._struct = as_struct(self.params)
 
     def _compute_torque(self, obs, reset):
-        if self.nominal_model.backend != "numba":
+        if not self._compiled:
             return super()._compute_torque(obs, reset)
-        model = self.nominal_model
         out = np.empty((1, obs.shape[0], 3))
-        computed_torque_step(obs, *model.basis_coefficients, model.scale, self._struct, out)
+        computed_torque_step(obs, *self._model_args, self._struct, out)
         self.internals = {"torque": out[0]}
         return out[0]
 

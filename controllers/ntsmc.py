@@ -58,11 +58,10 @@ class NTSMC(ControllerPolicy):
         self._struct = as_struct(self.params)
 
     def _compute_torque(self, obs, reset):
-        if self.nominal_model.backend != "numba":
+        if not self._compiled:
             return super()._compute_torque(obs, reset)
-        model = self.nominal_model
         out = np.empty((4, obs.shape[0], 3))
-        ntsmc_step(obs, *model.basis_coefficients, model.scale, self._struct, out)
+        ntsmc_step(obs, *self._model_args, self._struct, out)
         s, u_eq, u_r, tau = out
         self.internals = {"s": s, "u_eq": u_eq, "u_r": u_r, "torque": tau}
         return tau

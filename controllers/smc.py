@@ -80,7 +80,7 @@ class ConventionalSMC(ControllerPolicy):
     def _allocate(self, n):
         for obs in self.observers.values():
             obs.allocate(n)
-        if self.nominal_model.backend == "numba":
+        if self._compiled:
             obs = list(self.observers.values())
             self._stacked = tuple(np.stack([getattr(o, f) for o in obs]) if obs
                                   else np.zeros((0, n, 3, 3) if f == "w_prev" else (0, n, 3))
@@ -90,13 +90,11 @@ class ConventionalSMC(ControllerPolicy):
                     setattr(o, f, arr[j])
 
     def _compute_torque(self, obs, reset):
-        if self.nominal_model.backend != "numba":
+        if not self._compiled:
             return super()._compute_torque(obs, reset)
-        model = self.nominal_model
         out = np.empty((2 + len(self.observers), obs.shape[0], 3))
-        smc_step(obs, np.ascontiguousarray(reset, dtype=np.bool_), *model.basis_coefficients,
-                 model.scale, self._struct, self._kinds, self._tosmo, self._fxtdo, self.dt,
-                 *self._stacked, out)
+        smc_step(obs, reset, *self._model_args, self._struct, self._kinds, self._tosmo, self._fxtdo,
+                 self.dt, *self._stacked, out)
         self.internals = {f"d_hat_{name}": out[2 + j] for j, name in enumerate(self.observers)}
         self.internals.update(s=out[0], torque=out[1])
         return out[1]

@@ -148,20 +148,40 @@ def fig_gains_torques(out: Path, methods: list[str]) -> str | None:
     return _save(fig, out / "fig8_gains_torques.png")
 
 
-def draw_all(out: Path, names: list[str], traces: dict[str, dict] | None = None) -> list[str]:
-    """Draw every figure whose runs exist; return the file names written. ``traces``
-    (name -> arrays): draw these instead of reading ``out/runs/*.npz``."""
+def figure_runs(names: list[str]) -> dict[str, tuple[str, ...]]:
+    """The figures a reproduction of the runs ``names`` draws, in FIGURE_FILES order, each
+    with the runs it reads (so that a figure can be drawn as soon as those are finished)."""
+    methods = tuple(n for n in ("A1", "A2", "A3", "A4") if n in names)
+    out: dict[str, tuple[str, ...]] = {}
+    if "example1" in names:
+        out["fig4_observers.png"] = ("example1",)
+    if methods:
+        out.update({f: methods for f in FIGURE_FILES[1:4]})
+        out["fig8_gains_torques.png"] = tuple(m for m in methods if m in ("A3", "A4")) or methods
+    return out
+
+
+def draw_one(out: Path, figure: str, traces: dict[str, dict]) -> str | None:
+    """Draw the figure named ``figure`` (one of FIGURE_FILES) from ``traces`` (name ->
+    arrays, the runs ``figure_runs`` lists for it); return its file name, or None."""
     global _GIVEN
     _GIVEN = traces
     try:
-        return _draw_all(out, names)
+        methods = [n for n in ("A1", "A2", "A3", "A4") if n in traces]
+        if figure == "fig4_observers.png":
+            return fig_observers(out)
+        draw = {"fig5_tracking.png": fig_tracking, "fig6_sliding.png": fig_sliding,
+                "fig7_errors.png": fig_errors, "fig8_gains_torques.png": fig_gains_torques}[figure]
+        return draw(out, methods)
     finally:
         _GIVEN = None
 
 
-def _draw_all(out: Path, names: list[str]) -> list[str]:
-    methods = [n for n in ("A1", "A2", "A3", "A4") if n in names]
-    drawn = [fig_observers(out) if "example1" in names else None,
-             fig_tracking(out, methods), fig_sliding(out, methods), fig_errors(out, methods),
-             fig_gains_torques(out, [m for m in methods if m in ("A3", "A4")] or methods)]
+def draw_all(out: Path, names: list[str], traces: dict[str, dict] | None = None) -> list[str]:
+    """Draw every figure whose runs exist; return the file names written. ``traces``
+    (name -> arrays): draw these instead of reading ``out/runs/*.npz``."""
+    if traces is None:
+        traces = {n: t for n in names if (t := _load(out, n)) is not None}
+    drawn = [draw_one(out, fig, {r: traces[r] for r in needs if r in traces})
+             for fig, needs in figure_runs(names).items()]
     return [d for d in drawn if d]

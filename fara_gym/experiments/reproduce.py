@@ -305,6 +305,26 @@ def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
     bar = _progress(len(names))
     bar.update(len(records))
     start = time.perf_counter()
+    traces: dict[str, dict] = {}
+
+    def checked(n: str) -> dict:
+        # Read a finished run's trace back once and check it against its record: the
+        # figures draw these bytes, so tables and figures describe the same runs.
+        rec, data, why = verify_run(n, duration_s, seed, out, plant)
+        if rec is None or rec["record_sha256"] != records[n]["record_sha256"]:
+            raise RuntimeError(f"runs/{n} changed while this reproduction ran ({why or 'replaced'}); "
+                               f"is another process writing to {out}?")
+        return dict(np.load(io.BytesIO(data)))
+
+    figure_error = _figures_unavailable() if figures else None
+    if figure_error:
+        print(f"figures skipped ({figure_error}); install the 'repro' extra for them")
+    to_draw: dict[str, tuple[str, ...]] = {}
+    if figures and not figure_error:
+        from fara_gym.experiments.figures import figure_runs
+
+        to_draw = figure_runs(names)
+    drawn: dict[str, Any] = {}  # figure -> its file name, or the pool's future of it
     if todo and jobs == 1:
         for n in todo:
             records[n] = run_one(n, duration_s, seed, str(out), plant)
@@ -315,38 +335,64 @@ def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
         with ProcessPoolExecutor(jobs, mp_context=mp.get_context(method),
                                  initializer=_watch_parent, initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(run_one, n, duration_s, seed, str(out), plant): n for n in todo}
+
+            def submit_ready() -> None:
+                # Each figure goes to the pool as soon as every run it draws is finished
+                # (Fig. 4 while Example 2 still runs), so drawing overlaps the simulation.
+                for fig, needs in to_draw.items():
+                    if fig not in drawn and all(r in records for r in needs):
+                        for r in needs:
+                            if r not in traces:
+                                traces[r] = checked(r)
+                        drawn[fig] = pool.submit(_draw_figure, str(out), fig,
+                                                 {r: traces[r] for r in needs})
+
+            submit_ready()
             for fut in as_completed(futures):
                 records[futures[fut]] = fut.result()
                 bar.set_postfix_str(futures[fut])
                 bar.update()
+                submit_ready()
+            drawn = {fig: f.result() for fig, f in drawn.items()}
     bar.close()
-    # Read each trace back once and check it against its record: the figures draw these
-    # bytes, so tables and figures describe the same runs.
-    traces = {}
-    for n in names:
-        rec, data, why = verify_run(n, duration_s, seed, out, plant)
-        if rec is None or rec["record_sha256"] != records[n]["record_sha256"]:
-            raise RuntimeError(f"runs/{n} changed while this reproduction ran ({why or 'replaced'}); "
-                               f"is another process writing to {out}?")
-        traces[n] = dict(np.load(io.BytesIO(data)))
+    for n in names:  # every run checked at the end (again): none changed while others ran
+        trace = checked(n)
+        traces.setdefault(n, trace)
+    for fig, needs in to_draw.items():
+        if fig not in drawn:  # sequential runs, or every run reused: drawn here
+            from fara_gym.experiments.figures import draw_one
+
+            drawn[fig] = draw_one(out, fig, {r: traces[r] for r in needs})
     results = assemble({n: records[n] for n in names}, duration_s, seed,
                        time.perf_counter() - start, plant)
     from fara_gym.experiments.report import tables_markdown
 
     write_text(out / "tables.md", tables_markdown(results))
-    if figures:
-        try:
-            from fara_gym.experiments.figures import FIGURE_FILES, draw_all
-        except ImportError as exc:
-            print(f"figures skipped ({exc}); install the 'repro' extra for them")
-        else:
-            results["figures"] = draw_all(out, names, traces)
-            # A figure of an earlier reproduction that this one did not draw would show
-            # other runs beside these results: remove it.
-            for stale in set(FIGURE_FILES) - set(results["figures"]):
-                (out / stale).unlink(missing_ok=True)
+    if figures and not figure_error:
+        from fara_gym.experiments.figures import FIGURE_FILES
+
+        results["figures"] = [drawn[f] for f in FIGURE_FILES if drawn.get(f)]
+        # A figure of an earlier reproduction that this one did not draw would show
+        # other runs beside these results: remove it.
+        for stale in set(FIGURE_FILES) - set(results["figures"]):
+            (out / stale).unlink(missing_ok=True)
     write_json(out / "results.json", results)  # last: it describes the files above
     return results
+
+
+def _figures_unavailable() -> str | None:
+    """Why the figures cannot be drawn here (matplotlib missing), or None; checked without
+    importing matplotlib, which only the processes that draw need."""
+    import importlib.util
+
+    return None if importlib.util.find_spec("matplotlib") else "No module named 'matplotlib'"
+
+
+def _draw_figure(out: str, figure: str, traces: dict[str, dict]) -> str | None:
+    """A pool task: draw one figure from the verified traces it reads."""
+    from fara_gym.experiments.figures import draw_one
+
+    return draw_one(Path(out), figure, traces)
 
 
 def assemble(records: dict[str, dict], duration_s: float, seed: int, wall: float,

@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 
 from fara_gym.env import FaraAT2Env
 from fara_gym.protocols import PolicyPredictor, PolicyWithInternals
-from fara_gym.spaces import OBS
+from fara_gym.spaces import OBS, OBS_DIM
 
 
 def rollout(env: FaraAT2Env, policy: PolicyPredictor | PolicyWithInternals, duration_s: float,
@@ -29,30 +29,32 @@ def rollout(env: FaraAT2Env, policy: PolicyPredictor | PolicyWithInternals, dura
                          f"({type(policy).__name__}) exposes no internals")
     n = int(round(duration_s / env.dt))
     obs, _ = env.reset(seed=seed)
-    q = np.empty((n + 1, 3))
-    q_ref = np.empty((n + 1, 3))
+    observed = np.empty((n + 1, OBS_DIM))  # whole rows: one copy per step, q and q_d cut after
     u = np.empty((n, 3))
     d = np.empty((n, 3))
     rec = {name: np.empty((n, 3)) for name in internals}
-    q[0], q_ref[0] = obs[OBS.q], obs[OBS.q_ref]
-    start = np.ones(1, dtype=bool)
+    observed[0] = obs
+    first, later = np.ones(1, dtype=bool), np.zeros(1, dtype=bool)
+    start = first
+    predict, step = policy.predict, env.step
     reason, steps = "", n
     for k in range(n):
-        action, _ = policy.predict(obs[None], episode_start=start, deterministic=True)
-        start = np.zeros(1, dtype=bool)
+        action, _ = predict(obs[None], episode_start=start, deterministic=True)
+        start = later
         for name in internals:
             rec[name][k] = policy.internals[name][0]
-        obs, _, terminated, _, info = env.step(action[0])
+        obs, _, terminated, _, info = step(action[0])
         u[k], d[k] = info["applied_torque"], info["lumped_disturbance"]
-        q[k + 1], q_ref[k + 1] = obs[OBS.q], obs[OBS.q_ref]
+        observed[k + 1] = obs
         if on_step is not None:
             on_step(k)
         if terminated:
             reason, steps = info["termination_reason"], k + 1
             break
     t = np.arange(steps + 1) * env.dt
-    out = {"t": t, "q": q[: steps + 1], "q_ref": q_ref[: steps + 1],
-           "e": q[: steps + 1] - q_ref[: steps + 1], "u": u[:steps], "d": d[:steps],
+    q = np.ascontiguousarray(observed[: steps + 1, OBS.q])
+    q_ref = np.ascontiguousarray(observed[: steps + 1, OBS.q_ref])
+    out = {"t": t, "q": q, "q_ref": q_ref, "e": q - q_ref, "u": u[:steps], "d": d[:steps],
            "terminated": bool(reason), "reason": reason, "steps": steps}
     out.update({name: arr[:steps] for name, arr in rec.items()})
     return out
