@@ -26,19 +26,23 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from numpy.typing import ArrayLike, NDArray
 
 from agents.config import ResidualConfig
-from agents.wrappers import LOG_ERROR_FLOOR, OBS_DIM_AGENT
+from agents.wrappers import FEATURE_DIMS, LOG_ERROR_FLOOR
 from fara_gym.spaces import OBS
 
 
-def agent_features_batch(obs: NDArray, base_torque: NDArray, scale: NDArray) -> NDArray:
-    """The agent's observations (n, 20) float32 from the env's (n, 19) and base torques
-    (n, 3): ``agents.wrappers.agent_features`` row by row (tested equal)."""
+def agent_features_batch(obs: NDArray, base_torque: NDArray, scale: NDArray,
+                         features: str = "full") -> NDArray:
+    """The agent's observations (n, 20) float32 (``"no_time"``: (n, 18)) from the env's
+    (n, 19) and base torques (n, 3): ``agents.wrappers.agent_features`` row by row (tested
+    equal)."""
     e = obs[:, OBS.q] - obs[:, OBS.q_ref]
     ed = obs[:, OBS.qd] - obs[:, OBS.qd_ref]
-    t = obs[:, OBS.time]
     log_e = np.sign(e) * np.log10(1.0 + np.abs(e) / LOG_ERROR_FLOOR) / 8.0
-    return np.concatenate((100.0 * e, log_e, 10.0 * ed, obs[:, OBS.q], obs[:, OBS.qd],
-                           base_torque / scale, np.sin(t), np.cos(t)), axis=1).astype(np.float32)
+    parts = [100.0 * e, log_e, 10.0 * ed, obs[:, OBS.q], obs[:, OBS.qd], base_torque / scale]
+    if features == "full":
+        t = obs[:, OBS.time]
+        parts += [np.sin(t), np.cos(t)]
+    return np.concatenate(parts, axis=1).astype(np.float32)
 
 
 def _model_key(model: Any) -> tuple:
@@ -50,8 +54,8 @@ def _model_key(model: Any) -> tuple:
 # ResidualConfig options the batched stack does not implement, at the value that switches
 # them off. A config that turns any of them on trains on the per-env wrapper stack
 # (agents.train._vec_env falls back, and says so) instead of having the batch ignore it.
-UNBATCHED_OPTIONS = {"gate_floor": 0.0, "active_after_s": 0.0, "residual_filter_s": 0.0,
-                     "features": "full", "termination_penalty": 0.0}
+# Empty: every option of agents.wrappers is implemented here too (tested bit for bit).
+UNBATCHED_OPTIONS: dict[str, Any] = {}
 
 
 def unbatched_reason(config: ResidualConfig, scenarios: Sequence[str]) -> str | None:
@@ -105,7 +109,14 @@ class ResidualVectorEnv(VectorEnv):
         self.scale = config.scale_vector
         self.gate_error, self.action_penalty = config.gate_error, config.action_penalty
         self.log_error_weight, self.hide_residual = config.log_error_weight, config.hide_residual
+        self.termination_penalty = config.termination_penalty
         self.residual_space = config.residual_space
+        self.gate_floor, self.active_after_s = config.gate_floor, config.active_after_s
+        self.features = config.features
+        self._dt = float(inner.dt)
+        # Exact discretisation of dr/dt = (r_raw − r)/T, as agents.wrappers.ResidualAction.
+        self._filter_gain = (1.0 - np.exp(-self._dt / config.residual_filter_s)
+                             if config.residual_filter_s > 0 else 1.0)
         self.torque_limit = np.stack([a.torque_limit for a in inner.arms])  # (n, 3)
         self._nominal = [a.nominal_model for a in inner.arms]
         # Arms that share a nominal model share one base controller (one predict per step).
@@ -118,10 +129,9 @@ class ResidualVectorEnv(VectorEnv):
                        if mode == "residual" else [])
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n, 3), dtype=np.float32)
-        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(OBS_DIM_AGENT,),
-                                                       dtype=np.float32)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(n, OBS_DIM_AGENT),
-                                                dtype=np.float32)
+        dim = FEATURE_DIMS[self.features]
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(n, dim), dtype=np.float32)
         self._obs = np.zeros((n, 19))
         self._base_tau = np.zeros((n, 3))
         self._last_residual = np.zeros((n, 3))
@@ -160,20 +170,34 @@ class ResidualVectorEnv(VectorEnv):
         self._start[:] = False
 
     def _residual(self, obs: NDArray, a: NDArray) -> NDArray:
+        """The raw residual torques (n, 3) [N·m]: ``ResidualAction.residual`` row by row.
+        Rows that the wrapper returns as exact zeros (before ``active_after_s``; a closed
+        dead-band gate on every joint) are exact zeros here too, whatever the map rounds to."""
         res = self.scale * a
+        zero = None
+        if self.active_after_s:
+            zero = obs[:, OBS.time.start] < self.active_after_s - 0.5 * self._dt
         if self.gate_error is not None:
             e = np.abs(obs[:, OBS.q] - obs[:, OBS.q_ref])
-            res = res * np.minimum(1.0, e / self.gate_error)
-        if self.residual_space == "torque":
-            return res
-        out = np.empty_like(res)
-        for idx, model in zip(self._groups, self._group_models):  # Ŵ of each group's arms
-            w_nom = model.mass_matrix(obs[idx][:, OBS.q])
-            r = res[idx]
-            if self.residual_space == "decoupled":
-                r = r * np.diagonal(np.linalg.inv(w_nom), axis1=-2, axis2=-1)
-            out[idx] = (w_nom @ r[..., None])[..., 0]
-        return out
+            if self.gate_floor > 0:
+                gate = np.clip((e - self.gate_floor) / self.gate_error, 0.0, 1.0)
+                closed = ~gate.any(axis=1)
+                zero = closed if zero is None else zero | closed
+                res = res * gate
+            else:
+                res = res * np.minimum(1.0, e / self.gate_error)
+        if self.residual_space != "torque":
+            out = np.empty_like(res)
+            for idx, model in zip(self._groups, self._group_models):  # Ŵ of each group's arms
+                w_nom = model.mass_matrix(obs[idx][:, OBS.q])
+                r = res[idx]
+                if self.residual_space == "decoupled":
+                    r = r * np.diagonal(np.linalg.inv(w_nom), axis1=-2, axis2=-1)
+                out[idx] = (w_nom @ r[..., None])[..., 0]
+            res = out
+        if zero is not None and zero.any():
+            res[zero] = 0.0
+        return res
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
@@ -185,7 +209,7 @@ class ResidualVectorEnv(VectorEnv):
         self._start[:] = True
         self._last_residual[:] = 0.0
         self._base_torque(self._obs, np.ones(self.num_envs, dtype=bool))
-        return agent_features_batch(self._obs, self._base_tau, self.scale), info
+        return agent_features_batch(self._obs, self._base_tau, self.scale, self.features), info
 
     def step(self, actions: ArrayLike):
         n, repeat = self.num_envs, self.action_repeat
@@ -200,7 +224,7 @@ class ResidualVectorEnv(VectorEnv):
         errors = np.full((repeat, n, 3), np.nan)
         torques = np.full((repeat, n, 3), np.nan)
         # −w Σa² per physics step, as the single wrapper's float(a @ a) (a dot of 3 terms).
-        shaping = bool(self.action_penalty or self.log_error_weight)
+        shaping = bool(self.action_penalty or self.log_error_weight or self.termination_penalty)
         penalty = -self.action_penalty * (a[:, None, :] @ a[:, :, None])[:, 0, 0]
         obs = self._obs.copy()
         early_ends: list[tuple[NDArray, dict[str, Any]]] = []  # arms that ended before the last substep
@@ -208,15 +232,18 @@ class ResidualVectorEnv(VectorEnv):
         for j in range(repeat):
             if self.mode == "residual":
                 res = self._residual(obs, a)
+                if self._filter_gain != 1.0:  # the low-pass of ResidualAction, from its last value
+                    res = self._last_residual + self._filter_gain * (res - self._last_residual)
                 self._last_residual[live] = res[live]
                 tau = self._base_tau + res
             else:
                 tau = self.scale * a
             new_obs, reward, term, trunc, info = self.venv.step(tau / self.torque_limit)
-            if shaping:  # as RewardShaping: reward + (−w Σa²) + (−w' Σ log10(1 + |e|/1e-7))
+            if shaping:  # as RewardShaping: reward + (−w Σa²) + (−w' Σ log10(1 + |e|/1e-7)) + end
                 log_term = -self.log_error_weight * np.sum(
                     np.log10(1.0 + np.abs(info["tracking_error"]) / LOG_ERROR_FLOOR), axis=1)
-                reward = reward + penalty + log_term
+                end = np.where(term, -self.termination_penalty, 0.0)
+                reward = reward + penalty + log_term + end
             total[live] += reward[live]
             errors[j, live] = info["tracking_error"][live]
             torques[j, live] = info["applied_torque"][live]
@@ -238,7 +265,7 @@ class ResidualVectorEnv(VectorEnv):
             for key in last_info:
                 last_info[key][arms] = earlier[key][arms]
         done = terminated | truncated
-        features = agent_features_batch(obs, self._base_tau, self.scale)
+        features = agent_features_batch(obs, self._base_tau, self.scale, self.features)
         last_info["substeps"] = {"tracking_error": errors, "applied_torque": torques}
         if done.any():
             final_obs = np.full(n, None, dtype=object)
@@ -256,9 +283,9 @@ class ResidualVectorEnv(VectorEnv):
         # the new episode for the arms just reset: one call per group for all.
         self._base_torque(obs, np.ones(n, dtype=bool))
         if done.any():
-            features[done] = agent_features_batch(obs[done], self._base_tau[done], self.scale)
+            features[done] = agent_features_batch(obs[done], self._base_tau[done], self.scale, self.features)
         if not done.all() and live.any():
-            features[live] = agent_features_batch(obs[live], self._base_tau[live], self.scale)
+            features[live] = agent_features_batch(obs[live], self._base_tau[live], self.scale, self.features)
         return features, total, terminated, truncated, last_info
 
     def close_extras(self, **kwargs: Any) -> None:

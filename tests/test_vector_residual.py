@@ -40,9 +40,58 @@ def _batched(mode, wrapper, steps, actions):
 @pytest.mark.parametrize("mode, space", [("residual", "decoupled"), ("residual", "torque"),
                                          ("residual", "acceleration"), ("pure", "torque")])
 def test_arm_i_is_the_single_env_wrapper_bit_for_bit(mode, space):
+    wrapper = dict(DESIGN, residual_space=space) if mode == "residual" else {"scale": 300.0}
+    _compare_with_single_envs(mode, wrapper)
+
+
+# The options the RL study added (agents.wrappers.ResidualAction / RewardShaping /
+# AgentObservation), each at several values, alone and all together. The arms' episodes
+# (15.5 ms, 0.2 s, a divergence) put resets inside the 0.4 s compared; active_after_s and
+# the gate's dead band are chosen so that both the zero and the active residual occur.
+OPTION_CASES = {
+    "gate_floor=2e-4": dict(gate_error=0.001, gate_floor=2e-4),
+    "gate_floor=0.05": dict(gate_error=0.005, gate_floor=0.05),
+    "active_after_s=0.005": dict(active_after_s=0.005),
+    "active_after_s=0.1": dict(active_after_s=0.1),
+    "residual_filter_s=0.002": dict(residual_filter_s=0.002),
+    "residual_filter_s=0.05": dict(residual_filter_s=0.05),
+    "features=no_time": dict(features="no_time"),
+    "termination_penalty=5": dict(termination_penalty=5.0),
+    "termination_penalty=100_unshaped": dict(termination_penalty=100.0, action_penalty=0.0,
+                                             log_error_weight=0.0),
+    "all": dict(gate_error=0.001, gate_floor=2e-4, active_after_s=0.005, residual_filter_s=0.01,
+                features="no_time", termination_penalty=5.0),
+}
+
+
+@pytest.mark.parametrize("case", list(OPTION_CASES))
+@pytest.mark.parametrize("space", ["decoupled", "torque"])
+def test_every_residual_option_is_batched_bit_for_bit(case, space):
+    from agents.vector_residual import UNBATCHED_OPTIONS, unbatched_reason
+
+    wrapper = dict(DESIGN, residual_space=space, **OPTION_CASES[case])
+    assert UNBATCHED_OPTIONS == {} and unbatched_reason(ResidualConfig(**wrapper), ["paper"]) is None
+    _compare_with_single_envs("residual", wrapper)
+
+
+def test_the_options_change_the_batched_run():
+    # The comparison above cannot pass by ignoring an option on both sides: each option
+    # changes the batched rewards or observations (against the same design without it).
     steps, n = 40, len(OPTIONS)
     actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, n, 3))
-    wrapper = dict(DESIGN, residual_space=space) if mode == "residual" else {"scale": 300.0}
+    plain = _batched("residual", DESIGN, steps, actions)
+    for case in ("gate_floor=2e-4", "active_after_s=0.005", "residual_filter_s=0.002",
+                 "termination_penalty=5"):
+        other = _batched("residual", dict(DESIGN, **OPTION_CASES[case]), steps, actions)
+        assert not (np.array_equal(np.array(other["reward"]), np.array(plain["reward"]))
+                    and np.array_equal(np.array(other["obs"]), np.array(plain["obs"]))), case
+    no_time = _batched("residual", dict(DESIGN, features="no_time"), steps, actions)
+    assert no_time["obs"][0].shape == (n, 18) and plain["obs"][0].shape == (n, 20)
+
+
+def _compare_with_single_envs(mode, wrapper):
+    steps, n = 40, len(OPTIONS)
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, n, 3))
     batch = _batched(mode, wrapper, steps, actions)
     done = np.array(batch["done"])
     assert done[:, 0].sum() >= 10 and done[:, 3].any()  # ends inside agent steps happened
@@ -163,29 +212,32 @@ def test_batched_training_is_the_per_env_training_bit_for_bit(tmp_path):
     assert json.loads((tmp_path / "True" / "config.json").read_text())["hyperparams"]["n_envs"] == 2
 
 
+
+
 @pytest.mark.parametrize("option, value", [("gate_floor", 0.005), ("active_after_s", 1.5),
-                                           ("residual_filter_s", 0.2), ("features", "no_time")])
-def test_unbatched_options_take_the_per_env_path(option, value):
-    """A residual option the batched stack does not implement must not be silently dropped:
-    training falls back to SB3's per-env path (said in the log), and the vector env refuses."""
+                                           ("residual_filter_s", 0.2), ("features", "no_time"),
+                                           ("termination_penalty", 10.0)])
+def test_residual_options_train_on_the_batched_path(option, value):
+    """Every option the RL study uses keeps `fara-gym train --n-envs N` on the one-world
+    batched stack (it used to fall back to SB3's per-env path)."""
     pytest.importorskip("stable_baselines3")
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from agents.config import ResidualConfig
+    from agents.sb3_vec import SB3VecEnv
     from agents.train import _vec_env, load_hyperparams
-    from agents.vector_residual import UNBATCHED_OPTIONS, ResidualVectorEnv
 
-    off = {k: v for k, v in UNBATCHED_OPTIONS.items() if k != option}
-    overrides = [f"env_kwargs.{k}={v}" for k, v in off.items()] + [f"env_kwargs.{option}={value}"]
+    overrides = [f"env_kwargs.{option}={value}"]
     if option == "gate_floor":
         overrides.append("env_kwargs.gate_error=0.005")
     cfg = load_hyperparams("ppo", "residual", overrides=overrides)
     said = []
     venv = _vec_env("paper", cfg, 0, 2, True, log=said.append)
     try:
-        assert isinstance(venv, DummyVecEnv) and option in said[0], said
+        assert isinstance(venv, SB3VecEnv) and not said, said
+        stack = venv.venv  # the ResidualVectorEnv under the adapter
+        if option == "residual_filter_s":
+            assert stack._filter_gain == 1.0 - np.exp(-1e-3 / value)
+        elif option == "features":
+            assert venv.observation_space.shape == (18,)
+        else:
+            assert getattr(stack, option) == value
     finally:
         venv.close()
-    with pytest.raises(ValueError, match=option):
-        ResidualVectorEnv(None, "residual", ResidualConfig(**{option: value, **(
-            {"gate_error": 0.005} if option == "gate_floor" else {})}))

@@ -307,15 +307,13 @@ def bench_residual_sac(n: int, repeats: int) -> float | None:
 
 
 def _batchable_config(n_envs: int = 1):
-    """The shipped PPO residual block with the options the batched stack does not implement
-    switched off (``agents.vector_residual.UNBATCHED_OPTIONS``), so that the single-env and
-    the batched paths run the same design and are timed like for like."""
+    """The shipped PPO residual block as ``fara-gym train`` reads it, with ``n_envs``: the
+    single-env and the batched paths run the same design (every option of the block is
+    batched, ``agents.vector_residual.UNBATCHED_OPTIONS`` is empty) and are timed like for like."""
     from agents.config import split_env_kwargs
     from agents.train import load_hyperparams
-    from agents.vector_residual import UNBATCHED_OPTIONS
 
-    cfg = load_hyperparams("ppo", "residual", overrides=[
-        f"n_envs={n_envs}", *(f"env_kwargs.{k}={v}" for k, v in UNBATCHED_OPTIONS.items())])
+    cfg = load_hyperparams("ppo", "residual", overrides=[f"n_envs={n_envs}"])
     kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
     _, config, env_options = split_env_kwargs(kwargs, "residual")
     return cfg, config, env_options
@@ -323,9 +321,8 @@ def _batchable_config(n_envs: int = 1):
 
 def bench_residual_wrapper(n: int, repeats: int, arms: int = 16) -> dict[str, float] | None:
     """Per agent step and arm: the residual composition of the shipped PPO design (10
-    physics steps with AFxTSMC, decoupled residual hidden from the observer; the options
-    the batched stack lacks switched off on both sides) over one env (the agent's wrapper
-    stack) and over ``arms`` arms of one world (``ResidualVectorEnv``)."""
+    physics steps with AFxTSMC, decoupled residual hidden from the observer, and the
+    block's other options) over one env (the agent's wrapper stack) and over ``arms`` arms of one world (``ResidualVectorEnv``)."""
     try:
         from agents.envs import make_agent_env
         from agents.vector_residual import ResidualVectorEnv
@@ -354,9 +351,8 @@ def bench_residual_wrapper(n: int, repeats: int, arms: int = 16) -> dict[str, fl
 
 def bench_ppo_training(arms: int = 16, rollouts: int = 2) -> dict[str, float] | None:
     """Residual PPO agent steps per second of ``model.learn`` (rollouts and updates; the
-    setup excluded), the shipped PPO block as ``fara-gym train`` uses it (the options the
-    batched stack lacks switched off) for 1 env (SB3's DummyVecEnv of one wrapped env)
-    against ``arms`` arms of one world."""
+    setup excluded), the shipped PPO block as ``fara-gym train`` uses it, for 1 env (SB3's
+    DummyVecEnv of one wrapped env) against ``arms`` arms of one world."""
     try:
         import torch
         from stable_baselines3 import PPO
