@@ -124,6 +124,8 @@ class ResidualVectorEnv(VectorEnv):
         for i, m in enumerate(self._nominal):
             groups.setdefault(_model_key(m), []).append(i)
         self._groups = [np.array(idx) for idx in groups.values()]
+        # One group holding every arm in order (the common case): no gather or scatter.
+        self._one_group = len(self._groups) == 1
         self._group_models = [self._nominal[idx[0]] for idx in self._groups]
         self._bases = ([base_factory(inner.arms[idx[0]]) for idx in self._groups]
                        if mode == "residual" else [])
@@ -161,8 +163,16 @@ class ResidualVectorEnv(VectorEnv):
             # The applied torque less the residual added to it: the base controller's own
             # command (bit for bit when the residual is zero).
             obs = obs.copy()
-            hidden = ~self._start
-            obs[hidden, OBS.torque] -= self._last_residual[hidden]
+            if not self._start.any():  # the common case: every arm inside its episode
+                obs[:, OBS.torque] -= self._last_residual
+            else:
+                hidden = ~self._start
+                obs[hidden, OBS.torque] -= self._last_residual[hidden]
+        if self._one_group and write.all():
+            action, _ = self._bases[0].predict(obs, episode_start=self._start)
+            np.multiply(action, self.torque_limit, out=self._base_tau)
+            self._start[:] = False
+            return
         for idx, base in zip(self._groups, self._bases):
             action, _ = base.predict(obs[idx], episode_start=self._start[idx])
             w = write[idx]
@@ -186,9 +196,15 @@ class ResidualVectorEnv(VectorEnv):
                 res = res * gate
             else:
                 res = res * np.minimum(1.0, e / self.gate_error)
+        if zero is not None and zero.all():
+            return np.zeros_like(res)  # nothing to map (the shipped design's first 1.5 s)
         if self.residual_space != "torque":
-            out = np.empty_like(res)
+            out = np.zeros_like(res)
             for idx, model in zip(self._groups, self._group_models):  # Ŵ of each group's arms
+                if zero is not None:
+                    idx = idx[~zero[idx]]  # the rows set to 0 below are not mapped
+                    if idx.size == 0:
+                        continue
                 w_nom = model.mass_matrix(obs[idx][:, OBS.q])
                 r = res[idx]
                 if self.residual_space == "decoupled":
@@ -234,7 +250,10 @@ class ResidualVectorEnv(VectorEnv):
                 res = self._residual(obs, a)
                 if self._filter_gain != 1.0:  # the low-pass of ResidualAction, from its last value
                     res = self._last_residual + self._filter_gain * (res - self._last_residual)
-                self._last_residual[live] = res[live]
+                if live.all():
+                    self._last_residual[:] = res
+                else:
+                    self._last_residual[live] = res[live]
                 tau = self._base_tau + res
             else:
                 tau = self.scale * a
@@ -244,10 +263,16 @@ class ResidualVectorEnv(VectorEnv):
                     np.log10(1.0 + np.abs(info["tracking_error"]) / LOG_ERROR_FLOOR), axis=1)
                 end = np.where(term, -self.termination_penalty, 0.0)
                 reward = reward + penalty + log_term + end
-            total[live] += reward[live]
-            errors[j, live] = info["tracking_error"][live]
-            torques[j, live] = info["applied_torque"][live]
-            obs[live] = new_obs[live]
+            if live.all():  # the common case: whole rows, no masks
+                total += reward
+                errors[j] = info["tracking_error"]
+                torques[j] = info["applied_torque"]
+                obs[:] = new_obs
+            else:
+                total[live] += reward[live]
+                errors[j, live] = info["tracking_error"][live]
+                torques[j, live] = info["applied_torque"][live]
+                obs[live] = new_obs[live]
             ended = live & (term | trunc)
             terminated |= ended & term
             truncated |= ended & trunc

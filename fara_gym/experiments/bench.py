@@ -349,9 +349,10 @@ def bench_residual_wrapper(n: int, repeats: int, arms: int = 16) -> dict[str, fl
             "batched_s_per_agent_step_per_arm": times["batched_s"] / arms}
 
 
-def bench_ppo_training(arms: int = 16, rollouts: int = 2) -> dict[str, float] | None:
+def bench_ppo_training(arms: int = 16, rollouts: int = 3) -> dict[str, float] | None:
     """Residual PPO agent steps per second of ``model.learn`` (rollouts and updates; the
-    setup excluded), the shipped PPO block as ``fara-gym train`` uses it, for 1 env (SB3's
+    setup and a first rollout excluded; the median rollout of ``rollouts``, the two paths
+    in turn), the shipped PPO block as ``fara-gym train`` uses it, for 1 env (SB3's
     DummyVecEnv of one wrapped env) against ``arms`` arms of one world."""
     try:
         import torch
@@ -363,17 +364,41 @@ def bench_ppo_training(arms: int = 16, rollouts: int = 2) -> dict[str, float] | 
         return None
     torch.set_num_threads(1)  # as agents.train does
     out: dict[str, float] = {"arms": arms}
+    models, steps, times, updates = {}, {}, {}, {}
     for label, n_envs in (("single", 1), ("batched", arms)):
         cfg, _, _ = _batchable_config(n_envs)
         venv = VecNormalize(_vec_env("paper", cfg, 0, n_envs), norm_obs=True,
                             norm_reward=False, clip_obs=10.0)
-        model = PPO(resolve_policy(cfg.policy), venv, seed=0, device="cpu", **cfg.algo_kwargs)
-        steps = rollouts * cfg.algo_kwargs["n_steps"] * n_envs
-        t0 = time.perf_counter()
-        model.learn(steps)
-        out[f"{label}_steps_per_s"] = steps / (time.perf_counter() - t0)
-        venv.close()
+        models[label] = PPO(resolve_policy(cfg.policy), venv, seed=0, device="cpu", **cfg.algo_kwargs)
+        steps[label] = cfg.algo_kwargs["n_steps"] * n_envs  # one rollout and its update
+        models[label].learn(steps[label])  # the first: setup and warm-up, not timed
+        times[label] = []
+        _time_updates(models[label], updates.setdefault(label, []))
+    # Rollout by rollout in turn, so that both paths see the same load of a shared machine.
+    for _ in range(rollouts):
+        for label, model in models.items():
+            t0 = time.perf_counter()
+            model.learn(steps[label], reset_num_timesteps=False)
+            times[label].append(time.perf_counter() - t0)
+    for label, model in models.items():
+        out[f"{label}_steps_per_s"] = steps[label] / statistics.median(times[label])
+        # PPO's update (n_epochs over the rollout) costs the same per sample on both paths:
+        # it bounds the ratio the batched rollouts can reach.
+        out[f"{label}_update_s_per_step"] = statistics.median(updates[label]) / steps[label]
+        model.get_env().close()
     return out
+
+
+def _time_updates(model, into: list[float]) -> None:
+    """Record the wall time of each of ``model``'s PPO updates (``train()``) in ``into``."""
+    update = model.train
+
+    def timed() -> None:
+        t0 = time.perf_counter()
+        update()
+        into.append(time.perf_counter() - t0)
+
+    model.train = timed
 
 
 def bench_example2_batch(duration_s: float = 3.0) -> dict[str, float]:
@@ -519,7 +544,9 @@ def table(r: dict) -> str:
         p = r["ppo_residual_training"]
         lines.append(f"6. residual PPO training: {p['single_steps_per_s']:.0f} agent steps/s with one env, "
                      f"{p['batched_steps_per_s']:.0f} with {p['arms']} batched arms "
-                     f"({p['batched_steps_per_s'] / p['single_steps_per_s']:.1f}×)")
+                     f"({p['batched_steps_per_s'] / p['single_steps_per_s']:.1f}×); PPO's update alone "
+                     f"{1e3 * p['single_update_s_per_step']:.2f} / {1e3 * p['batched_update_s_per_step']:.2f} ms "
+                     f"per agent step")
     e = r["example2_batch"]
     lines.append(f"7. Example 2 ({e['duration_s']:g} s, A1–A4): four single-env runs in turn "
                  f"{e['singles_sequential_s']:.2f} s, one 4-arm batch {e['batch_s']:.2f} s")
