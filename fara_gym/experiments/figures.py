@@ -38,7 +38,11 @@ def _load_all(out: Path, names: list[str], needs: str | None = None) -> dict[str
 
 
 def _save(fig, path: Path) -> str:
-    fig.tight_layout()
+    # Fixed margins in inches (labels and titles of these layouts fit in them) instead of
+    # tight_layout, which measured every text's extent and cost a third of the drawing.
+    width, height = fig.get_size_inches()
+    fig.subplots_adjust(left=0.8 / width, right=1.0 - 0.3 / width, bottom=0.55 / height,
+                        top=1.0 - 0.35 / height, wspace=0.28, hspace=0.32)
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
     plt.close(fig)
     return path.name
