@@ -24,11 +24,13 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+import math
 from typing import Any, final
 
 import numpy as np
 from numpy.typing import NDArray
 
+from fara_gym.kernels import njit
 from fara_gym.model import RobotModel
 from fara_gym.spaces import OBS, OBS_DIM
 
@@ -58,6 +60,22 @@ class StepModel:
 
 
 _TIME = OBS.time.start  # the observation's time column
+
+
+@njit
+def _episode_boundaries(obs, start, prev_time, reset):  # pragma: no cover - compiled
+    """``predict``'s checks for a running batch, compiled: False if ``obs`` (n, 19) holds
+    a NaN or inf (then nothing is written); else reset (n,) = start | (t == 0) | (t < the
+    slot's previous t), prev_time (n,) [s] ← t, True."""
+    for b in range(obs.shape[0]):
+        for j in range(obs.shape[1]):
+            if not math.isfinite(obs[b, j]):
+                return False
+    for b in range(obs.shape[0]):
+        t = obs[b, _TIME]
+        reset[b] = start[b] or t == 0.0 or t < prev_time[b]
+        prev_time[b] = t
+    return True
 
 
 def _episode_flags(episode_start: Any, n: int) -> NDArray:
@@ -159,25 +177,33 @@ class ControllerPolicy(ABC):
         if n == 0:
             raise ValueError(f"observation is an empty batch (shape (0, {OBS_DIM})): pass the "
                              f"observations of at least one environment")
-        if not np.isfinite(obs).all():
-            raise ValueError("observation contains NaN or inf")
-        if self.n_envs not in (0, n):
-            raise ValueError(f"observation holds {n} environments but this controller is running "
-                             f"{self.n_envs}; call reset() before changing the batch size")
         if (type(episode_start) is np.ndarray and episode_start.dtype == np.bool_
                 and episode_start.shape == (n,)):
             start = episode_start  # the common case (a rollout's, SB3's flags): nothing to check
         else:
-            start = _episode_flags(episode_start, n)
-        time = obs[:, _TIME]
-        if self.n_envs == 0:
-            self.n_envs = n
-            self._allocate(n)
-            reset = np.ones(n, dtype=bool)
+            start = None
+        if self._compiled and self.n_envs == n and start is not None:
+            # The running batch: the finiteness check and the episode boundaries below, in
+            # one compiled call (it changes nothing when it finds a NaN).
+            reset = np.empty(n, dtype=np.bool_)
+            if not _episode_boundaries(obs, start, self._time, reset):
+                raise ValueError("observation contains NaN or inf")
         else:
-            # A new episode shows in the observation itself: its time restarts at 0.
-            reset = start | (time == 0.0) | (time < self._time)
-        self._time = time.copy()
+            if not np.isfinite(obs).all():
+                raise ValueError("observation contains NaN or inf")
+            if self.n_envs not in (0, n):
+                raise ValueError(f"observation holds {n} environments but this controller is "
+                                 f"running {self.n_envs}; call reset() before changing the batch size")
+            start = _episode_flags(episode_start, n) if start is None else start
+            time = obs[:, _TIME]
+            if self.n_envs == 0:
+                self.n_envs = n
+                self._allocate(n)
+                reset = np.ones(n, dtype=bool)
+            else:
+                # A new episode shows in the observation itself: its time restarts at 0.
+                reset = start | (time == 0.0) | (time < self._time)
+            self._time = time.copy()
         tau = self._compute_torque(obs, reset)  # compute_torque's check holds: n == n_envs
         action = tau / self.torque_limit  # fara_gym.spaces.torque_to_action, tau is float64
         return (action[0] if single else action), None

@@ -179,3 +179,52 @@ def test_compiled_cases_cover_every_branching_field():
                 from controllers.smc import REACHING_LAWS as R
                 for value in {"decay": A, "reaching": R}[f.name]:
                     assert f"{prefix}{value}" in names
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+def test_compiled_episode_boundaries_are_predicts_numpy_checks():
+    # predict's compiled prologue (a running batch) against its numpy form: the same reset
+    # flags for time at 0, time going back, time going on and episode_start, and a NaN or
+    # inf anywhere refused with nothing written.
+    from controllers.base import _episode_boundaries
+
+    rng = np.random.default_rng(3)
+    n = 64
+    obs = rng.normal(size=(n, 19))
+    prev = rng.uniform(0.0, 1.0, n)
+    obs[:, 18] = np.where(rng.random(n) < 0.3, 0.0, prev + rng.uniform(-0.5, 0.5, n))
+    start = rng.random(n) < 0.2
+    expected = start | (obs[:, 18] == 0.0) | (obs[:, 18] < prev)
+    assert expected.any() and (~expected).any()
+    got, t = np.empty(n, dtype=bool), prev.copy()
+    assert _episode_boundaries(obs, start, t, got)
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(t, obs[:, 18])
+    for bad in (np.nan, np.inf, -np.inf):
+        for where in ((0, 0), (n - 1, 18), (7, 9)):
+            o, t, r = obs.copy(), prev.copy(), np.zeros(n, dtype=bool)
+            o[where] = bad
+            assert not _episode_boundaries(o, start, t, r)
+            np.testing.assert_array_equal(t, prev)
+            assert not r.any()
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+def test_a_refused_observation_leaves_a_running_controller_unchanged(monkeypatch):
+    from controllers import AFxTSMC
+
+    data = np.load(OBS_FILE)
+    obs = data["obs"]
+    runs = []
+    for poison in (False, True):
+        ctrl = AFxTSMC(nominal_model(data), 1e-3, np.full(3, 1000.0))
+        out = []
+        for k in range(40):
+            if poison and k == 20:
+                bad = obs[k][None].copy()
+                bad[0, 4] = np.nan
+                with pytest.raises(ValueError, match="NaN"):
+                    ctrl.predict(bad, episode_start=np.array([False]))
+            out.append(ctrl.predict(obs[k][None], episode_start=np.array([k == 0]))[0])
+        runs.append(np.array(out))
+    np.testing.assert_array_equal(runs[0], runs[1])
