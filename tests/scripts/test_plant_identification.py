@@ -13,7 +13,7 @@ import pytest
 
 from fara_gym.plants import DEFAULT_PLANT, PLANTS
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 STUDY = ROOT / "docs" / "plant_identification" / "plant_identification.json"
 
 

@@ -24,7 +24,7 @@ from fara_gym.experiments.report import tables_markdown
 from fara_gym.experiments.reproduce import reproduce
 from fara_gym.plants import DEFAULT_PLANT
 
-DOCS = Path(__file__).resolve().parent.parent / "docs"
+DOCS = Path(__file__).resolve().parents[2] / "docs"
 STORED = {DEFAULT_PLANT: DOCS / "reproduction_results.json",
           "as_printed": DOCS / "reproduction_results_as_printed.json"}
 REPORT = DOCS / "reproduction.md"

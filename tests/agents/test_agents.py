@@ -236,7 +236,7 @@ def test_pretrained_agent_reproduces_its_readme_numbers():
     from agents.suite_eval import run_suite
     from agents.suites import suite
 
-    folder = Path(__file__).resolve().parent.parent / "agents" / "pretrained" / "residual_sac"
+    folder = Path(__file__).resolve().parents[2] / "agents" / "pretrained" / "residual_sac"
     agent = AgentPolicy(folder)
 
     assert agent.config["mode"] == "residual" and agent.config["scenario"] == "suite:train"

@@ -92,7 +92,7 @@ def test_gather_without_results_is_refused(tmp_path):
 
 
 def test_study_script_refuses_bad_input_before_ray_starts(tmp_path):
-    script = Path(__file__).resolve().parents[1] / "scripts" / "rl_study.py"
+    script = Path(__file__).resolve().parents[2] / "scripts" / "rl_study.py"
     for args, word in ((["--designs", "nope"], "nope"), (["--suite", "nope"], "nope"),
                        (["--duration", "1.0"], "duration")):
         r = subprocess.run([sys.executable, str(script), "--out", str(tmp_path / "o"), *args],

@@ -20,7 +20,7 @@ import fara_gym  # noqa: E402,F401  (registers the ids)
 from agents.config import MODES, ResidualConfig, TrainConfig  # noqa: E402
 from agents.train import load_hyperparams  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 HP = ROOT / "agents" / "hyperparams"
 
 

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).resolve().parents[1] / "data"
 OBS_FILE, HASH_FILE = DATA / "controllers_reference.npz", DATA / "controllers_reference.json"
 EPISODE_STARTS = (0, 600)
 

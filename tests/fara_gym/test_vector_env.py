@@ -18,7 +18,7 @@ from fara_gym.env import FaraAT2Env
 from fara_gym.kernels import INFO, PARAM
 from fara_gym.vector_env import FaraAT2VectorEnv
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).resolve().parents[1] / "data"
 sys.path.insert(0, str(DATA))
 from make_env_reference import CASES, run_case  # noqa: E402
 

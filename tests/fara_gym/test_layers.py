@@ -13,7 +13,7 @@ import pytest
 
 from fara_gym import layers
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_every_import_follows_the_layer_table():

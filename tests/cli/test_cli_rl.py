@@ -94,7 +94,7 @@ def test_evaluate_video_writes_one_mp4_per_candidate(tmp_path):
     pytest.importorskip("stable_baselines3")
     from pathlib import Path
 
-    agent = Path(__file__).resolve().parent.parent / "agents" / "pretrained" / "residual_sac"
+    agent = Path(__file__).resolve().parents[2] / "agents" / "pretrained" / "residual_sac"
     rc, out = _evaluate(tmp_path, "--controllers", "A1,A4", "--agent", str(agent), "--video",
                         "--episodes", "2")
     assert rc == 0
