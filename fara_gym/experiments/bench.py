@@ -228,14 +228,16 @@ def bench_controllers(n: int, repeats: int) -> dict[str, dict[str, float]]:
 
     env = FaraAT2Env()
     results: dict[str, dict[str, float]] = {}
-    for name, cls in controllers.METHODS.items():
+    # A1–A4, CT and Example 1's SMC with its three observers.
+    for name, cls in {**controllers.METHODS, "SMC": controllers.ConventionalSMC}.items():
         results[name] = {}
         for batch in BATCHES:
             policy = cls.from_env(env)
             obs = _observations(batch)
             policy.predict(obs)  # allocates the batch's state
             calls = max(n // batch, 20)
-            per_call = _time(lambda: policy.predict(obs), calls, repeats)
+            going_on = np.zeros(batch, dtype=bool)  # the flags a rollout or SB3 passes
+            per_call = _time(lambda: policy.predict(obs, episode_start=going_on), calls, repeats)
             results[name][str(batch)] = per_call
     env.close()
     return results
@@ -438,15 +440,23 @@ def bench_example2_batch(duration_s: float = 3.0) -> dict[str, float]:
     return {"duration_s": duration_s, "singles_sequential_s": singles, "batch_s": batch}
 
 
-def bench_reproduce() -> float:
+def bench_reproduce() -> dict[str, float]:
+    """The full reproduction (2 workers, figures) in this process: its wall time and the
+    CPU time it used (this process and its workers), whose half is the wall time two
+    free cores would need if nothing else ran."""
+    import resource
     import tempfile
 
     from fara_gym.experiments.reproduce import reproduce
 
+    def cpu() -> float:
+        return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                       resource.getrusage(resource.RUSAGE_CHILDREN)))
+
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
+        c0, t0 = cpu(), time.perf_counter()
         reproduce(tmp, figures=True)
-        return time.perf_counter() - t0
+        return {"wall_s": time.perf_counter() - t0, "cpu_s": cpu() - c0}
 
 
 def machine() -> dict[str, Any]:
@@ -464,9 +474,10 @@ def run(out: str | Path = "bench", quick: bool = False, reproduce: bool = True) 
     """Measure everything; print the table; write bench.json, bench_batch.png (controller
     cost per env against batch size) and bench_world.png (per-arm cost against N)."""
     n, repeats = (2000, 3) if quick else (5000, 5)
+    load_at_start = os.getloadavg()[0]
     floor = bench_floor(n, repeats)
-    results: dict[str, Any] = {"machine": machine(), "repeats": repeats,
-                               "floor_s_per_step": floor}
+    results: dict[str, Any] = {"machine": dict(machine(), load_1min=[load_at_start]),
+                               "repeats": repeats, "floor_s_per_step": floor}
     results["worlds"] = bench_worlds(n, repeats, WORLD_SIZES[:3] if quick else WORLD_SIZES)
     results["env_step_s"] = bench_env_step(n, repeats)
     results["vs_reacher"] = bench_single_vs_reacher(n, repeats)
@@ -480,7 +491,9 @@ def run(out: str | Path = "bench", quick: bool = False, reproduce: bool = True) 
     results["residual_wrapper"] = bench_residual_wrapper(n, repeats)
     results["ppo_residual_training"] = None if quick else bench_ppo_training()
     results["example2_batch"] = bench_example2_batch(1.0 if quick else 3.0)
-    results["reproduce_wall_s"] = bench_reproduce() if reproduce else None
+    results["reproduce"] = bench_reproduce() if reproduce else None
+    # The machine is shared: the load it carried, for reading the absolute numbers.
+    results["machine"]["load_1min"].append(os.getloadavg()[0])
     out = Path(out)
     write_json(out / "bench.json", results)
     print(table(results))
@@ -550,8 +563,12 @@ def table(r: dict) -> str:
     e = r["example2_batch"]
     lines.append(f"7. Example 2 ({e['duration_s']:g} s, A1–A4): four single-env runs in turn "
                  f"{e['singles_sequential_s']:.2f} s, one 4-arm batch {e['batch_s']:.2f} s")
-    if r["reproduce_wall_s"] is not None:
-        lines.append(f"7. full fara-gym reproduce: {r['reproduce_wall_s']:.1f} s wall")
+    if r.get("reproduce") is not None:
+        rep = r["reproduce"]
+        lines.append(f"7. full fara-gym reproduce: {rep['wall_s']:.1f} s wall, {rep['cpu_s']:.1f} s CPU "
+                     f"(parent and workers)")
+    lines.append("load average (1 min) at the start and the end of the run: "
+                 + " / ".join(f"{x:.1f}" for x in r["machine"].get("load_1min", [])))
     return "\n".join(lines)
 
 

@@ -15,7 +15,7 @@ def test_the_peer_is_skipped_cleanly_without_mujoco(monkeypatch):
 def _results(peer: bool) -> dict:
     world = {"floor_s": 64e-6, "vector_s": 80e-6, "vector_afxtsmc_s": 100e-6}
     return {
-        "machine": {"cpu": "x", "cpus": 2, "python": "3.11", "numpy": "2"},
+        "machine": {"cpu": "x", "cpus": 2, "python": "3.11", "numpy": "2", "load_1min": [3.25, 4.5]},
         "repeats": 1, "floor_s_per_step": 5e-6,
         "worlds": {"1": dict(world), "64": dict(world, separate_worlds_floor_s=128e-6)},
         "env_step_s": 20e-6,
@@ -26,9 +26,11 @@ def _results(peer: bool) -> dict:
         "model_s_per_call": {"1": 1e-5},
         "episode_env_afxtsmc": {"duration_s": 30.0, "wall_s": 1.0, "real_time_factor": 30.0},
         "residual_sac_s_per_agent_step": None, "residual_wrapper": None,
-        "ppo_residual_training": None,
+        "ppo_residual_training": {"arms": 16, "single_steps_per_s": 300.0, "batched_steps_per_s": 1500.0,
+                                  "single_update_s_per_step": 2e-4, "batched_update_s_per_step": 2e-4}
+        if peer else None,
         "example2_batch": {"duration_s": 3.0, "singles_sequential_s": 2.0, "batch_s": 2.1},
-        "reproduce_wall_s": None,
+        "reproduce": {"wall_s": 9.5, "cpu_s": 14.25} if peer else None,
     }
 
 
@@ -36,6 +38,8 @@ def test_the_table_reports_ratios_with_and_without_the_peer(tmp_path):
     with_peer = bench.table(_results(True))
     assert "Reacher-v5" in with_peer and "= 0.50" in with_peer
     assert "N=64 arms in one world" in with_peer and "1.25" in with_peer  # 80/64 µs
+    assert "(5.0×)" in with_peer and "0.20 / 0.20 ms" in with_peer  # PPO: 1500/300, updates
+    assert "9.5 s wall, 14.2 s CPU" in with_peer and "3.2 / 4.5" in with_peer  # reproduce, load
     without = bench.table(_results(False))
     assert "Reacher" not in without and "N=64" in without
     bench.plot_worlds(_results(False), tmp_path / "w.png")
