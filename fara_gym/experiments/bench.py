@@ -103,9 +103,10 @@ def bench_worlds(n: int, repeats: int, sizes: tuple[int, ...] = WORLD_SIZES) -> 
         loop_env = FaraAT2VectorEnv(num_envs=size, max_episode_steps=2000)
         policy = AFxTSMC.from_env(loop_env)
         state = {"obs": loop_env.reset(seed=0)[0]}
+        going_on = np.zeros(size, dtype=bool)  # a reset shows as the time going back to 0
 
         def closed_loop():
-            act, _ = policy.predict(state["obs"])
+            act, _ = policy.predict(state["obs"], episode_start=going_on)
             state["obs"] = loop_env.step(act)[0]
 
         fns = {"floor_s": _floor_step(world), "vector_s": lambda: venv.step(action),
