@@ -119,6 +119,10 @@ def afxtsmc_params(config: AFxTSMCConfig) -> AFxTSMCParams:
                      k=(1.0 / config.kappa1) ** (1.0 / config.rho1))
 
 
+# The rows of the compiled step's ``out``, named as the numpy path's internals.
+_COMPILED_INTERNALS = ("torque", "s", "upsilon", "gain", "d_hat", "u_eq", "u_r")
+
+
 class AFxTSMC(ControllerPolicy):
     """A4. The laws are ``controllers.laws.tosmo_advance`` (Observer 3),
     ``afxtsmc_law`` and ``afxtsmc_adapt`` (eq. 19). With a numba-backed nominal model
@@ -141,10 +145,8 @@ class AFxTSMC(ControllerPolicy):
         out = np.empty((7, obs.shape[0], 3))
         afxtsmc_step(obs, reset, *self._model_args, *self._structs, self.dt,
                      o.v1, o.v2, o.d_hat, o.q_prev, o.qd_prev, o.w_prev, o.h_prev, self.theta, out)
-        tau, s, ups, gain, d_hat, u_eq, u_r = out
-        self.internals = {"s": s, "upsilon": ups, "gain": gain, "d_hat": d_hat, "u_eq": u_eq,
-                          "u_r": u_r, "torque": tau}
-        return tau
+        self.internals = dict(zip(_COMPILED_INTERNALS, out))  # views of out's rows
+        return out[0]
 
     def _allocate(self, n):
         self.theta = np.full((n, 3), self.config.theta0)

@@ -220,10 +220,10 @@ class FaraAT2Env(gym.Env):
         return obs.copy(), {"time": 0.0}
 
     def step(self, action: ArrayLike):
-        if self._sim.client < 0:
+        batch = self._batch
+        if batch.sim.client < 0:
             self._check_open("step")
         self._action[0] = self._check_action(action)
-        batch = self._batch
         if batch.step(self._action) >= 0:
             raise ValueError(f"action must be finite (no NaN or inf), got {self._action[0]}")
         reason = batch.reason(0) if batch.code.item(0) else ""

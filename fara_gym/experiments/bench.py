@@ -263,21 +263,24 @@ def bench_model(n: int, repeats: int) -> dict[str, float]:
     return out
 
 
-def bench_episode(repeats: int, duration_s: float = 30.0) -> float:
-    """Wall time [s] of one env + AFxTSMC episode (the reproduction's inner loop)."""
+def bench_episode(repeats: int, duration_s: float = 30.0) -> tuple[float, float]:
+    """Wall and CPU time [s] of one env + AFxTSMC episode through ``rollout`` with its
+    recording (the reproduction's inner loop), medians. The CPU time (this process's) is
+    what the episode costs whatever else the shared machine runs."""
     from controllers import AFxTSMC
     from fara_gym.env import FaraAT2Env
     from fara_gym.experiments.rollout import rollout
 
-    times = []
+    walls, cpus = [], []
     for _ in range(repeats):
         env = FaraAT2Env()
         policy = AFxTSMC.from_env(env)
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         rollout(env, policy, duration_s)
-        times.append(time.perf_counter() - t0)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
         env.close()
-    return statistics.median(times)
+    return statistics.median(walls), statistics.median(cpus)
 
 
 def bench_residual_sac(n: int, repeats: int) -> float | None:
@@ -485,9 +488,11 @@ def run(out: str | Path = "bench", quick: bool = False, reproduce: bool = True) 
     results["creation"] = bench_creation(repeats)
     results["controllers_s_per_call"] = bench_controllers(n, repeats)
     results["model_s_per_call"] = bench_model(n, repeats)
-    episode = bench_episode(1 if quick else 3, duration_s=5.0 if quick else 30.0)
-    results["episode_env_afxtsmc"] = {"duration_s": 5.0 if quick else 30.0, "wall_s": episode,
-                                      "real_time_factor": (5.0 if quick else 30.0) / episode}
+    duration = 5.0 if quick else 30.0
+    wall, cpu = bench_episode(1 if quick else 3, duration_s=duration)
+    results["episode_env_afxtsmc"] = {"duration_s": duration, "wall_s": wall, "cpu_s": cpu,
+                                      "real_time_factor": duration / wall,
+                                      "real_time_factor_cpu": duration / cpu}
     results["residual_sac_s_per_agent_step"] = bench_residual_sac(max(n // 20, 50), repeats)
     results["residual_wrapper"] = bench_residual_wrapper(n, repeats)
     results["ppo_residual_training"] = None if quick else bench_ppo_training()
@@ -544,7 +549,9 @@ def table(r: dict) -> str:
     steps = ep["duration_s"] / 0.001
     lines.append(row(f"5. env + AFxTSMC per step ({ep['duration_s']:g} s episode)", ep["wall_s"] / steps,
                      ep["wall_s"] / steps / floor))
-    lines.append(f"   episode wall time {ep['wall_s']:.2f} s, real-time factor {ep['real_time_factor']:.1f}")
+    lines.append(f"   episode wall time {ep['wall_s']:.2f} s, real-time factor {ep['real_time_factor']:.1f}"
+                 + (f"; CPU time {ep['cpu_s']:.2f} s, real-time factor on CPU time "
+                    f"{ep['real_time_factor_cpu']:.1f}" if "cpu_s" in ep else ""))
     if r["residual_sac_s_per_agent_step"] is not None:
         s = r["residual_sac_s_per_agent_step"]
         lines.append(row("6. residual wrapper (10 steps) + SAC predict", s, s / floor))

@@ -24,7 +24,8 @@ def _results(peer: bool) -> dict:
         "creation": {"make_s": 5e-4, "vector64_build_s": 0.2},
         "controllers_s_per_call": {"A4": {"1": 1e-5, "64": 6.4e-5}},
         "model_s_per_call": {"1": 1e-5},
-        "episode_env_afxtsmc": {"duration_s": 30.0, "wall_s": 1.0, "real_time_factor": 30.0},
+        "episode_env_afxtsmc": {"duration_s": 30.0, "wall_s": 1.0, "real_time_factor": 30.0,
+                                "cpu_s": 0.75, "real_time_factor_cpu": 40.0},
         "residual_sac_s_per_agent_step": None, "residual_wrapper": None,
         "ppo_residual_training": {"arms": 16, "single_steps_per_s": 300.0, "batched_steps_per_s": 1500.0,
                                   "single_update_s_per_step": 2e-4, "batched_update_s_per_step": 2e-4}
@@ -39,6 +40,7 @@ def test_the_table_reports_ratios_with_and_without_the_peer(tmp_path):
     assert "Reacher-v5" in with_peer and "= 0.50" in with_peer
     assert "N=64 arms in one world" in with_peer and "1.25" in with_peer  # 80/64 µs
     assert "(5.0×)" in with_peer and "0.20 / 0.20 ms" in with_peer  # PPO: 1500/300, updates
+    assert "real-time factor on CPU time 40.0" in with_peer
     assert "9.5 s wall, 14.2 s CPU" in with_peer and "3.2 / 4.5" in with_peer  # reproduce, load
     without = bench.table(_results(False))
     assert "Reacher" not in without and "N=64" in without
