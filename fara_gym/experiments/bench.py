@@ -40,9 +40,11 @@ def _time(fn: Callable[[], Any], n: int, repeats: int, warmup: int = 1) -> float
 WORLD_SIZES = (1, 16, 64, 256)
 
 
-def _interleaved(fns: dict[str, Callable[[], Any]], n: int, repeats: int) -> dict[str, float]:
+def _interleaved(fns: dict[str, Callable[[], Any]], n: int, repeats: int,
+                 with_min: bool = False) -> dict[str, float]:
     """Median seconds per call of each of ``fns``, measured in turn within every repeat,
-    so that their ratios see the same load of a shared machine."""
+    so that their ratios see the same load of a shared machine; ``with_min``: also the
+    least of the repeats (``<key>_min``), the block least disturbed by other processes."""
     for fn in fns.values():
         for _ in range(max(n // 10, 1)):
             fn()
@@ -53,7 +55,10 @@ def _interleaved(fns: dict[str, Callable[[], Any]], n: int, repeats: int) -> dic
             for _ in range(n):
                 fn()
             times[key].append((time.perf_counter() - t0) / n)
-    return {k: statistics.median(v) for k, v in times.items()}
+    out = {k: statistics.median(v) for k, v in times.items()}
+    if with_min:
+        out.update({f"{k}_min": min(v) for k, v in times.items()})
+    return out
 
 
 def _floor_step(world) -> Callable[[], None]:
@@ -199,8 +204,10 @@ def bench_single_vs_reacher(n: int, repeats: int) -> dict[str, float] | None:
     a_peer = np.zeros(reacher.action_space.shape, dtype=reacher.action_space.dtype)
 
     try:  # (Reacher steps on past its 50-step limit: allowed, and the same cost)
+        # Many short blocks in turn: on a shared machine the least disturbed block of each
+        # (``_min``) is the steadier ratio; the medians are kept beside it.
         times = _interleaved({"env_step_s": step_ours, "reacher_step_s": lambda: reacher.step(a_peer)},
-                             n, repeats)
+                             max(n // 10, 100), 10 * repeats, with_min=True)
     finally:
         ours.close()
         reacher.close()
@@ -535,7 +542,9 @@ def table(r: dict) -> str:
         lines.append(row("2. gym.make('FaraAT2-v0').step (in turn with the next)", v["env_step_s"], 1.0))
         lines.append(row("2. gym.make('Reacher-v5').step (MuJoCo peer)", v["reacher_step_s"],
                          v["reacher_step_s"] / v["env_step_s"]))
-        lines.append(f"   FaraAT2-v0 step / Reacher-v5 step = {v['env_step_s'] / v['reacher_step_s']:.2f}")
+        lines.append(f"   FaraAT2-v0 step / Reacher-v5 step = {v['env_step_s'] / v['reacher_step_s']:.2f} "
+                     "(medians)" + (f", {v['env_step_s_min'] / v['reacher_step_s_min']:.2f} "
+                                    "(least-disturbed blocks)" if "env_step_s_min" in v else ""))
     c = r["creation"]
     lines.append(f"2. gym.make after the first: FaraAT2-v0 {c['make_s'] * 1e3:.2f} ms"
                  + (f", Reacher-v5 {r['vs_reacher']['reacher_make_s'] * 1e3:.2f} ms" if r.get("vs_reacher") else "")
