@@ -42,12 +42,13 @@ class AFxTSMCConfig:
     - ``decay_reading``: the decay branch θ̇ = −(θ/λ)(ρ_res |s| + β e^(−|s|)) as printed
       (``"product"``, default), or ``"difference"``: −(θ/λ)((ρ_res − |s|) + β e^(−|s|)).
       Integrated exactly (θ ← θ·exp(−rate·dt)), so θ keeps its sign, as the paper claims.
-    - ``rho_res`` [rad] = 1e-6: the growth/decay boundary on |s_i|. Chosen by the rule of
-      docs/plant_identification.md (sweep 1e-3 … 1e-9 on the default plant): the lowest
-      steady-state RMSE whose chattering stays within 2× the paper's Table 3 on every joint.
-      At 1e-3 the growth branch never fires after the transient and θ̂ decays like e^(−t)
-      to ~1e-14; at 1e-6 it fires again on the disturbance peaks; from 1e-7 down the chattering
-      grows past 2× the paper's.
+    - ``rho_res`` [rad] = 2e-7: the growth/decay boundary on |s_i|. Chosen by the rule of
+      docs/plant_identification.md (sweep 1e-3 … 1e-9 on the 1-2-5 series, default plant):
+      the lowest worst-joint steady-state RMSE relative to the paper's A4 whose chattering
+      stays within 2× the paper's Table 3 on every joint (at 2e-7: ≤ 1.87×, joint 2). At
+      1e-3 the growth branch never fires after the transient and θ̂ decays like e^(−t) to
+      ~1e-14; from ~5e-6 down it fires again on the disturbance peaks; from 1e-7 down the
+      chattering grows past 2× the paper's.
     - ``theta_bar`` [rad/s²] = 1: nominal bound of |D − D̂| after the observer converged.
     - ``theta0`` [rad/s²] = 0.1: θ(0), small and positive (θ = 0 would stay 0 in the
       decay branch).
@@ -66,7 +67,7 @@ class AFxTSMCConfig:
     rho3: float = 1.2
     lam: float = 0.05
     beta: float = 0.05
-    rho_res: float = 1e-6  # docs/plant_identification.md: the stated rule
+    rho_res: float = 2e-7  # docs/plant_identification.md: the stated rule
     theta_bar: float = 1.0
     theta0: float = 0.1
     upsilon_floor: float = 1e-3

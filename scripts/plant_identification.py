@@ -38,6 +38,7 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -157,7 +158,11 @@ def claims(rec: dict) -> dict:
     }
 
 
-RHO_RES = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)  # rad, the sweep of the issue
+# rad, the sweep of the issue: 1e-3 down to 1e-9 on the 1-2-5 series (19 values). The first
+# sweep used the seven decades only; the rule's optimum lay between two of them (1e-6 passed
+# the chattering bound, 1e-7 did not), so the grid was refined; the rule was not changed.
+RHO_RES = (1e-3,) + tuple(float(f"{m}e{e}") for e in range(-4, -10, -1) for m in (5, 2, 1))
+RHO_RES_DECADES = tuple(float(f"1e{e}") for e in range(-3, -10, -1))  # the first sweep's grid
 REACHING = ("saturation", "sign")  # Example 1's base SMC: the two laws compared
 
 
@@ -221,6 +226,9 @@ class Pool:
         self.pool = ProcessPoolExecutor(jobs, mp_context=ctx)
         self.cache: dict[tuple[str, ...], list] = {}
 
+    def close(self) -> None:
+        self.pool.shutdown(wait=True)
+
     def map(self, fn, keys: list[tuple[str, ...]], desc: str) -> list:
         from tqdm.auto import tqdm
 
@@ -249,6 +257,29 @@ def toggle(flips: tuple[str, ...], f: str) -> tuple[str, ...]:
     return tuple(sorted(s))
 
 
+def coordinate_descent(scores_of: Callable[[list[tuple[str, ...]], str], list[float]],
+                       start: tuple[str, ...], start_score: float, flips: tuple[str, ...],
+                       label: str) -> tuple[tuple[str, ...], float, list[dict], dict[str, float]]:
+    """Greedy descent over single flips (stages 2 and 4; lower score is better).
+
+    From ``start`` (score ``start_score``), score every single flip of ``flips``
+    (``scores_of(readings, progress_label)`` -> one score per reading, in order), move to
+    the best one if it improves by more than 1e-9, repeat until none does. Returns the
+    optimum, its score, the path (``[{"flip", "score"}, ...]``, one entry per move) and the
+    margins at the optimum (score change of each single flip from it).
+    """
+    best, best_score, path = start, start_score, []
+    while True:
+        cands = [toggle(best, f) for f in flips]
+        scores = scores_of(cands, f"{label}: pass {len(path) + 1}")
+        i = int(np.argmin(scores))
+        if scores[i] >= best_score - 1e-9:  # ties and float noise are not an improvement
+            break
+        best, best_score = cands[i], scores[i]
+        path.append({"flip": flips[i], "score": best_score})
+    return best, best_score, path, {f: s - best_score for f, s in zip(flips, scores)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="results/plant_identification")
@@ -266,6 +297,16 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     pool = Pool(args.jobs)
+    try:
+        return _study(args, out, pool)
+    finally:
+        # an executor left to the interpreter's exit hooks raised "Bad file descriptor"
+        # there after every run (Python 3.11): close it while the pipes are still open
+        pool.close()
+
+
+def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
+    """Stages 1-5 (or only the sensitivity runs with ``--sensitivity``); see the module doc."""
     start = time.perf_counter()
     if args.sensitivity is not None:
         from fara_gym.plants import DEFAULT_PLANT, PLANTS
@@ -291,17 +332,9 @@ def main(argv: list[str] | None = None) -> int:
     # Stage 2: coordinate descent on the transient over the task characters (p(0) and the
     # references); the CoMs and disturbances move it by < 0.01 (stage 1) and are left to
     # stage 4, which sees them.
-    best, best_score, path = base, base_score, []
-    while True:
-        cands = [toggle(best, f) for f in TASK_FLIPS]
-        res = pool.map(transient, cands, f"stage 2: pass {len(path) + 1}")
-        scores = [score(r) for r in res]
-        i = int(np.argmin(scores))
-        if scores[i] >= best_score - 1e-9:
-            break
-        best, best_score = cands[i], scores[i]
-        path.append({"flip": TASK_FLIPS[i], "score": best_score})
-    margins = {f: s - best_score for f, s in zip(TASK_FLIPS, scores)}
+    best, best_score, path, margins = coordinate_descent(
+        lambda keys, desc: [score(r) for r in pool.map(transient, keys, desc)],
+        base, base_score, TASK_FLIPS, "stage 2")
 
     # Stage 3: exhaustive over the task characters that matter at the optimum.
     matter = sorted((f for f in TASK_FLIPS if abs(margins[f]) > args.matter), key=lambda f: margins[f])
@@ -322,19 +355,9 @@ def main(argv: list[str] | None = None) -> int:
     # and disturbance characters, from the chosen task reading.
     steady_score = lambda rec: log_error(  # noqa: E731
         [rec[m]["rmse_steady"] for m in METHODS], PAPER_SS)
-    cur = task
-    cur_score = steady_score(pool.map(steady, [cur], "stage 4: start")[0])
-    path4 = []
-    while True:
-        cands = [toggle(cur, f) for f in PLANT_FLIPS]
-        res = pool.map(steady, cands, f"stage 4: pass {len(path4) + 1}")
-        scores = [steady_score(r) for r in res]
-        i = int(np.argmin(scores))
-        if scores[i] >= cur_score - 1e-9:
-            break
-        cur, cur_score = cands[i], scores[i]
-        path4.append({"flip": PLANT_FLIPS[i], "score": cur_score})
-    margins4 = {f: s - cur_score for f, s in zip(PLANT_FLIPS, scores)}
+    cur, cur_score, path4, margins4 = coordinate_descent(
+        lambda keys, desc: [steady_score(r) for r in pool.map(steady, keys, desc)],
+        task, steady_score(pool.map(steady, [task], "stage 4: start")[0]), PLANT_FLIPS, "stage 4")
     adopted = adopted_reading(task, stage4_start := steady_score(pool.cache[("steady", task)]), path4)
 
     # Stage 5: the finalists in full (Example 1 too) and the paper's qualitative claims:

@@ -15,7 +15,7 @@ from agents.scenarios import SCENARIOS, scenario_kwargs  # noqa: E402
 from agents.config import ResidualConfig  # noqa: E402
 from agents.train import load_hyperparams, train  # noqa: E402
 from agents.wrappers import OBS_DIM_AGENT, wrap_agent_env  # noqa: E402
-from controllers import AFxTSMC  # noqa: E402
+from controllers import AFxTSMC, AFxTSMCConfig  # noqa: E402
 
 
 def ControllerActionWrapper(env, mode="residual", **options):  # noqa: N802
@@ -228,16 +228,24 @@ def test_scenario_mix_cycles_through_the_vector_env_slots():
     assert masses == [0.0, 10.0]
 
 
-def test_pretrained_agent_reproduces_its_readme_numbers():
+def test_pretrained_agent_reproduces_its_readme_numbers(monkeypatch):
     from pathlib import Path
 
     from dataclasses import replace
+    from types import SimpleNamespace
 
+    import controllers
     from agents.suite_eval import run_suite
     from agents.suites import suite
 
     folder = Path(__file__).resolve().parent.parent / "agents" / "pretrained" / "residual_sac"
     agent = AgentPolicy(folder)
+    # The numbers below were measured with A4's ρ_res = 1e-6, the default until the refined
+    # sweep of issue 11 moved it to 2e-7: pinned, so this keeps guarding the agent (its
+    # wrappers build their base A4 through controllers.METHODS with the default config).
+    a4 = AFxTSMCConfig(rho_res=1e-6)
+    monkeypatch.setitem(controllers.METHODS, "A4",
+                        SimpleNamespace(from_env=lambda env: AFxTSMC.from_env(env, config=a4)))
 
     assert agent.config["mode"] == "residual" and agent.config["scenario"] == "suite:train"
     # Trained and measured on the printed reading of the plant (the default before issue 11).
@@ -252,7 +260,8 @@ def test_pretrained_agent_reproduces_its_readme_numbers():
     # On the paper's setup A4 stays inside the gate's dead band after 1.5 s, so the agent is
     # AFxTSMC bit for bit (3 s suffice: the bound is per step).
     runs = run_suite([episodes["paper"]], [("agent", lambda env: (agent.wrap(env), agent)),
-                                          ("A4", lambda env: (env, AFxTSMC.from_env(env)))], 3.0, progress=False)
+                                          ("A4", lambda env: (env, AFxTSMC.from_env(env, config=a4)))],
+                     3.0, progress=False)
     assert runs["agent"]["paper"] == runs["A4"]["paper"]
 
 

@@ -104,3 +104,136 @@ def test_report_text_quotes_the_stored_numbers(pi):
     assert AFxTSMCConfig().rho_res == sens["rho_res_chosen"]
     assert full["claims"]["observer3_settles"] and full["claims"]["Ddot_within_pi3"]
     assert full["claims"]["D_within_kappa_A1_A2"]
+
+
+# --- the coordinate descent of stages 2 and 4, written once --------------------------------
+# The 35-minute study was not rerun after the two loops were merged into
+# ``coordinate_descent``. Two checks stand in for it: (1) on synthetic scores the merged
+# function asks for the same readings in the same order and returns the same optimum, path
+# and margins as frozen copies of the two old loops; (2) replayed on the stored study's own
+# scores it reproduces the stored stage-2 and stage-4 paths, optima and margins exactly.
+
+
+class _SerialPool:
+    """Pool.map without processes; records every request (label, readings)."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, list]] = []
+
+    def map(self, fn, keys, desc):
+        self.calls.append((desc, [tuple(k) for k in keys]))
+        return [fn(tuple(sorted(k))) for k in keys]
+
+
+def _old_stage2(pool, transient, score, base, base_score, task_flips, toggle):
+    # frozen verbatim from scripts/plant_identification.py before the merge (commit ae1be61)
+    best, best_score, path = base, base_score, []
+    while True:
+        cands = [toggle(best, f) for f in task_flips]
+        res = pool.map(transient, cands, f"stage 2: pass {len(path) + 1}")
+        scores = [score(r) for r in res]
+        i = int(np.argmin(scores))
+        if scores[i] >= best_score - 1e-9:
+            break
+        best, best_score = cands[i], scores[i]
+        path.append({"flip": task_flips[i], "score": best_score})
+    margins = {f: s - best_score for f, s in zip(task_flips, scores)}
+    return best, best_score, path, margins
+
+
+def _old_stage4(pool, steady, steady_score, task, plant_flips, toggle):
+    # frozen verbatim from scripts/plant_identification.py before the merge (commit ae1be61)
+    cur = task
+    cur_score = steady_score(pool.map(steady, [cur], "stage 4: start")[0])
+    path4 = []
+    while True:
+        cands = [toggle(cur, f) for f in plant_flips]
+        res = pool.map(steady, cands, f"stage 4: pass {len(path4) + 1}")
+        scores = [steady_score(r) for r in res]
+        i = int(np.argmin(scores))
+        if scores[i] >= cur_score - 1e-9:
+            break
+        cur, cur_score = cands[i], scores[i]
+        path4.append({"flip": plant_flips[i], "score": cur_score})
+    margins4 = {f: s - cur_score for f, s in zip(plant_flips, scores)}
+    return cur, cur_score, path4, margins4
+
+
+def _synthetic(pi, seed: int, quantum: float):
+    """A deterministic rugged landscape over the 24 flips (an Ising energy with random
+    fields and couplings), seen through Table 2's shape: transient(flips) -> (4, 3) and
+    steady(flips) -> {method: {"rmse_steady": (3,)}}. ``quantum`` > 0 rounds the energy
+    so that exact ties occur (argmin must then break them the same way)."""
+    rng = np.random.default_rng(seed)
+    n = len(pi.ALL_FLIPS)
+    h, J = rng.normal(0, 1, n), np.triu(rng.normal(0, 0.6, (n, n)), 1)
+    w_tr, w_ss = rng.uniform(0.2, 1.0, (4, 3)), rng.uniform(0.2, 1.0, (4, 3))
+    index = {f: i for i, f in enumerate(pi.ALL_FLIPS)}
+
+    def energy(flips):
+        x = np.zeros(n)
+        x[[index[f] for f in flips]] = 1.0
+        e = float(h @ x + x @ J @ x)
+        # the score is exp(e)·rms(w): monotone in e, so each descent lowers the energy
+        return math.exp(round(e / quantum) * quantum if quantum else e)
+
+    def transient(flips):
+        return (pi.PAPER_TR * np.exp(w_tr * energy(flips))).tolist()
+
+    def steady(flips):
+        return {m: {"rmse_steady": (pi.PAPER_SS[k] * np.exp(w_ss[k] * energy(flips))).tolist()}
+                for k, m in enumerate(pi.METHODS)}
+
+    return transient, steady
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_coordinate_descent_is_both_old_stage_loops(pi, seed):
+    quantum = 0.25 if seed % 3 == 0 else 0.0
+    transient, steady = _synthetic(pi, seed, quantum)
+    score = lambda tr: pi.log_error(tr, pi.PAPER_TR)  # noqa: E731  (as main's stage 2)
+    steady_score = lambda rec: pi.log_error([rec[m]["rmse_steady"] for m in pi.METHODS], pi.PAPER_SS)  # noqa: E731
+    rng = np.random.default_rng(100 + seed)
+    starts = [()] + [tuple(sorted(rng.choice(pi.TASK_FLIPS, k, replace=False))) for k in (1, 3)]
+    moves = 0
+    for base in starts:
+        old_pool, new_pool = _SerialPool(), _SerialPool()
+        base_score = score(transient(base))
+        old = _old_stage2(old_pool, transient, score, base, base_score, pi.TASK_FLIPS, pi.toggle)
+        new = pi.coordinate_descent(lambda keys, desc: [score(r) for r in new_pool.map(transient, keys, desc)],
+                                    base, base_score, pi.TASK_FLIPS, "stage 2")
+        assert new == old and new_pool.calls == old_pool.calls
+        moves += len(old[2])
+        # stage 4 from the stage-2 optimum (as main does), over the plant characters
+        task = old[0]
+        old_pool, new_pool = _SerialPool(), _SerialPool()
+        old4 = _old_stage4(old_pool, steady, steady_score, task, pi.PLANT_FLIPS, pi.toggle)
+        new4 = pi.coordinate_descent(
+            lambda keys, desc: [steady_score(r) for r in new_pool.map(steady, keys, desc)],
+            task, steady_score(new_pool.map(steady, [task], "stage 4: start")[0]), pi.PLANT_FLIPS, "stage 4")
+        assert new4 == old4 and new_pool.calls == old_pool.calls
+        moves += len(old4[2])
+    assert moves >= 6  # the landscapes make the descents move: the comparison is not vacuous
+
+
+def test_coordinate_descent_replays_the_stored_study(pi):
+    # Stage 2 and 4 on the scores the study stored (every reading either descent visited is
+    # in the stored cache): the merged function must retrace the stored paths exactly.
+    study = json.loads(STUDY.read_text())
+    tr_score = {tuple(sorted(r["flips"])): r["score"] for r in study["ranked"]}
+    best, best_score, path, margins = pi.coordinate_descent(
+        lambda keys, desc: [tr_score[tuple(sorted(k))] for k in keys],
+        (), study["as_printed_score"], pi.TASK_FLIPS, "stage 2")
+    assert list(best) == study["best_transient"] and best_score == study["best_transient_score"]
+    assert path == study["stage2_path"] and margins == study["margins_at_best"]
+
+    def ss(keys, desc):
+        return [pi.log_error([study["stage4_steady"]["+".join(sorted(k)) or "as_printed"][m]["rmse_steady"]
+                              for m in pi.METHODS], pi.PAPER_SS) for k in keys]
+
+    task = tuple(study["task"])
+    cur, cur_score, path4, margins4 = pi.coordinate_descent(
+        ss, task, study["stage4_start_score"], pi.PLANT_FLIPS, "stage 4")
+    assert list(cur) == study["chosen"] and cur_score == study["chosen_steady_score"]
+    assert path4 == study["stage4_path"] and margins4 == study["stage4_margins"]
+    assert len(path) == 2 and len(path4) == 3  # both stored descents moved more than once
