@@ -488,14 +488,20 @@ def markdown(doc: dict) -> str:
 def sensitivity_markdown(doc: dict) -> str:
     f = lambda x: f"{x:.3g}"  # noqa: E731
     lines = [f"### ρ_res sweep (A4, 30 s, reading {_name(doc['flips'])})", "",
-             "| ρ_res | RMSE 1.5–30 s (J1, J2, J3) | Σ|Δτ| (J1, J2, J3) | Σ|Δτ| / paper (max) | "
-             "θ̂ max over joints at 1, 2, 5, 10, 20, 30 s |", "|---|---|---|---|---|"]
+             "| ρ_res | decade grid | RMSE 1.5–30 s (J1, J2, J3) | worst joint / paper's A4 | "
+             "Σ|Δτ| (J1, J2, J3) | Σ|Δτ| / paper (max) | "
+             "θ̂ max over joints at 1, 2, 5, 10, 20, 30 s |", "|---|---|---|---|---|---|---|"]
     for r in doc["rho_res"]:
         ratio = float(np.max(np.asarray(r["chattering"]) / PAPER_CH[3]))
-        lines.append(f"| {r['rho_res']:g} | {', '.join(map(f, r['rmse_steady']))} | "
+        err = float(np.max(np.asarray(r["rmse_steady"]) / PAPER_SS[3]))
+        lines.append(f"| {r['rho_res']:g} | {'yes' if r['rho_res'] in RHO_RES_DECADES else ''} | "
+                     f"{', '.join(map(f, r['rmse_steady']))} | {err:.2f} | "
                      f"{', '.join(map(f, r['chattering']))} | {ratio:.2f} | "
                      f"{', '.join(map(f, r['theta_max_at'].values()))} |")
-    lines += ["", f"Chosen by the rule: ρ_res = {doc['rho_res_chosen']:g}.", "",
+    decades = [r for r in doc["rho_res"] if r["rho_res"] in RHO_RES_DECADES]
+    lines += ["", f"Chosen by the rule: ρ_res = {doc['rho_res_chosen']:g} on the {len(doc['rho_res'])} "
+              f"values; on the {len(decades)} decades alone (the first sweep) the same rule picks "
+              f"ρ_res = {choose_rho_res(decades):g}.", "",
               "### Example 1's base SMC", "",
               "| base law | observer | RMS 0–1 s | RMS 1 s–end | settling [s] |", "|---|---|---|---|---|"]
     for r in doc["reaching"]:

@@ -23,8 +23,9 @@ from test_controllers_reference import OBS_FILE, nominal_model, replay
 BRANCHES = {"gamma_reading": GAMMA_READINGS, "decay_reading": DECAY_READINGS,
             "kappa3_sign": (-1.0, 1.0)}
 # The replay is two transients (0.6 s and 0.15 s from reset): |s| crosses 1e-3 on every
-# joint, but on some joint never falls below the default ρ_res = 1e-6 (measured: the
-# both-branches check below fails with it), so ρ_res = 1e-3 makes both branches run.
+# joint, but on some joint never falls below ρ_res = 1e-6 (measured: the both-branches
+# check below fails with it; the default is now 2e-7, lower still), so ρ_res = 1e-3 makes
+# both branches run.
 RHO_RES = 1e-3
 CONFIGS = {f"{field}={value}": AFxTSMCConfig(**{field: value}, rho_res=RHO_RES)
            for field, values in BRANCHES.items() for value in values}

@@ -43,7 +43,7 @@ def _cases():
         "A1": (FTSMC, None), "A2": (NTSMC, None), "CT": (ComputedTorque, None),
         "A3": (ATDC, None), "A3_exponential": (ATDC, ATDCConfig(decay="exponential")),
         "A3_paper": (ATDC, ATDCConfig.paper()),
-        # Recorded with ρ_res = 1e-3, the default until issue 11 moved it to 1e-6 (a
+        # Recorded with ρ_res = 1e-3, the default until issue 11 moved it (now 2e-7, a
         # deliberate change of a free parameter, docs/plant_identification.md): pinned so
         # the recorded hashes keep guarding the law itself.
         "A4": (AFxTSMC, AFxTSMCConfig(rho_res=1e-3)),

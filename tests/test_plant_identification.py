@@ -78,12 +78,18 @@ def test_report_tables_are_the_stored_studys(pi):
         assert not missing, missing[:3]
 
 
+def _e(xs) -> str:
+    """Numbers as the report writes them: 3 significant digits, exponent without a 0."""
+    return ", ".join(f"{x:.3g}" for x in xs).replace("e-0", "e-")
+
+
 def test_report_text_quotes_the_stored_numbers(pi):
     study, sens, full = (json.loads(p.read_text()) for p in (STUDY, SENS, FULL))
     text = REPORT.read_text()
     path = study["stage4_path"]
     rows = {r["rho_res"]: r for r in sens["rho_res"]}
     chat = {k: np.max(np.asarray(r["chattering"]) / pi.PAPER_CH[3]) for k, r in rows.items()}
+    err = {k: np.max(np.asarray(r["rmse_steady"]) / pi.PAPER_SS[3]) for k, r in rows.items()}
     tied = sorted(r["score"] for r in study["ranked"] if r["score"] <= study["ranked"][0]["score"] + pi.TIE)
     quoted = [
         f"{study['as_printed_score']:.3f}",
@@ -91,14 +97,32 @@ def test_report_text_quotes_the_stored_numbers(pi):
         f"for {path[0]['score'] - path[1]['score']:.3f}", f"for {path[1]['score'] - path[2]['score']:.3f} more",
         f"{tied[0]:.4f} vs {[s for s in tied if s > tied[0] + 1e-3][0]:.4f}",
         f"{study['stage4_margins']['com3.x']:+.3f} if flipped",
-        "**ρ_res = 1e-6**",
-        f"≤ {chat[1e-6]:.2f}× the paper's", f"{chat[1e-7]:.2f}× the paper's chattering on joint 2",
-        ", ".join(f"{x:.1e}" for x in rows[1e-7]["rmse_steady"]).replace("e-0", "e-"),
+        f"**ρ_res = {sens['rho_res_chosen']:g}**".replace("e-0", "e-"),
+        f"{sens['wall_time_s']:.0f} s with 2 workers", f"{len(rows)} values of ρ_res",
+        f"1e-6 passed the chattering bound at {chat[1e-6]:.2f}× the paper's",
+        f"1e-7 failed\nit at {chat[1e-7]:.2f}×",
+        f"is {_e(rows[2e-7]['rmse_steady'])} rad and its chattering ≤ {chat[2e-7]:.2f}× the paper's (joint 2)",
+        f"joint 3's {_e(rows[2e-7]['rmse_steady'][2:])} rad is {100 * (1 - rows[2e-7]['rmse_steady'][2] / 1e-6):.1f}% below",
+        f"5e-7, joint 3 is {_e(rows[5e-7]['rmse_steady'][2:])} and misses it",
+        f"chattering, {chat[2e-7]:.2f}× the paper's, is {100 * (1 - chat[2e-7] / 2):.1f}% below the rule's 2×",
+        f"1e-7, it is {chat[1e-7]:.2f}× and the rule refuses it",
+        f"({err[2e-8]:.2f} times the paper's A4 at 2e-8, {err[5e-8]:.2f} at 5e-8)",
+        f"to ~{rows[1e-3]['theta_max_at']['30']:.0e} by 30 s",
+        f"({', '.join(f'{x:.1e}' for x in rows[1e-5]['rmse_steady'])} rad)".replace("e-0", "e-"),
+        f"{rows[5e-6]['theta_max_at']['30']:.1e} at 5e-6, {rows[1e-6]['theta_max_at']['30']:.1e} at 1e-6,\n  "
+        f"{rows[2e-7]['theta_max_at']['30']:.1e} at 2e-7".replace("e-0", "e-"),
+        f"{chat[1e-8]:.2f}× at 1e-8,\n  {chat[1e-9]:.2f}× at 1e-9",
         f"{max(full['max_abs_Ddot_after_1s']):.1f} rad/s³",
     ]
     missing = [q for q in quoted if q not in text]
     assert not missing, missing
-    assert sens["rho_res_chosen"] == 1e-6  # the config default the README and the docstring cite
+    assert sens["rho_res_chosen"] == 2e-7  # the config default the README and the docstring cite
+    assert pi.choose_rho_res([r for r in sens["rho_res"] if r["rho_res"] in pi.RHO_RES_DECADES]) == 1e-6
+    assert [r["rho_res"] for r in sens["rho_res"]] == list(pi.RHO_RES)  # the stored sweep is this grid
+    # the rule's pick is where the report says: every finer value that beats it on error
+    # breaks the chattering bound, and its neighbour above misses the 1e-6 bar on joint 3
+    assert all(chat[k] > 2 for k in rows if err[k] < err[2e-7])
+    assert rows[5e-7]["rmse_steady"][2] > 1e-6 >= max(rows[2e-7]["rmse_steady"])
     from controllers import AFxTSMCConfig
 
     assert AFxTSMCConfig().rho_res == sens["rho_res_chosen"]
