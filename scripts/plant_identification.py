@@ -294,6 +294,16 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.jobs < 1 or not 0 < args.matter < 10 or not 1 <= args.max_exhaustive <= 10:
         ap.error("--jobs >= 1, 0 < --matter < 10, 1 <= --max-exhaustive <= 10")
+    if args.sensitivity is not None:
+        from fara_gym.plants import DEFAULT_PLANT, PLANTS
+
+        flips = (PLANTS[DEFAULT_PLANT].flips() if args.sensitivity == "default"
+                 else tuple(f for f in args.sensitivity.split("+") if f))
+        try:
+            reading(flips)  # refuse a bad flip before any file or process exists
+        except ValueError as exc:
+            ap.error(f"--sensitivity: {exc}")
+        args.sensitivity = tuple(sorted(flips))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     pool = Pool(args.jobs)
@@ -308,13 +318,8 @@ def main(argv: list[str] | None = None) -> int:
 def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
     """Stages 1-5 (or only the sensitivity runs with ``--sensitivity``); see the module doc."""
     start = time.perf_counter()
-    if args.sensitivity is not None:
-        from fara_gym.plants import DEFAULT_PLANT, PLANTS
-
-        flips = (PLANTS[DEFAULT_PLANT].flips() if args.sensitivity == "default"
-                 else tuple(f for f in args.sensitivity.split("+") if f))
-        reading(flips)  # refuse a bad flip before any work
-        doc = sensitivity(pool, tuple(sorted(flips)))
+    if args.sensitivity is not None:  # the reading's sorted flips, checked by main
+        doc = sensitivity(pool, args.sensitivity)
         doc["wall_time_s"] = time.perf_counter() - start
         (out / "sensitivity.json").write_text(json.dumps(doc, indent=1))
         print(sensitivity_markdown(doc))

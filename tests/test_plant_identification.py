@@ -261,3 +261,13 @@ def test_coordinate_descent_replays_the_stored_study(pi):
     assert list(cur) == study["chosen"] and cur_score == study["chosen_steady_score"]
     assert path4 == study["stage4_path"] and margins4 == study["stage4_margins"]
     assert len(path) == 2 and len(path4) == 3  # both stored descents moved more than once
+
+
+@pytest.mark.parametrize("bad", ["com9.x", "com3.z+p0.7", "ref2.sin"])
+def test_a_bad_sensitivity_reading_exits_2_before_any_file(pi, tmp_path, capsys, bad):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        pi.main(["--out", str(out), "--sensitivity", bad])
+    assert exc.value.code == 2 and not out.exists()
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--sensitivity" in err and bad.split("+")[-1] in err, err
