@@ -238,7 +238,7 @@ def test_pretrained_agent_reproduces_its_readme_numbers(monkeypatch):
     from agents.suite_eval import run_suite
     from agents.suites import suite
 
-    folder = Path(__file__).resolve().parent.parent / "agents" / "pretrained" / "residual_sac"
+    folder = Path(__file__).resolve().parents[2] / "agents" / "pretrained" / "residual_sac"
     agent = AgentPolicy(folder)
     # The numbers below were measured with A4's ρ_res = 1e-6, the default until the refined
     # sweep of issue 11 moved it to 2e-7: pinned, so this keeps guarding the agent (its
