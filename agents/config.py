@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-import math
 import re
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from fara_gym.validation import check_bool, check_choice, check_int, check_keys, check_number, check_vector3, is_number
 
 # Each mode is one registered env id; the id is the Zoo's top-level YAML key.
 MODES: dict[str, str] = {"residual": "FaraAT2Residual-v0", "pure": "FaraAT2Pure-v0"}
@@ -35,43 +36,6 @@ def algo_class(algo: str) -> type:
     import stable_baselines3
 
     return getattr(stable_baselines3, algo.upper())
-
-
-def check_choice(name: str, value: Any, choices) -> Any:
-    if not isinstance(value, str) or value not in choices:
-        raise ValueError(f"{name} must be one of {tuple(choices)}, got {value!r}")
-    return value
-
-
-def _is_number(x: Any) -> bool:
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
-
-
-def check_number(name: str, value: Any, low: float = -math.inf, high: float = math.inf,
-                 strict_low: bool = False, integer: bool = False) -> Any:
-    ok = (isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))) if integer \
-        else _is_number(value)
-    if ok:
-        x = float(value)
-        ok = math.isfinite(x) and (x > low if strict_low else x >= low) and x <= high
-    if not ok:
-        kind = "an integer" if integer else "a finite number"
-        rng = f"{'>' if strict_low else '>='} {low:g}" if low > -math.inf else ""
-        rng += (" and " if rng else "") + f"<= {high:g}" if high < math.inf else ""
-        raise ValueError(f"{name} must be {kind}{' ' + rng if rng else ''}, got {value!r}")
-    return int(value) if integer else float(value)
-
-
-def check_bool(name: str, value: Any) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be true or false, got {value!r}")
-    return bool(value)
-
-
-def _reject_unknown(where: str, given, valid) -> None:
-    unknown = sorted(set(given) - set(valid))
-    if unknown:
-        raise ValueError(f"unknown {where} key(s) {unknown}; valid: {sorted(valid)}")
 
 
 @dataclass(frozen=True)
@@ -110,18 +74,16 @@ class ResidualConfig:
         from controllers import METHODS
 
         check_choice("base", self.base, METHODS)
-        check_number("action_repeat", self.action_repeat, 1, integer=True)
-        if isinstance(self.scale, (list, tuple, np.ndarray)):
-            if len(self.scale) != 3:
-                raise ValueError(f"scale must be a number or 3 numbers [N·m], got {self.scale!r}")
-            object.__setattr__(self, "scale", tuple(check_number(f"scale[{i}]", s, 0.0, strict_low=True)
-                                                    for i, s in enumerate(self.scale)))
+        object.__setattr__(self, "action_repeat", check_int("action_repeat", self.action_repeat, 1))
+        # A scalar stays a scalar (config.json records what was given); 3 values → a tuple.
+        if is_number(self.scale):
+            object.__setattr__(self, "scale", check_number("scale", self.scale, 0.0, low_open=True))
         else:
-            object.__setattr__(self, "scale", check_number("scale", self.scale, 0.0, strict_low=True))
+            object.__setattr__(self, "scale", tuple(float(x) for x in check_vector3(
+                "scale", self.scale, 0.0, low_open=True)))
         if self.gate_error is not None:
             object.__setattr__(self, "gate_error", check_number("gate_error", self.gate_error, 0.0,
-                                                                strict_low=True))
-        object.__setattr__(self, "action_repeat", int(self.action_repeat))
+                                                                low_open=True))
         object.__setattr__(self, "action_penalty", check_number("action_penalty", self.action_penalty, 0.0))
         object.__setattr__(self, "log_error_weight", check_number("log_error_weight", self.log_error_weight, 0.0))
         object.__setattr__(self, "hide_residual", check_bool("hide_residual", self.hide_residual))
@@ -138,8 +100,7 @@ class ResidualConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ResidualConfig:
-        _reject_unknown("residual wrapper", data, cls.keys())
-        return cls(**data)
+        return cls(**check_keys("residual wrapper options", data, cls.keys()))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON/YAML values (lists, floats), as written to ``config.json``."""
@@ -217,10 +178,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         check_choice("algo", self.algo, ALGOS)
         check_choice("mode", self.mode, MODES)
-        check_number("n_timesteps", self.n_timesteps, 1, integer=True)
+        check_int("n_timesteps", self.n_timesteps, 1)
         if not isinstance(self.policy, str):
             raise ValueError(f"policy must be a name (MlpPolicy or a dotted class path), got {self.policy!r}")
-        check_number("n_envs", self.n_envs, 1, integer=True)
+        check_int("n_envs", self.n_envs, 1)
         if not isinstance(self.normalize, (bool, dict)):
             raise ValueError(f"normalize must be true/false or a mapping of VecNormalize arguments, "
                              f"got {self.normalize!r}")
@@ -228,7 +189,7 @@ class TrainConfig:
             from stable_baselines3.common.vec_env import VecNormalize
 
             valid = set(inspect.signature(VecNormalize.__init__).parameters) - {"self", "venv"}
-            _reject_unknown("normalize", self.normalize, valid)
+            check_keys("normalize", self.normalize, valid)
         if self.noise_type is not None:
             check_choice("noise_type", self.noise_type, NOISE_TYPES)
         check_number("noise_std", self.noise_std, 0.0)
@@ -250,7 +211,7 @@ class TrainConfig:
                 continue  # (frequency, "step" | "episode"), as SB3 takes it
             if isinstance(default, bool):
                 check_bool(key, value)
-            elif _is_number(default):
+            elif is_number(default):
                 check_number(key, value)
                 if isinstance(default, int) and not float(value).is_integer():
                     raise ValueError(f"{key} must be an integer, got {value!r}")

@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from agents.config import ALGOS, MODES, TrainConfig, algo_class, apply_overrides, check_choice
+from agents.config import ALGOS, MODES, TrainConfig, algo_class, apply_overrides
+from fara_gym.validation import check_choice
 from agents.envs import make_agent_env
 from agents.scenarios import scenario_names
 from fara_gym.experiments.io import write_json

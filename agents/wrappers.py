@@ -33,8 +33,9 @@ import numpy as np
 from gymnasium.utils import RecordConstructorArgs
 from numpy.typing import ArrayLike, NDArray
 
-from agents.config import MODES, RESIDUAL_SPACES, ResidualConfig, check_bool, check_choice, check_number
+from agents.config import MODES, RESIDUAL_SPACES, ResidualConfig
 from fara_gym.spaces import OBS, torque_to_action
+from fara_gym.validation import check_bool, check_choice, check_int, check_number
 
 OBS_DIM_AGENT = 20
 FEATURE_DIMS = {"full": 20, "no_time": 18}  # feature set -> observation length
@@ -147,7 +148,7 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
         check_choice("residual_space", residual_space, RESIDUAL_SPACES)
         self.scale = _scale_vector(scale)
         self.gate_error = None if gate_error is None else check_number("gate_error", gate_error, 0.0,
-                                                                       strict_low=True)
+                                                                       low_open=True)
         self.hide_residual = check_bool("hide_residual", hide_residual)
         self.residual_space = residual_space
         self.gate_floor = check_number("gate_floor", gate_floor, 0.0)
@@ -260,7 +261,7 @@ class ActionRepeat(gym.Wrapper, RecordConstructorArgs):
     def __init__(self, env: gym.Env, action_repeat: int = 10) -> None:
         RecordConstructorArgs.__init__(self, action_repeat=action_repeat)
         gym.Wrapper.__init__(self, env)
-        self.action_repeat = check_number("action_repeat", action_repeat, 1, integer=True)
+        self.action_repeat = check_int("action_repeat", action_repeat, 1)
 
     def step(self, action: ArrayLike):
         total, errors, torques = 0.0, [], []

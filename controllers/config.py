@@ -1,24 +1,18 @@
-"""Validation shared by the controllers' typed configurations."""
+"""Validation shared by the controllers' typed configurations (on ``fara_gym.validation``)."""
 
 from __future__ import annotations
 
 import math
 
+from fara_gym.validation import check_number
+
 
 def check_range(name: str, value: float, low: float = -math.inf, high: float = math.inf,
                 low_open: bool = False, high_open: bool = False) -> float:
-    """Return ``value`` as float if it lies in the range, else raise ``ValueError`` naming it."""
-    if isinstance(value, (str, bytes, bool)):  # float("2") and float(True) would pass
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    ok = math.isfinite(x) and (x > low if low_open else x >= low) and (x < high if high_open else x <= high)
-    if not ok:
-        lo, hi = ("(" if low_open else "["), (")" if high_open else "]")
-        raise ValueError(f"{name} must be in {lo}{low}, {high}{hi}, got {value!r}")
-    return x
+    """``value`` as float if it is a finite number in the range, else a ``ValueError``
+    naming it (``fara_gym.validation.check_number``: one rule for what a number is)."""
+    return check_number(name, value, None if low == -math.inf else low, None if high == math.inf else high,
+                        low_open, high_open)
 
 
 def check_fields(config: object, ranges: dict[str, tuple]) -> None:

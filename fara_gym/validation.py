@@ -35,8 +35,8 @@ def _range_text(low: float | None, high: float | None, low_open: bool, high_open
     return f"{'(' if low_open or low is None else '['}{lo}, {hi}{')' if high_open or high is None else ']'}"
 
 
-def _is_number(value: Any) -> bool:
-    # bool is an int subclass in Python; a flag is not a number.
+def is_number(value: Any) -> bool:
+    """A real number (Python or numpy), not a bool: bool is an int subclass, but a flag is not a number."""
     return (isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)))
 
 
@@ -51,7 +51,7 @@ def check_number(name: str, value: Any, low: float | None = None, high: float | 
                  low_open: bool = False, high_open: bool = False) -> float:
     """A finite real number in the given range (``low_open``: ``low`` itself excluded)."""
     valid = _range_text(low, high, low_open, high_open)
-    if not _is_number(value):
+    if not is_number(value):
         raise ValidationError(f"{name} must be a number in {valid}, got {value!r}")
     x = float(value)
     if (not math.isfinite(x) or (low is not None and (x <= low if low_open else x < low))
@@ -83,7 +83,7 @@ def check_vector3(name: str, value: Any, low: float | None = None, high: float |
     what = f"{name} must be a number or 3 numbers in {valid}"
     if isinstance(value, (str, bytes, Mapping)):
         raise ValidationError(f"{what}, got {value!r}")
-    if _is_number(value):
+    if is_number(value):
         items: list[Any] = [value] * 3
     elif isinstance(value, np.ndarray):
         if value.shape != (3,) or value.dtype.kind not in "iuf":
@@ -96,7 +96,7 @@ def check_vector3(name: str, value: Any, low: float | None = None, high: float |
     else:
         raise ValidationError(f"{what}, got {value!r}")
     for x in items:
-        if not _is_number(x):
+        if not is_number(x):
             raise ValidationError(f"{what}, got {value!r} (element {x!r} is not a number)")
     arr = np.array([float(x) for x in items], dtype=np.float64)
     bad = ~np.isfinite(arr)

@@ -39,17 +39,17 @@ def test_shipped_files_are_zoo_format_and_load(algo):
 
 
 @pytest.mark.parametrize("override, match", [
-    ("learning_rate=abc", "learning_rate must be a finite number"),
+    ("learning_rate=abc", "learning_rate must be a number in"),
     ("bogus_key=1", "unknown hyperparameter 'bogus_key'"),
     ("batch_size=2.5", "batch_size must be an integer"),
-    ("n_envs=0", "n_envs must be an integer >= 1"),
+    ("n_envs=0", r"n_envs must be an integer in \[1, inf\), got 0"),
     ("n_timesteps=ten", "n_timesteps must be an integer"),
     ("normalize=maybe", "normalize must be true/false"),
-    ("normalize.colour=1", "unknown normalize key"),
+    ("normalize.colour=1", r"normalize: unknown key\(s\) \['colour'\]"),
     ("env_kwargs.bogus=1", "unknown env_kwargs key"),
-    ("env_kwargs.hide_residual=1", "hide_residual must be true or false"),
-    ("env_kwargs.hide_residual='False'", "hide_residual must be true or false"),
-    ("env_kwargs.action_repeat=0", "action_repeat must be an integer >= 1"),
+    ("env_kwargs.hide_residual=1", "hide_residual must be True or False"),
+    ("env_kwargs.hide_residual='False'", "hide_residual must be True or False"),
+    ("env_kwargs.action_repeat=0", r"action_repeat must be an integer in \[1, inf\), got 0"),
     ("env_kwargs.base=A9", "base must be one of"),
     ("env_kwargs.residual_space=jerk", "residual_space must be one of"),
     ("env_kwargs.scale=[1, 2]", "scale must be a number or 3 numbers"),
