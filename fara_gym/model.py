@@ -177,6 +177,18 @@ def _trig_basis(q: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     return phi, d2, d3
 
 
+def _rows_times(phi: NDArray, coef: NDArray) -> NDArray:
+    """φ (..., 13) times the basis coefficients (13, k) → (..., k), one row at a time.
+
+    One (N, 13) @ (13, k) product lets BLAS block, and so round, the 13-term sums
+    differently for different N (≤ 1 ulp apart), so a batch would not equal its members
+    computed alone. A stack of (1, 13) rows makes every row the very call a single state
+    makes: the numbers do not depend on the batch size, and a single state's are those
+    of the plain product (recorded references unchanged).
+    """
+    return (phi[..., None, :] @ coef)[..., 0, :]
+
+
 # θ = q @ _THETA; row j holds ∂θ/∂q_j (the waist angle q1 never enters).
 _THETA = np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
                    [1.0, 1.0, 2.0, 2.0, 2.0, 0.0],
@@ -346,8 +358,8 @@ class RobotModel:
         """Unscaled W (..., 3, 3), g (..., 3), ∂W/∂q2 and ∂W/∂q3 (..., 3, 3)."""
         phi, dphi2, dphi3 = _trig_basis(q)
         shape = q.shape[:-1] + (3, 3)
-        return ((phi @ self._cw).reshape(shape), phi @ self._cg,
-                (dphi2 @ self._cw).reshape(shape), (dphi3 @ self._cw).reshape(shape))
+        return (_rows_times(phi, self._cw).reshape(shape), _rows_times(phi, self._cg),
+                _rows_times(dphi2, self._cw).reshape(shape), _rows_times(dphi3, self._cw).reshape(shape))
 
     # ------------------------------------------------------------------ dynamics
     def mass_matrix(self, q: ArrayLike) -> NDArray:
@@ -360,7 +372,7 @@ class RobotModel:
             return w.reshape(q.shape[:-1] + (3, 3))
         theta = q @ _THETA
         phi = np.concatenate((np.ones(theta.shape[:-1] + (1,)), np.cos(theta), np.sin(theta)), axis=-1)
-        return (self.scale * (phi @ self._cw)).reshape(q.shape[:-1] + (3, 3))
+        return (self.scale * _rows_times(phi, self._cw)).reshape(q.shape[:-1] + (3, 3))
 
     def mass_matrix_derivative(self, q: ArrayLike) -> NDArray:
         """∂W/∂q_k stacked on axis -3: (..., k=3, 3, 3) [kg·m²/rad]."""

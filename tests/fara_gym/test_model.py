@@ -275,8 +275,15 @@ TRAILING = {"mass_matrix": (3, 3), "mass_matrix_derivative": (3, 3, 3), "gravity
             "reference.dW": (3, 3, 3), "reference.h": (3,), "tool_position": (3,)}
 
 
-@pytest.mark.parametrize("lead", [(), (5,), (2, 4)])
-def test_batch_shapes_and_values(model, lead):
+@pytest.mark.parametrize("backend", ["numpy", pytest.param("numba", marks=pytest.mark.skipif(
+    not fara_gym.kernels.HAVE_NUMBA, reason="numba not installed (the fast extra)"))])
+@pytest.mark.parametrize("lead", [(), (1,), (2,), (5,), (2, 4), (64,)])
+def test_batch_shapes_and_values(lead, backend, monkeypatch):
+    # Same state, same numbers, whatever the batch it is in and whichever backend: every
+    # sample of a batch equals that sample alone, bit for bit. (The numpy path once took
+    # the 13-term basis sums as one (N, 13) BLAS product, rounded differently per N.)
+    monkeypatch.setenv("FARA_GYM_BACKEND", backend)
+    model = RobotModel()  # built after the variable is set: the backend is chosen at construction
     q, qd, qdd = random_states(shape=lead, seed=40)
     batch = _evaluate(model, q, qd, qdd)
     assert set(batch) == set(TRAILING)
@@ -286,11 +293,7 @@ def test_batch_shapes_and_values(model, lead):
         assert value.shape == lead + TRAILING[name], name
         assert value.dtype == np.float64, name
         loop = np.stack([f[name] for f in flat]).reshape(value.shape)
-        # A batch goes through BLAS gemm, one sample through gemv: the 13-term basis sums
-        # are added in a different order (≤ 13 roundings of terms whose magnitudes sum to
-        # ~1.2 max|x|), plus a 3x3 solve (cond < 20) for forward dynamics: ≲ 60 eps ≈
-        # 1.3e-14 relative; measured ≤ 1e-15. Bitwise equality is not promised.
-        assert_close(value, loop, 1e-13, err_msg=name)
+        np.testing.assert_array_equal(value, loop, err_msg=name)
 
 
 def test_batch_broadcasts_list_input(model):
