@@ -85,9 +85,14 @@ class _Observer:
     these arrays in place; they are float64 and C-contiguous.
     """
 
-    def __init__(self, dt: float) -> None:
+    gains_class: type  # the typed gains (validated); ``params_class``: the laws' record of them
+    params_class: type
+
+    def __init__(self, dt: float, gains: TOSMOGains | FxTDOGains | None = None) -> None:
         self.dt = dt
         self.n = 0
+        self.gains = gains or self.gains_class()
+        self.params = as_record(self.params_class, self.gains)
 
     def allocate(self, n: int) -> None:
         self.n = n
@@ -133,10 +138,7 @@ class TOSMO(_Observer):
     """Third-order sliding-mode observer on positions only (eq. 7; ϱ = 0 gives eq. 29).
     The law: ``controllers.laws.tosmo_advance``."""
 
-    def __init__(self, dt: float, gains: TOSMOGains | None = None) -> None:
-        super().__init__(dt)
-        self.gains = gains or TOSMOGains()
-        self.params = as_record(TOSMOParams, self.gains)
+    gains_class, params_class = TOSMOGains, TOSMOParams
 
     def _advance(self, nominal: NDArray) -> None:
         self.v1, self.v2, self.d_hat = tosmo_advance(self.q_prev, self.v1, self.v2, self.d_hat,
@@ -147,10 +149,7 @@ class FxTDO(_Observer):
     """Fixed-time disturbance observer on velocities (Observer 2, eq. 30).
     The law: ``controllers.laws.fxtdo_advance``."""
 
-    def __init__(self, dt: float, gains: FxTDOGains | None = None) -> None:
-        super().__init__(dt)
-        self.gains = gains or FxTDOGains()
-        self.params = as_record(FxTDOParams, self.gains)
+    gains_class, params_class = FxTDOGains, FxTDOParams
 
     def _advance(self, nominal: NDArray) -> None:
         self.v1, self.v2, self.d_hat = fxtdo_advance(self.q_prev, self.qd_prev, self.v2, self.d_hat,

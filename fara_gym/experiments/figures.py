@@ -104,48 +104,50 @@ def fig_sliding(out: Path, methods: list[str]) -> str | None:
     return _save(fig, out / "fig6_sliding.png")
 
 
-def fig_errors(out: Path, methods: list[str]) -> str | None:
+def _two_rows_per_joint(out: Path, methods: list[str], file: str, draw, titles: tuple[str, str],
+                        ylabels: tuple[str, str], legend_rows: tuple[int, ...] = (0,)) -> str | None:
+    """Figures 7 and 8: a 2 × 3 grid (two views of each joint) with every method's trace.
+
+    ``draw(top, bottom, j, trace, colour, label)`` draws one method on joint j's two panels;
+    ``titles`` are per row, with ``{joint}`` filled in.
+    """
     traces = _load_all(out, methods)
     if not traces:
         return None
     fig, ax = plt.subplots(2, 3, figsize=(13, 6.5))
     for j in range(3):
         for m, tr in traces.items():
-            c = COLORS.get(m[:2])
-            ax[0, j].plot(tr["t"], tr["e"][:, j], color=c, lw=0.9, label=m)
-            late = tr["t"] >= 1.0
-            ax[1, j].semilogy(tr["t"][late], np.abs(tr["e"][late, j]) + 1e-12, color=c, lw=0.6, label=m)
-        ax[0, j].set_title(f"{JOINTS[j]} tracking error")
-        ax[0, j].set_ylabel("e1 [rad]")
-        ax[0, j].set_xlim(0, 3)
-        ax[1, j].set_title(f"{JOINTS[j]} |e1| after 1 s (log)")
-        ax[1, j].set_ylabel("|e1| [rad]")
-        for a in ax[:, j]:
-            a.set_xlabel("time [s]")
-    ax[0, 0].legend(fontsize=8)
-    return _save(fig, out / "fig7_errors.png")
+            draw(ax[0, j], ax[1, j], j, tr, COLORS.get(m[:2]), m)
+        for row in (0, 1):
+            ax[row, j].set_title(titles[row].format(joint=JOINTS[j]))
+            ax[row, j].set_ylabel(ylabels[row])
+            ax[row, j].set_xlabel("time [s]")
+    for row in legend_rows:
+        ax[row, 0].legend(fontsize=8)
+    return _save(fig, out / file)
+
+
+def fig_errors(out: Path, methods: list[str]) -> str | None:
+    def draw(top, bottom, j, tr, c, m):
+        top.plot(tr["t"], tr["e"][:, j], color=c, lw=0.9, label=m)
+        top.set_xlim(0, 3)
+        late = tr["t"] >= 1.0
+        bottom.semilogy(tr["t"][late], np.abs(tr["e"][late, j]) + 1e-12, color=c, lw=0.6, label=m)
+
+    return _two_rows_per_joint(out, methods, "fig7_errors.png", draw,
+                               ("{joint} tracking error", "{joint} |e1| after 1 s (log)"),
+                               ("e1 [rad]", "|e1| [rad]"))
 
 
 def fig_gains_torques(out: Path, methods: list[str]) -> str | None:
-    traces = _load_all(out, methods)
-    if not traces:
-        return None
-    fig, ax = plt.subplots(2, 3, figsize=(13, 6.5))
-    for j in range(3):
-        for m, tr in traces.items():
-            c = COLORS.get(m[:2])
-            if "gain" in tr:
-                ax[0, j].plot(tr["t"][: len(tr["gain"])], tr["gain"][:, j], color=c, lw=1.0, label=m)
-            ax[1, j].plot(tr["t"][: len(tr["u"])], tr["u"][:, j], color=c, lw=0.5, label=m)
-        ax[0, j].set_title(f"(a) {JOINTS[j]} adaptive switching gain")
-        ax[0, j].set_ylabel("gain [rad/s²]")
-        ax[1, j].set_title(f"(b) {JOINTS[j]} torque (every 10th step)")
-        ax[1, j].set_ylabel("τ [N·m]")
-        for a in ax[:, j]:
-            a.set_xlabel("time [s]")
-    ax[0, 0].legend(fontsize=8)
-    ax[1, 0].legend(fontsize=8)
-    return _save(fig, out / "fig8_gains_torques.png")
+    def draw(top, bottom, j, tr, c, m):
+        if "gain" in tr:
+            top.plot(tr["t"][: len(tr["gain"])], tr["gain"][:, j], color=c, lw=1.0, label=m)
+        bottom.plot(tr["t"][: len(tr["u"])], tr["u"][:, j], color=c, lw=0.5, label=m)
+
+    return _two_rows_per_joint(out, methods, "fig8_gains_torques.png", draw,
+                               ("(a) {joint} adaptive switching gain", "(b) {joint} torque (every 10th step)"),
+                               ("gain [rad/s²]", "τ [N·m]"), legend_rows=(0, 1))
 
 
 def draw_all(out: Path, names: list[str], traces: dict[str, dict] | None = None) -> list[str]:
