@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+import pytest
+
 from fara_gym.experiments import bench
 
 
@@ -38,6 +40,7 @@ def test_the_table_reports_ratios_with_and_without_the_peer(tmp_path):
     assert "N=64 arms in one world" in with_peer and "1.25" in with_peer  # 80/64 µs
     without = bench.table(_results(False))
     assert "Reacher" not in without and "N=64" in without
+    pytest.importorskip("matplotlib")  # the figure needs the plot extra; the table above does not
     bench.plot_worlds(_results(False), tmp_path / "w.png")
     assert (tmp_path / "w.png").stat().st_size > 1000
 
@@ -45,8 +48,6 @@ def test_the_table_reports_ratios_with_and_without_the_peer(tmp_path):
 def test_the_rl_measurements_run_on_the_shipped_configuration():
     # They read agents/hyperparams and the agents' API: a change there must not leave
     # `fara-gym bench` broken behind a green suite (it once indexed the old dict block).
-    import pytest
-
     pytest.importorskip("stable_baselines3")
     wrapper = bench.bench_residual_wrapper(60, 1, arms=2)
     assert wrapper["arms"] == 2 and wrapper["single_s_per_agent_step"] > 0

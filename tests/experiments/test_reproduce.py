@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -41,7 +42,12 @@ def test_every_file_written(short_run):
     out, results = short_run
     expected = {"fig4_observers.png", "fig5_tracking.png", "fig6_sliding.png", "fig7_errors.png",
                 "fig8_gains_torques.png"}
-    assert set(results["figures"]) == expected
+    if importlib.util.find_spec("matplotlib") is None:
+        # Without the plot extra the numbers and tables are still all written; no figure.
+        assert not results.get("figures") and not list(out.glob("*.png"))
+        expected = set()
+    else:
+        assert set(results["figures"]) == expected
     for name in expected | {"results.json", "tables.md"}:
         assert (out / name).stat().st_size > 1000, name
     for run in [n for e in EXPERIMENTS.values() for n in e]:

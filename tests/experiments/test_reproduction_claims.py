@@ -41,6 +41,14 @@ def _m(res: dict, name: str, key: str) -> np.ndarray:
 
 @pytest.mark.parametrize("plant", sorted(STORED))
 def test_stored_results_are_this_codes_output(tmp_path, plant):
+    from fara_gym import kernels
+
+    if kernels.backend() != "numba":
+        # The stored results were made on the numba backend; the numpy reference of the env
+        # step rounds differently (|Δe| < 1e-14 rad, tests/fara_gym/test_kernels.py; the two
+        # backends have their own recorded references in tests/data), so bit equality with
+        # the stored numbers is defined on numba only.
+        pytest.skip("docs/reproduction_results*.json were made on the numba backend (the fast extra)")
     stored = _stored(plant)
     assert stored["config"]["plant"] == plant
     fresh = reproduce(tmp_path, duration_s=2.0, experiments=("example2",), jobs=1,

@@ -136,7 +136,8 @@ def test_killed_training_resumes_from_its_latest_checkpoint(tmp_path):
 
 @pytest.mark.parametrize("method", ["A1", "A2", "A3", "A4", "CT"])
 def test_subprocess_and_in_process_vector_envs_give_identical_trajectories(method):
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    vec_env = pytest.importorskip("stable_baselines3.common.vec_env")  # the rl extra's VecEnvs
+    DummyVecEnv, SubprocVecEnv = vec_env.DummyVecEnv, vec_env.SubprocVecEnv
 
     from controllers import METHODS
 
