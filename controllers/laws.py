@@ -8,7 +8,7 @@ The numpy path of the controllers calls them as plain Python on ``(n_envs, 3)`` 
 this file calls *the same functions*, one element (environment, joint) at a time. Only
 the batch loop over the nominal model (``fara_gym.kernels``: Ŵ, ĥ by the 13-term basis,
 Ŵ⁻¹ by cofactors) and the 3×3 products are compiled separately; they differ from
-numpy's by floating-point reordering only (bounded in ``tests/test_controllers_kernel.py``).
+numpy's by floating-point reordering only (bounded in ``tests/controllers/test_controllers_kernel.py``).
 
 Parameters are passed as a record (a ``typing.NamedTuple`` class made by ``record_type``
 from a config dataclass's fields, plus named derived values; the compiled step gets the

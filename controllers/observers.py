@@ -9,7 +9,7 @@ k carries the torque applied in step k−1, and the observer advances from step 
 with that torque and the state measured at k−1. The positions measured at k−1 carry the
 effect of D up to step k−2 (PyBullet's semi-implicit step: q_{k−1} = q_{k−2} + dt·q̇_{k−1}),
 so a change of D first shows in the estimate two calls later (pinned by
-tests/test_observers.py); the metrics compare D̂ of call k with D of step k−1, and the
+tests/controllers/test_observers.py); the metrics compare D̂ of call k with D of step k−1, and the
 observers' own lag (5–6 steps measured in closed loop) dominates either way. Stability at 1 ms is checked by the tests (the estimate stays
 within a derived bound of the exact D for the whole 30 s episode).
 """

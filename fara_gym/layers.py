@@ -15,7 +15,7 @@ names it or one of its parent packages (so a new module inherits its package's l
 ``analysis`` holds what every layer above needs to run and measure an episode and to
 write results (the episode loop against ``fara_gym.protocols``, the metrics, atomic
 files); the application layer (CLI, reproduction, benchmark, figures) lives in the
-modules it names. ``tests/test_layers.py`` runs ``check`` on the source, lazy
+modules it names. ``tests/fara_gym/test_layers.py`` runs ``check`` on the source, lazy
 (function-level) imports included, and shows that an upward import fails it.
 """
 

@@ -295,7 +295,7 @@ def test_decoupled_residual_moves_only_its_own_joint():
     np.testing.assert_allclose(torques[1] - torques[0], w_nom[:, 2] * 5.0 * np.linalg.inv(w_nom)[2, 2],
                                rtol=1e-12, atol=1e-10)
     # One 1 ms step from the same state: the velocity change is dt·W⁻¹Δτ. Joints 1–2 differ
-    # only by rounding (|q̇| ≲ 1 rad/s, the step ~2.5e-14 relative, tests/test_env.py).
+    # only by rounding (|q̇| ≲ 1 rad/s, the step ~2.5e-14 relative, tests/fara_gym/test_env.py).
     dqd = qd[1] - qd[0]
     np.testing.assert_allclose(dqd[:2], 0.0, atol=1e-12)
     np.testing.assert_allclose(dqd[2], 1e-3 * 5.0 * np.linalg.inv(w_true)[2, 2], rtol=1e-9)

@@ -13,7 +13,7 @@ both branches of A4's adaptation on every joint (|s| < ρ_res from step 166, 226
 Bitwise equality of floating-point results is only promised on the same numpy build and
 CPU features (numpy's exp/log/pow dispatch to SIMD code by CPU), so on another platform the
 test skips, naming the difference. Re-record (only when a change of numbers is intended
-and explained) with ``python tests/test_controllers_reference.py --record``.
+and explained) with ``python tests/controllers/test_controllers_reference.py --record``.
 """
 
 from __future__ import annotations
@@ -131,5 +131,5 @@ def test_numpy_path_is_bit_identical_to_the_recorded_reference(name, monkeypatch
 
 if __name__ == "__main__":
     if sys.argv[1:] != ["--record"]:
-        sys.exit("usage: python tests/test_controllers_reference.py --record")
+        sys.exit("usage: python tests/controllers/test_controllers_reference.py --record")
     _record()

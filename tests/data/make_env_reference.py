@@ -4,7 +4,7 @@ the batched core replaced the env's step, with each backend):
     FARA_GYM_BACKEND=numba python tests/data/make_env_reference.py tests/data/env_reference_numba.npz
     FARA_GYM_BACKEND=numpy python tests/data/make_env_reference.py tests/data/env_reference_numpy.npz
 
-``tests/test_vector_env.py`` replays the same cases on the current env and compares every
+``tests/fara_gym/test_vector_env.py`` replays the same cases on the current env and compares every
 observation, reward, flag and info field. The cases cover every branch of the step: fixed
 actions with clipping, A4 in the loop, a payload (nominal ≠ scaled true model), random
 references with initial noise and a seedless reset, disturbance/friction off, analytic

@@ -167,7 +167,7 @@ CLI_CASES = [
 @pytest.mark.parametrize("case, argv, match", CLI_CASES, ids=[c[0] for c in CLI_CASES])
 def test_cli_rejects(case, argv, match, tmp_path, capsys, monkeypatch):
     if argv[0] == "train" and not _argparse_level(argv):
-        # Without the rl extra, train refuses for that reason first (tests/test_cli.py).
+        # Without the rl extra, train refuses for that reason first (tests/cli/test_cli.py).
         pytest.importorskip("stable_baselines3")
     monkeypatch.chdir(tmp_path)
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
