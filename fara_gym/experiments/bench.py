@@ -532,37 +532,44 @@ def table(r: dict) -> str:
     return "\n".join(lines)
 
 
-def plot_batches(r: dict, path: Path) -> None:
+def _axes():
+    """One log-log panel (matplotlib imported here: the plot extra is optional)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    for name, by_batch in r["controllers_s_per_call"].items():
-        b = np.array([int(k) for k in by_batch])
-        ax.loglog(b, np.array(list(by_batch.values())) / b * 1e6, "o-", label=name)
-    b = np.array([int(k) for k in r["model_s_per_call"]])
-    ax.loglog(b, np.array(list(r["model_s_per_call"].values())) / b * 1e6, "k--", label="model + solve")
-    ax.axhline(r["floor_s_per_step"] * 1e6, color="grey", ls=":", label="PyBullet step (floor)")
-    ax.set_xlabel("batch size (environments)")
-    ax.set_ylabel("cost per environment [µs]")
-    ax.set_title("Controller cost per environment vs batch size")
+    return plt.subplots(figsize=(6.5, 4.2))
+
+
+def _save(fig, ax, path: Path, xlabel: str, ylabel: str, title: str) -> None:
+    import matplotlib.pyplot as plt
+
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
     plt.close(fig)
 
 
+def plot_batches(r: dict, path: Path) -> None:
+    fig, ax = _axes()
+    for name, by_batch in r["controllers_s_per_call"].items():
+        b = np.array([int(k) for k in by_batch])
+        ax.loglog(b, np.array(list(by_batch.values())) / b * 1e6, "o-", label=name)
+    b = np.array([int(k) for k in r["model_s_per_call"]])
+    ax.loglog(b, np.array(list(r["model_s_per_call"].values())) / b * 1e6, "k--", label="model + solve")
+    ax.axhline(r["floor_s_per_step"] * 1e6, color="grey", ls=":", label="PyBullet step (floor)")
+    _save(fig, ax, path, "batch size (environments)", "cost per environment [µs]",
+          "Controller cost per environment vs batch size")
+
+
 def plot_worlds(r: dict, path: Path) -> None:
     """Per-arm cost of one step against the number of arms N in one world."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     sizes = np.array([int(k) for k in r["worlds"]])
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    fig, ax = _axes()
     for key, label, style in (("floor_s", "PyBullet floor (per-arm calls + stepSimulation)", "k--o"),
                               ("vector_s", "vector env step", "o-"),
                               ("vector_afxtsmc_s", "vector env + AFxTSMC", "s-")):
@@ -570,10 +577,5 @@ def plot_worlds(r: dict, path: Path) -> None:
     ax.axhline(r["env_step_s"] * 1e6, color="C3", ls=":", label="single env.step")
     if r.get("vs_reacher"):
         ax.axhline(r["vs_reacher"]["reacher_step_s"] * 1e6, color="C4", ls="-.", label="Reacher-v5 env.step")
-    ax.set_xlabel("arms N in one PyBullet world")
-    ax.set_ylabel("cost per arm and step [µs]")
-    ax.set_title("Per-arm cost of a step against N")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
-    plt.close(fig)
+    _save(fig, ax, path, "arms N in one PyBullet world", "cost per arm and step [µs]",
+          "Per-arm cost of a step against N")
