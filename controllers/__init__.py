@@ -1,6 +1,7 @@
 """The paper's observers and controllers as policies with the Stable-Baselines3 interface.
 
-Imports only numpy and ``fara_gym``'s model (never PyBullet, torch or SB3)::
+Imports only numpy and ``fara_gym``'s core (the model; ``fara_gym.validation`` for the
+configurations' checks), never PyBullet, torch or SB3::
 
     from controllers import AFxTSMC
     policy = AFxTSMC.from_env(env)

@@ -195,6 +195,7 @@ def test_train_refuses_to_train_over_a_finished_run(agent, tmp_path):
 
 
 # ---------------------------------------------------------------- checkpoints and resume
+@pytest.mark.slow  # measured 3.4 s and 7.8 s in two runs on the shared 2-core machine
 def test_a_checkpoint_is_complete_or_absent_and_the_newest_complete_one_is_used(tmp_path):
     # Checkpoints every 50 steps, taken at the next episode boundary (0.3 s episodes of 30
     # agent steps, 2 envs: every 60 steps): 60, 120, 180; the newest two are kept.
@@ -320,6 +321,7 @@ def _assert_same_model(a, b, algo="sac"):
         assert torch.equal(pa[k], pb[k]), k
 
 
+@pytest.mark.slow  # measured 3.8 s (sac), 5.5 s (td3) on the shared 2-core machine
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 @pytest.mark.parametrize("algo", ["sac", "td3"])
 def test_a_resumed_run_ends_with_the_same_model_as_an_uninterrupted_one(algo, tmp_path, monkeypatch):
@@ -368,6 +370,7 @@ train("residual", "sac", 150, 0, out, "paper", overrides=sys.argv[3:], eval_freq
 """
 
 
+@pytest.mark.slow  # measured 22 s (manifest), 7.6 s (rename) on the shared 2-core machine
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 @pytest.mark.parametrize("where", ["manifest", "rename"])
 def test_a_kill_inside_a_checkpoint_write_leaves_the_previous_one_to_resume_from(where, tmp_path):

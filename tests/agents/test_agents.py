@@ -228,6 +228,7 @@ def test_scenario_mix_cycles_through_the_vector_env_slots():
     assert masses == [0.0, 10.0]
 
 
+@pytest.mark.slow  # measured 5.9 s on the shared 2-core machine
 def test_pretrained_agent_reproduces_its_readme_numbers():
     from pathlib import Path
 

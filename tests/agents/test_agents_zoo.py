@@ -135,6 +135,7 @@ def _zoo(tmp_path: Path, env_id: str, extra: list[str]) -> Path:
     return folder
 
 
+@pytest.mark.integration  # RL Zoo processes
 @pytest.mark.slow  # two Zoo processes, ~30 s each on the shared 2-core machine
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_rl_zoo_trains_residual_and_the_untrained_residual_is_afxtsmc(tmp_path):
@@ -188,6 +189,7 @@ def test_rl_zoo_trains_residual_and_the_untrained_residual_is_afxtsmc(tmp_path):
         np.testing.assert_array_equal(again[key], base[key])
 
 
+@pytest.mark.integration  # RL Zoo processes
 @pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_rl_zoo_trains_pure_mode(tmp_path):

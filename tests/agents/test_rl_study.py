@@ -57,6 +57,7 @@ def test_trial_reports_each_budget_and_a_rerun_repeats_nothing(tmp_path):
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps  # nothing trained or evaluated again
 
 
+@pytest.mark.slow  # measured 2.9 s and 5.4 s in two runs on the shared 2-core machine
 def test_a_killed_run_resumes_from_its_checkpoints(tmp_path):
     import shutil
 
@@ -91,6 +92,7 @@ def test_gather_without_results_is_refused(tmp_path):
         gather(tmp_path, "paper", 2.0)
 
 
+@pytest.mark.slow  # measured 2.5 s and 6.0 s in two runs on the shared 2-core machine
 def test_study_script_refuses_bad_input_before_ray_starts(tmp_path):
     script = Path(__file__).resolve().parents[2] / "scripts" / "rl_study.py"
     for args, word in ((["--designs", "nope"], "nope"), (["--suite", "nope"], "nope"),
@@ -101,6 +103,7 @@ def test_study_script_refuses_bad_input_before_ray_starts(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.integration  # Ray Tune end to end
 def test_two_trial_grid_on_ray_tune_end_to_end_and_restored(tmp_path):
     pytest.importorskip("ray.tune")
     from agents.study import run_study

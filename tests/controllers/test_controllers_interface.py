@@ -80,6 +80,7 @@ def test_evaluate_policy_on_dummy_vec_env(cls, dummy_vec_env):
     _check_evaluation(cls, dummy_vec_env)
 
 
+@pytest.mark.slow  # measured 17 s for the first (the SubprocVecEnv fixture), 1.4-4 s each then on the shared 2-core machine
 @needs_sb3
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
 def test_evaluate_policy_on_subproc_vec_env(cls, subproc_vec_env):

@@ -23,6 +23,7 @@ def short_run(tmp_path_factory):
     return out, results
 
 
+@pytest.mark.slow  # measured the shared 2 s reproduction (short_run): 8.6 s on the shared 2-core machine
 def test_results_json_schema(short_run):
     out, _ = short_run
     data = json.loads((out / "results.json").read_text())
@@ -38,6 +39,7 @@ def test_results_json_schema(short_run):
     assert data["versions"]["numpy"] == np.__version__
 
 
+@pytest.mark.slow  # measured short_run on the shared 2-core machine
 def test_every_file_written(short_run):
     out, results = short_run
     expected = {"fig4_observers.png", "fig5_tracking.png", "fig6_sliding.png", "fig7_errors.png",
@@ -56,6 +58,7 @@ def test_every_file_written(short_run):
     assert "| A4 |" in table and "paper" in table
 
 
+@pytest.mark.slow  # measured short_run on the shared 2-core machine
 def test_paper_preset_of_atdc_diverges_and_is_reported(short_run):
     # W̄ = 4 violates the TDE condition on this arm; within 2 s it has not yet left the
     # divergence bounds, so here we check only that the variant ran and was recorded.
@@ -64,6 +67,7 @@ def test_paper_preset_of_atdc_diverges_and_is_reported(short_run):
     assert results["variants"]["A3_paper"]["simulated_s"] <= DURATION
 
 
+@pytest.mark.slow  # measured short_run on the shared 2-core machine
 def test_resume_keeps_finished_runs(short_run, tmp_path):
     out, _ = short_run
     # A finished run is reused: its file is not rewritten.
@@ -78,6 +82,7 @@ def test_resume_keeps_finished_runs(short_run, tmp_path):
     assert (out / "runs" / "A3.json").stat().st_mtime_ns == stamp_a3
 
 
+@pytest.mark.slow  # measured short_run on the shared 2-core machine
 def test_reproduction_is_deterministic(short_run, tmp_path):
     out, _ = short_run
     again = reproduce(tmp_path, duration_s=DURATION, experiments=("example2",), jobs=1, figures=False)

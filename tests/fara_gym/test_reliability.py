@@ -88,6 +88,7 @@ def _wait_for(predicate, timeout: float) -> bool:
     return False
 
 
+@pytest.mark.slow  # measured 5.2 s on the shared 2-core machine
 def test_killed_reproduction_leaves_no_torn_file_and_resumes(tmp_path):
     out = tmp_path / "rep"
     cmd = [sys.executable, "-m", "fara_gym", "reproduce", "--out", str(out), "--duration", "2",
@@ -110,6 +111,7 @@ def test_killed_reproduction_leaves_no_torn_file_and_resumes(tmp_path):
         assert (out / "runs" / f"{name}.json").stat().st_mtime_ns == mtime
 
 
+@pytest.mark.slow  # measured 18 s on the shared 2-core machine
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_killed_training_resumes_from_its_latest_checkpoint(tmp_path):
     pytest.importorskip("stable_baselines3")
@@ -134,6 +136,7 @@ def test_killed_training_resumes_from_its_latest_checkpoint(tmp_path):
     assert SAC.load(str(out / "model.zip")).num_timesteps == 400
 
 
+@pytest.mark.slow  # measured 10-18 s per method on the shared 2-core machine
 @pytest.mark.parametrize("method", ["A1", "A2", "A3", "A4", "CT"])
 def test_subprocess_and_in_process_vector_envs_give_identical_trajectories(method):
     vec_env = pytest.importorskip("stable_baselines3.common.vec_env")  # the rl extra's VecEnvs
@@ -395,6 +398,7 @@ rep.reproduce(sys.argv[3], duration_s=2.0, experiments=("example2",), jobs=1, fi
 """
 
 
+@pytest.mark.slow  # measured 4.7 s (inside), 5.7 s (between) on the shared 2-core machine
 @pytest.mark.parametrize("where", ["inside", "between"])
 def test_kill_inside_a_trace_write_or_before_its_record_finishes_identically(
         where, clean_reproduction, tmp_path):
@@ -459,6 +463,7 @@ def test_workers_exit_when_the_main_process_is_killed(tmp_path):
                 os.kill(w, signal.SIGKILL)
 
 
+@pytest.mark.slow  # measured 14 s on the shared 2-core machine
 def test_reproduction_killed_at_random_moments_finishes_with_the_same_numbers(
         clean_reproduction, tmp_path):
     # kill -9 at seeded random moments (start-up, simulation, trace and record writes all

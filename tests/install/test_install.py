@@ -28,6 +28,9 @@ from pathlib import Path
 
 import pytest
 
+# Builds venvs and installs the package into them (11-19 s a test, with the fixtures).
+pytestmark = pytest.mark.integration
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 SMOKE = r"""

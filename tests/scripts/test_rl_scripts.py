@@ -42,6 +42,7 @@ def test_relative_table_is_per_seed_ratio_to_the_baseline():
     assert summary.relative({"scenario": "paper", "candidates": {"res_0": data["candidates"]["res_0"]}}) == ""
 
 
+@pytest.mark.slow  # measured 6.7 s on the shared 2-core machine
 def test_coupling_replay_of_the_agents_own_space_matches_evaluate(tmp_path, monkeypatch):
     pytest.importorskip("stable_baselines3")
     from agents.evaluate import evaluate
