@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+import pytest
+
 from fara_gym.experiments import bench
 
 
@@ -44,6 +46,7 @@ def test_the_table_reports_ratios_with_and_without_the_peer(tmp_path):
     assert "9.5 s wall, 14.2 s CPU" in with_peer and "3.2 / 4.5" in with_peer  # reproduce, load
     without = bench.table(_results(False))
     assert "Reacher" not in without and "N=64" in without
+    pytest.importorskip("matplotlib")  # the figure needs the plot extra; the table above does not
     bench.plot_worlds(_results(False), tmp_path / "w.png")
     assert (tmp_path / "w.png").stat().st_size > 1000
 
@@ -51,8 +54,6 @@ def test_the_table_reports_ratios_with_and_without_the_peer(tmp_path):
 def test_the_rl_measurements_run_on_the_shipped_configuration():
     # They read agents/hyperparams and the agents' API: a change there must not leave
     # `fara-gym bench` broken behind a green suite (it once indexed the old dict block).
-    import pytest
-
     pytest.importorskip("stable_baselines3")
     wrapper = bench.bench_residual_wrapper(60, 1, arms=2)
     assert wrapper["arms"] == 2 and wrapper["single_s_per_agent_step"] > 0
