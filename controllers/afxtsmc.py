@@ -66,7 +66,7 @@ class AFxTSMCConfig:
     rho3: float = 1.2
     lam: float = 0.05
     beta: float = 0.05
-    rho_res: float = 1e-6  # docs/plant_identification.md: the stated rule
+    rho_res: float = 2e-7  # docs/plant_identification.md: the stated rule
     theta_bar: float = 1.0
     theta0: float = 0.1
     upsilon_floor: float = 1e-3
