@@ -85,8 +85,8 @@ class ResidualConfig:
     action_penalty: −w Σa² per physics step (≥ 0). log_error_weight: −w Σ log10(1+|e|/1e-7).
     hide_residual: the base controller is told its own torque was applied.
     residual_space: "torque", "acceleration" (Ŵ·r) or "decoupled" (Ŵ·diag(Ŵ⁻¹)·r).
-    gate_floor: [rad] ≥ 0, a dead band below the gate (needs gate_error, the ramp's width):
-        g_i = clip((|e1_i| − gate_floor)/gate_error, 0, 1). active_after_s: [s] ≥ 0, the
+    gate_floor: [rad] ≥ 0, scalar or 3 values (one per joint), a dead band below the gate
+        (needs gate_error, the ramp's width): g_i = clip((|e1_i| − gate_floor_i)/gate_error, 0, 1). active_after_s: [s] ≥ 0, the
         residual is exactly 0 before. residual_filter_s: [s] ≥ 0, first-order lag on the
         residual (0: none). features: "full" or "no_time" (no clock in the observation).
     termination_penalty: ≥ 0, subtracted once when the env terminates on divergence.
@@ -100,7 +100,7 @@ class ResidualConfig:
     log_error_weight: float = 0.0
     hide_residual: bool = False
     residual_space: str = "torque"
-    gate_floor: float = 0.0
+    gate_floor: float | tuple[float, float, float] = 0.0
     active_after_s: float = 0.0
     residual_filter_s: float = 0.0
     features: str = "full"
@@ -126,9 +126,17 @@ class ResidualConfig:
         object.__setattr__(self, "log_error_weight", check_number("log_error_weight", self.log_error_weight, 0.0))
         object.__setattr__(self, "hide_residual", check_bool("hide_residual", self.hide_residual))
         check_choice("residual_space", self.residual_space, RESIDUAL_SPACES)
-        for name in ("gate_floor", "active_after_s", "residual_filter_s", "termination_penalty"):
+        if isinstance(self.gate_floor, (list, tuple, np.ndarray)):
+            # One dead band per joint [rad]: A4 holds the joints at different precisions.
+            if len(self.gate_floor) != 3:
+                raise ValueError(f"gate_floor must be a number or 3 numbers [rad], got {self.gate_floor!r}")
+            object.__setattr__(self, "gate_floor", tuple(check_number(f"gate_floor[{i}]", g, 0.0)
+                                                         for i, g in enumerate(self.gate_floor)))
+        else:
+            object.__setattr__(self, "gate_floor", check_number("gate_floor", self.gate_floor, 0.0))
+        for name in ("active_after_s", "residual_filter_s", "termination_penalty"):
             object.__setattr__(self, name, check_number(name, getattr(self, name), 0.0))
-        if self.gate_floor > 0 and self.gate_error is None:
+        if np.any(np.asarray(self.gate_floor) > 0) and self.gate_error is None:
             raise ValueError("gate_floor > 0 needs gate_error (the width of the gate's ramp)")
         check_choice("features", self.features, FEATURES)
 
@@ -144,8 +152,9 @@ class ResidualConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON/YAML values (lists, floats), as written to ``config.json``."""
         d = dataclasses.asdict(self)
-        if isinstance(d["scale"], tuple):
-            d["scale"] = list(d["scale"])
+        for key in ("scale", "gate_floor"):
+            if isinstance(d[key], tuple):
+                d[key] = list(d[key])
         return d
 
     @property

@@ -48,27 +48,43 @@ class Design:
 
 
 DESIGNS: dict[str, Design] = {
-    # The default residual (agents/hyperparams/sac.yml), trained on the training distribution.
-    "residual": Design("residual", "sac", (2_000, 5_000, 10_000), 1_000, curve="residual SAC"),
-    # The same without the residual's low-pass filter (the design before it), to 20k.
+    # The default residual (agents/hyperparams/sac.yml: per-joint gate floors from A4 on the
+    # training distribution), trained on the training distribution; budgets on a log scale.
+    "residual": Design("residual", "sac", (2_000, 5_000, 10_000, 20_000), 1_000, curve="residual SAC"),
+    # Pure PPO (agents/hyperparams/ppo.yml), seeds 1-4 to 100k; seed 0 to 600k = 10x the
+    # earlier study's 60k (pure_ppo_long: the same configuration, its first budgets on the
+    # same curve).
+    "pure_ppo": Design("pure", "ppo", (20_000, 100_000), 20_000, curve="pure PPO"),
+    "pure_ppo_long": Design("pure", "ppo", (20_000, 100_000, 200_000, 600_000), 20_000, curve="pure PPO"),
+    # The pure sweep, one seed each at 100k (what the residual's tuning varied): half the
+    # action scale; a 10x smaller termination penalty; the residual's log-error reward.
+    "pure_ppo_halfscale": Design("pure", "ppo", (20_000, 100_000), 20_000,
+                                 overrides=("env_kwargs.scale=[50.0, 150.0, 75.0]",),
+                                 curve="pure PPO, half action scale"),
+    "pure_ppo_term1e3": Design("pure", "ppo", (20_000, 100_000), 20_000,
+                               overrides=("env_kwargs.termination_penalty=1000.0",),
+                               curve="pure PPO, termination penalty 1e3"),
+    "pure_ppo_logerr": Design("pure", "ppo", (20_000, 100_000), 20_000,
+                              overrides=("env_kwargs.log_error_weight=0.1",),
+                              curve="pure PPO, log-error reward"),
+    # Pure SAC (agents/hyperparams/sac.yml's pure block) at the residual's budgets.
+    "pure_sac": Design("pure", "sac", (5_000, 20_000), 5_000, curve="pure SAC"),
+    # The earlier round's designs (5e-3 rad floor), kept so its runs can be gathered.
     "residual_nofilter": Design("residual", "sac", (3_000, 10_000, 20_000), 1_000,
                                 overrides=("env_kwargs.residual_filter_s=0.0",),
                                 curve="residual SAC, no filter"),
-    # Pure PPO (agents/hyperparams/ppo.yml), 5 seeds to 60k = the old study's budget; seed 0 to
-    # 600k = 10x (pure_ppo_long: the same configuration, its first budgets on the same curve).
-    "pure_ppo": Design("pure", "ppo", (20_000, 60_000), 20_000, curve="pure PPO"),
-    "pure_ppo_long": Design("pure", "ppo", (20_000, 60_000, 200_000, 600_000), 20_000, curve="pure PPO"),
-    # Not in the default grid (compute): pure SAC at the residual's budget.
-    "pure_sac": Design("pure", "sac", (3_000, 10_000, 20_000), 1_000, curve="pure SAC"),
 }
 
-# The documented study: (design, seeds). pure PPO seed 0 is the long run.
+# The documented study: (design, seeds), the longest trial first.
 DEFAULT_GRID: tuple[tuple[str, tuple[int, ...]], ...] = (
     ("pure_ppo_long", (0,)),
-    ("residual", (0, 1, 2, 3, 4)),
     ("controllers", (0,)),
+    ("residual", (0, 1, 2, 3, 4)),
     ("pure_ppo", (1, 2, 3, 4)),
-    ("residual_nofilter", (0, 1)),
+    ("pure_ppo_halfscale", (0,)),
+    ("pure_ppo_term1e3", (0,)),
+    ("pure_ppo_logerr", (0,)),
+    ("pure_sac", (0,)),
 )
 
 

@@ -31,6 +31,31 @@ LABELS = {"rmse_transient": "RMSE 0–1.5 s", "rmse_steady": "RMSE 1.5 s–end",
           "max_abs_error_steady": "max \\|e\\| after 1.5 s", "chattering": "chattering"}  # markdown-escaped
 
 
+# The residual's dead band, from A4 alone on training-distribution episodes only (the
+# ``design`` suite), fixed before any agent met the test suite (docs/rl_results.md):
+# A4 holds each joint at its precision on at least three quarters of the training
+# episodes (on the identified plant, 31–38 of 40 per joint at 1–6e-6 rad; the rest are
+# payload ≥ 7.5 kg with mismatch, where it loses joint 3 by 1e-2–1e-1 rad), so the 75th
+# percentile of its max |e| after 1.5 s lies inside that precision mode on every joint,
+# and a decade above it the residual acts only where A4 is ten times worse than it
+# usually is on that joint.
+GATE_FLOOR_PERCENTILE = 75.0
+GATE_FLOOR_MULTIPLE = 10.0
+
+
+def gate_floor_rule(max_abs_error_steady: np.ndarray, percentile: float = GATE_FLOOR_PERCENTILE,
+                    multiple: float = GATE_FLOOR_MULTIPLE) -> np.ndarray:
+    """(3,) gate floors [rad]: ``multiple`` × the ``percentile`` over episodes of A4's max
+    |e_i| after 1.5 s, ``max_abs_error_steady`` (episodes, 3) [rad], rounded up to 2
+    significant digits (a config value, not 17 digits of one sample)."""
+    m = np.asarray(max_abs_error_steady, dtype=np.float64)
+    if m.ndim != 2 or m.shape[1] != 3 or len(m) == 0 or not np.all(np.isfinite(m)):
+        raise ValueError(f"max_abs_error_steady must be finite, of shape (episodes >= 1, 3), got shape {m.shape}")
+    raw = multiple * np.percentile(m, percentile, axis=0)
+    digits = 10.0 ** (np.floor(np.log10(raw)) - 1)
+    return np.ceil(raw / digits) * digits
+
+
 def run_suite(episodes: list[Episode], candidates: list[tuple[str, Any]], duration_s: float,
               progress: bool = True) -> dict[str, dict[str, dict]]:
     """{label: {episode name: metrics}} for every candidate on every episode."""

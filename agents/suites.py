@@ -12,6 +12,9 @@ reference and the initial offset from the env's generator). Three suites:
   draws below it), payloads 5 and 10 kg (training uses 0, 2.5, 7.5, 12.5), mismatch 0.4
   and disturbance scale 0 and 2 (training: 0.15/0.3 and 0.5/1/1.5).
 - ``paper``: the paper's setup alone (the training episode of the earlier study).
+- ``design``: a larger fixed sample of the training distribution (``DESIGN_SAMPLE``
+  episodes, its own generator seed), on which A4 alone fixes the residual's gate floors
+  (``scripts/rl_gate_floor.py``): design constants come from training episodes only.
 
 Training on the distribution (``fara-gym train --scenario suite:train``) draws a new
 episode from ``TRAIN_DISTRIBUTION`` at every reset (``SampledEpisodeEnv``).
@@ -84,9 +87,13 @@ def _train_suite(n: int = 8, seed: int = 7) -> list[Episode]:
     return [sample_training_episode(rng) for _ in range(n)]
 
 
+DESIGN_SAMPLE = 40  # episodes of the ``design`` suite (A4 alone: ~2 s of one core each)
+
+
 SUITES: dict[str, Callable[[], list[Episode]]] = {
     "test": _test_suite,
     "train": _train_suite,
+    "design": lambda: _train_suite(DESIGN_SAMPLE, seed=11),
     "paper": lambda: [Episode("paper", 0, {})],
 }
 

@@ -114,9 +114,10 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
             keeps the torque residual's authority ((W⁻¹)_ii · W_ii is 2.0–2.5 on joints 2–3
             along the paper's reference). In torque space a joint-3 residual that speeds up
             joint 3's transient slows joint 2's through W_23 (docs/rl_results.md).
-        gate_floor: a dead band [rad] below the gate (needs ``gate_error``, the ramp's
-            width): g_i = clip((|e1_i| − gate_floor) / gate_error, 0, 1), so the residual of
-            joint i is exactly 0 while |e1_i| ≤ gate_floor. 0 is the proportional gate.
+        gate_floor: a dead band [rad] below the gate, scalar or one per joint (needs
+            ``gate_error``, the ramp's width): g_i = clip((|e1_i| − gate_floor_i) / gate_error,
+            0, 1), so the residual of joint i is exactly 0 while |e1_i| ≤ gate_floor_i. 0 is
+            the proportional gate.
         active_after_s: the residual is exactly 0 before this simulated time [s]. With
             ``gate_floor`` it bounds the residual by construction: in an episode where the
             base controller alone keeps every joint within ``gate_floor`` from
@@ -134,7 +135,7 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
 
     def __init__(self, env: gym.Env, base: str = "A4", scale: float | list[float] = 20.0,
                  gate_error: float | None = None, hide_residual: bool = False,
-                 residual_space: str = "torque", gate_floor: float = 0.0, active_after_s: float = 0.0,
+                 residual_space: str = "torque", gate_floor: float | list[float] = 0.0, active_after_s: float = 0.0,
                  residual_filter_s: float = 0.0) -> None:
         RecordConstructorArgs.__init__(self, base=base, scale=scale, gate_error=gate_error,
                                        hide_residual=hide_residual, residual_space=residual_space,
@@ -150,9 +151,9 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
                                                                        strict_low=True)
         self.hide_residual = check_bool("hide_residual", hide_residual)
         self.residual_space = residual_space
-        self.gate_floor = check_number("gate_floor", gate_floor, 0.0)
-        if self.gate_floor > 0 and self.gate_error is None:
-            raise ValueError("gate_floor > 0 needs gate_error (the width of the gate's ramp)")
+        # (3,) [rad]: a scalar is the same dead band on every joint (ResidualConfig's rule).
+        self.gate_floor = np.asarray(ResidualConfig(gate_floor=gate_floor, gate_error=gate_error).gate_floor,
+                                     dtype=np.float64) * np.ones(3)
         self.active_after_s = check_number("active_after_s", active_after_s, 0.0)
         self.residual_filter_s = check_number("residual_filter_s", residual_filter_s, 0.0)
         # Exact discretisation of dr/dt = (r_raw − r)/T at the physics step.
@@ -206,7 +207,7 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
         res = self.scale * a
         if self.gate_error is not None:
             e = np.abs(obs[OBS.q] - obs[OBS.q_ref])
-            if self.gate_floor > 0:
+            if self.gate_floor.any():
                 gate = np.clip((e - self.gate_floor) / self.gate_error, 0.0, 1.0)
                 if not gate.any():
                     return np.zeros(3)  # exactly 0, whatever the mapping below would round to
@@ -303,7 +304,7 @@ def wrap_agent_env(env: gym.Env, mode: str, config: ResidualConfig | None = None
     if mode == "residual":
         env = ResidualAction(env, base=config.base, scale=scale, gate_error=config.gate_error,
                              hide_residual=config.hide_residual, residual_space=config.residual_space,
-                             gate_floor=config.gate_floor, active_after_s=config.active_after_s,
+                             gate_floor=config.to_dict()["gate_floor"], active_after_s=config.active_after_s,
                              residual_filter_s=config.residual_filter_s)
     else:
         env = TorqueAction(env, scale=scale)

@@ -4,7 +4,7 @@ FaraAT2Residual-v0:
   policy: agents.policies.ResidualPPOPolicy   # MlpPolicy with a zero action head
   n_envs: 2
   normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
-  env_kwargs: {scenario: "suite:train", base: A4, action_repeat: 10, scale: 10.0, gate_error: 0.005, gate_floor: 0.005, active_after_s: 1.5, residual_filter_s: 0.2, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, features: no_time, episode_length_s: 8.0}
+  env_kwargs: {scenario: "suite:train", base: A4, action_repeat: 10, scale: 10.0, gate_error: 5.9e-5, gate_floor: [1.2e-5, 4.6e-5, 5.9e-5], active_after_s: 1.5, residual_filter_s: 0.2, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, features: no_time, episode_length_s: 8.0}
   learning_rate: 0.0003
   n_steps: 512
   batch_size: 128

@@ -6,12 +6,18 @@
 # (scenario, the wrapper's ResidualConfig fields and FaraAT2-v0 options, one mapping);
 # every other key is an argument of stable_baselines3.SAC. `--set key=value` (fara-gym) or
 # `--hyperparams key:value` (Zoo) override them; dotted keys reach into env_kwargs.
+# Residual gate (docs/rl_results.md, fixed before any agent met the test suite):
+#   gate_floor [rad] per joint = 10 x the 75th percentile of A4's max |e_i| after 1.5 s on
+#   the 40 training-distribution episodes of the `design` suite (scripts/rl_gate_floor.py,
+#   agents.suite_eval.gate_floor_rule): the residual of joint i is exactly 0 while
+#   |e_i| <= gate_floor_i, so wherever A4 keeps every joint within a decade of its usual
+#   precision the run is A4's bit for bit; gate_error (the ramp's width) = joint 3's floor.
 FaraAT2Residual-v0:
-  n_timesteps: 10000
+  n_timesteps: 20000
   policy: agents.policies.ResidualSACPolicy   # MlpPolicy with a zero mean head
   n_envs: 2
   normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
-  env_kwargs: {scenario: "suite:train", base: A4, action_repeat: 10, scale: 10.0, gate_error: 0.005, gate_floor: 0.005, active_after_s: 1.5, residual_filter_s: 0.2, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, features: no_time, episode_length_s: 8.0}
+  env_kwargs: {scenario: "suite:train", base: A4, action_repeat: 10, scale: 10.0, gate_error: 5.9e-5, gate_floor: [1.2e-5, 4.6e-5, 5.9e-5], active_after_s: 1.5, residual_filter_s: 0.2, action_penalty: 0.01, log_error_weight: 0.1, hide_residual: true, residual_space: decoupled, features: no_time, episode_length_s: 8.0}
   learning_rate: 0.0003
   buffer_size: 100000
   learning_starts: 1000
