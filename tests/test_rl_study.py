@@ -31,8 +31,15 @@ def test_default_grid_covers_the_documented_designs():
     names = [(s["design"], s["seed"]) for s in specs]
     assert len(names) == len(set(names))
     assert {d for d, _ in DEFAULT_GRID} == {"controllers", "residual", "pure_ppo", "pure_ppo_long",
-                                            "residual_nofilter"}
+                                            "pure_ppo_halfscale", "pure_ppo_term1e3", "pure_ppo_logerr",
+                                            "pure_sac"}
     assert [s for _, s in names if _ == "residual"] == [0, 1, 2, 3, 4]
+    # The pure sweep varies what the residual's tuning varied: action scale, termination
+    # penalty, reward, and the algorithm.
+    pure = [DESIGNS[d] for d, _ in DEFAULT_GRID if d.startswith("pure")]
+    assert {d.algo for d in pure} == {"ppo", "sac"}
+    assert {o.split("=")[0] for d in pure for o in d.overrides} == {
+        "env_kwargs.scale", "env_kwargs.termination_penalty", "env_kwargs.log_error_weight"}
     # pure PPO: 5 seeds on one curve (seed 0 is the long run), the long run at 10x the old 60k.
     assert sorted(s["seed"] for s in specs if s.get("curve") == "pure PPO") == [0, 1, 2, 3, 4]
     assert max(DESIGNS["pure_ppo_long"].budgets) >= 10 * 60_000

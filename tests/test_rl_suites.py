@@ -190,7 +190,86 @@ def test_gate_opens_above_the_floor_and_only_after_the_start_time():
     env.close()
 
 
+@pytest.mark.parametrize("joint", [0, 1, 2])
+def test_per_joint_gate_floor_opens_only_the_joint_outside_its_own_floor(joint):
+    floors = np.array([1e-5, 4e-5, 6e-5])
+    env = ControllerActionWrapper(FaraAT2Env(), scale=10.0, gate_error=1e-5, residual_space="torque",
+                                  gate_floor=floors.tolist(), active_after_s=1.5)
+    env.reset(seed=0)
+    obs = env.unwrapped._batch.obs[0].copy()
+    obs[OBS.time] = 2.0
+    inside = 0.99 * floors                           # every joint just inside its own floor
+    obs[OBS.q] = obs[OBS.q_ref] + inside
+    assert np.all(_ra(env).residual(obs, np.ones(3)) == 0.0)
+    # One joint half a ramp (0.5e-5 rad) above its own floor, the others inside theirs:
+    # 5 N·m on that joint only. The same offset on a joint with a larger floor stays shut,
+    # which a single scalar floor could not do.
+    err = inside.copy()
+    err[joint] = floors[joint] + 0.5e-5
+    obs[OBS.q] = obs[OBS.q_ref] + err
+    expected = np.zeros(3)
+    expected[joint] = 5.0
+    np.testing.assert_allclose(_ra(env).residual(obs, np.ones(3)), expected, rtol=1e-9, atol=0)
+    env.close()
+
+
+def test_default_residual_is_a4_bit_for_bit_where_a4_stays_inside_the_default_floors():
+    # The shipped design (sac.yml's floors, [1.2e-5, 4.6e-5, 5.9e-5] rad): on the paper's
+    # setup A4 keeps every joint inside them after 1.5 s (asserted), so full and random
+    # actions leave the run A4's exactly.
+    from agents.train import load_hyperparams
+    from agents.config import split_env_kwargs
+
+    kw = {k: v for k, v in load_hyperparams("sac", "residual").env_kwargs.items()
+          if k not in ("scenario", "episode_length_s")}
+    _, cfg, _ = split_env_kwargs(kw, "residual")
+    floors = np.asarray(cfg.gate_floor)
+    assert floors.shape == (3,)
+    e_ref, u_ref = _a4_alone({}, 2.5)
+    assert np.all(np.abs(e_ref[1500:]).max(axis=0) < floors)
+    for actions in (lambda k: np.ones(3), lambda k: rng_actions[k]):
+        env = wrap_agent_env(FaraAT2Env(episode_length_s=2.5), "residual", cfg)
+        env.reset(seed=5)
+        e, u, k, done = [], [], 0, False
+        while not done:
+            _, _, term, trunc, info = env.step(actions(k))
+            e.append(info["substeps"]["tracking_error"])
+            u.append(info["substeps"]["applied_torque"])
+            k, done = k + 1, term or trunc
+        env.close()
+        np.testing.assert_array_equal(np.concatenate(e), e_ref)
+        np.testing.assert_array_equal(np.concatenate(u), u_ref)
+
+
+def test_gate_floor_rule_is_a_multiple_of_a_percentile_rounded_up():
+    from agents.suite_eval import gate_floor_rule
+
+    # Four episodes: the 75th percentile (linear interpolation) of 1, 2, 3, 4 is 3.25.
+    m = np.array([[1.0, 10.0, 0.1], [2.0, 20.0, 0.2], [3.0, 30.0, 0.3], [4.0, 40.0, 0.4]]) * 1e-6
+    np.testing.assert_allclose(gate_floor_rule(m), [3.3e-5, 3.3e-4, 3.3e-6], rtol=1e-12)
+    np.testing.assert_allclose(gate_floor_rule(m, percentile=100.0, multiple=1.0), [4e-6, 4e-5, 4e-7], rtol=1e-12)
+    # A tail of lost episodes (1e-1 rad) beyond the percentile does not move the floor.
+    lost = np.vstack([m, [[1e-1, 1e-1, 1e-1]]])
+    assert np.all(gate_floor_rule(lost) <= 10 * 4e-6 * np.array([1, 10, 0.1]) + 1e-18)
+    for bad in (np.zeros((0, 3)), np.ones((3, 2)), np.array([[1.0, np.nan, 1.0]])):
+        with pytest.raises(ValueError, match="max_abs_error_steady"):
+            gate_floor_rule(bad)
+
+
+def test_design_suite_is_a_training_sample_disjoint_from_the_test_suite():
+    design, test = suite("design"), suite("test")
+    assert len(design) == 40 and len({e.seed for e in design}) == 40
+    assert all(e.seed < TEST_SEED_BASE for e in design)
+    assert not {e.seed for e in design} & {e.seed for e in test}
+    for e in design:
+        assert all(e.options[k] in TRAIN_DISTRIBUTION[k] for k in TRAIN_DISTRIBUTION)
+    assert [e.name for e in design[:8]] != [e.name for e in suite("train")]  # its own sample
+
+
 @pytest.mark.parametrize("kwargs,match", [
+    ({"gate_floor": [1e-3, 1e-3], "gate_error": 1e-3}, "gate_floor must be a number or 3"),
+    ({"gate_floor": [1e-3, -1e-3, 1e-3], "gate_error": 1e-3}, r"gate_floor\[1\]"),
+    ({"gate_floor": [0.0, 0.0, 1e-3]}, "gate_floor > 0 needs gate_error"),
     ({"gate_floor": -1e-3, "gate_error": 1e-3}, "gate_floor"),
     ({"gate_floor": 1e-3}, "gate_floor > 0 needs gate_error"),
     ({"active_after_s": -1.0}, "active_after_s"),
