@@ -375,6 +375,7 @@ def gather(out: str | Path, suite_name: str = "test", duration_s: float = 13.0) 
                          + " | ".join(", ".join(f"{x:.2g}" for x in g[m]) for m in
                                       ("rmse_transient", "rmse_steady", "max_abs_error_steady", "chattering"))
                          + (f" | {100 * h['fraction']:.0f}% | {100 * h['worst']:+.1f}% ({h['worst_at']}) |" if h else " | — | — |"))
+    lines += _per_seed_table(rows, data["baseline"], episodes)
     text = "\n".join(lines) + "\n"
     write_text(out / "summary.md", text)
     write_json(out / "summary.json", {"suite": suite_name, "duration_s": duration_s,
@@ -385,6 +386,36 @@ def gather(out: str | Path, suite_name: str = "test", duration_s: float = 13.0) 
     except ImportError:
         pass
     return {"rows": rows, "final": s, "markdown": text}
+
+
+def _per_seed_table(rows: list[dict], baseline: dict[str, dict], episodes) -> list[str]:
+    """Each run at its largest budget: harm, the harmed episodes with their worst excess,
+    and per hard episode the change of the steady-state RMSE on the joint A4 holds worst."""
+    from agents.suite_eval import harm, relative
+
+    hard = [e.name for e in episodes if e.hard]
+    lines = ["", "## Per run at its largest budget", "",
+             "Per hard episode: (agent / A4 − 1) of the steady-state RMSE on the joint A4 holds worst there.", "",
+             "| run | agent steps | harm | harmed episodes (worst excess) | " + " | ".join(hard) + " |",
+             "|---|---|---|---|" + "---|" * len(hard)]
+    top: dict[tuple[str, int], dict] = {}
+    for r in rows:
+        key = (r["design"], r["seed"])
+        if key not in top or r["budget"] > top[key]["budget"]:
+            top[key] = r
+    for (design, seed), r in sorted(top.items()):
+        h = harm(r["results"], baseline)
+        harmed = ", ".join(f"{n} {100 * h['worst_per_episode'][n]:+.0f}%" for n in h["harmed"])
+        cells = ""
+        if hard:  # (the paper suite has none)
+            base = {n: baseline[n] for n in hard}
+            rel = relative({n: r["results"][n] for n in hard}, base, "rmse_steady")
+            worst = np.argmax(np.nan_to_num(np.array([base[n]["rmse_steady"] for n in hard], float),
+                                            nan=-1.0), axis=1)
+            cells = " | ".join("inf" if not np.isfinite(x) else f"{100 * x:+.0f}%"
+                               for x in rel[np.arange(len(hard)), worst])
+        lines.append(f"| {design}_{seed} | {r['budget']} | {100 * h['fraction']:.0f}% | {harmed or '—'} | {cells} |")
+    return lines
 
 
 def _plot_curves(curves: dict[tuple[str, int], list[dict]], path: Path) -> None:

@@ -87,6 +87,9 @@ def test_gather_writes_tables_and_curves(tmp_path):
     g = gather(tmp_path, "paper", 2.0)
     md = (tmp_path / "summary.md").read_text()
     assert "| tiny | 100 | 1 |" in md and "| tiny | 200 | 1 |" in md
+    # The per-run table: each run once, at its largest budget.
+    per_run = md.split("## Per run at its largest budget")[1]
+    assert "| tiny_0 | 200 | " in per_run and "| tiny_0 | 100 | " not in per_run
     assert (tmp_path / "summary.json").is_file()
     pytest.importorskip("matplotlib")
     assert (tmp_path / "learning_curves.png").stat().st_size > 1000
