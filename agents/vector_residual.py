@@ -50,7 +50,7 @@ def _model_key(model: Any) -> tuple:
 # ResidualConfig options the batched stack does not implement, at the value that switches
 # them off. A config that turns any of them on trains on the per-env wrapper stack
 # (agents.train._vec_env falls back, and says so) instead of having the batch ignore it.
-UNBATCHED_OPTIONS = {"gate_floor": 0.0, "active_after_s": 0.0, "residual_filter_s": 0.0,
+UNBATCHED_OPTIONS = {"gate_floor": 0.0, "active_after_s": 0.0, "residual_filter_s": 0.0, "restoring_only": False,
                      "features": "full", "termination_penalty": 0.0}
 
 
