@@ -90,6 +90,8 @@ class ResidualConfig:
         residual is exactly 0 before. residual_filter_s: [s] ≥ 0, first-order lag on the
         residual (0: none). features: "full" or "no_time" (no clock in the observation).
     termination_penalty: ≥ 0, subtracted once when the env terminates on divergence.
+    restoring_only: the residual of joint i is kept only where it pushes joint i toward its
+        reference (r_i·e1_i ≤ 0), 0 otherwise.
     """
 
     base: str = "A4"
@@ -105,6 +107,7 @@ class ResidualConfig:
     residual_filter_s: float = 0.0
     features: str = "full"
     termination_penalty: float = 0.0
+    restoring_only: bool = False
 
     def __post_init__(self) -> None:
         from controllers import METHODS
@@ -125,6 +128,7 @@ class ResidualConfig:
         object.__setattr__(self, "action_penalty", check_number("action_penalty", self.action_penalty, 0.0))
         object.__setattr__(self, "log_error_weight", check_number("log_error_weight", self.log_error_weight, 0.0))
         object.__setattr__(self, "hide_residual", check_bool("hide_residual", self.hide_residual))
+        object.__setattr__(self, "restoring_only", check_bool("restoring_only", self.restoring_only))
         check_choice("residual_space", self.residual_space, RESIDUAL_SPACES)
         if isinstance(self.gate_floor, (list, tuple, np.ndarray)):
             # One dead band per joint [rad]: A4 holds the joints at different precisions.
@@ -165,7 +169,7 @@ class ResidualConfig:
 # Options that only mean something on top of a base controller: given in pure mode they
 # would be silently ignored, so they are refused there.
 RESIDUAL_ONLY = ("base", "gate_error", "hide_residual", "residual_space", "gate_floor", "active_after_s",
-                 "residual_filter_s")
+                 "residual_filter_s", "restoring_only")
 FEATURES = ("full", "no_time")  # the agent's observation: 20 values, or 18 without the clock
 
 

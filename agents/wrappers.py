@@ -129,6 +129,8 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
             joint leaks into the others; the base controller's observer cancels a slow leak
             but not the 100 Hz steps of a held action. The filter starts at 0 and stays
             exactly 0 while the gate is closed, so the bound above still holds.
+        restoring_only: keep r_i only where it pushes joint i toward its reference
+            (r_i · e1_i ≤ 0, before the mapping of ``residual_space``), else 0.
 
     ``base_torque`` (3,) [N·m] is the base controller's torque for the current observation.
     """
@@ -136,11 +138,11 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
     def __init__(self, env: gym.Env, base: str = "A4", scale: float | list[float] = 20.0,
                  gate_error: float | None = None, hide_residual: bool = False,
                  residual_space: str = "torque", gate_floor: float | list[float] = 0.0, active_after_s: float = 0.0,
-                 residual_filter_s: float = 0.0) -> None:
+                 residual_filter_s: float = 0.0, restoring_only: bool = False) -> None:
         RecordConstructorArgs.__init__(self, base=base, scale=scale, gate_error=gate_error,
                                        hide_residual=hide_residual, residual_space=residual_space,
                                        gate_floor=gate_floor, active_after_s=active_after_s,
-                                       residual_filter_s=residual_filter_s)
+                                       residual_filter_s=residual_filter_s, restoring_only=restoring_only)
         gym.Wrapper.__init__(self, env)
         from controllers import METHODS
 
@@ -156,6 +158,7 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
                                      dtype=np.float64) * np.ones(3)
         self.active_after_s = check_number("active_after_s", active_after_s, 0.0)
         self.residual_filter_s = check_number("residual_filter_s", residual_filter_s, 0.0)
+        self.restoring_only = check_bool("restoring_only", restoring_only)
         # Exact discretisation of dr/dt = (r_raw − r)/T at the physics step.
         self._filter_gain = (1.0 - np.exp(-env.unwrapped.dt / self.residual_filter_s)
                              if self.residual_filter_s > 0 else 1.0)
@@ -205,6 +208,10 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
         if self.active_after_s and obs[OBS.time][0] < self.active_after_s - 0.5 * self.env.unwrapped.dt:
             return np.zeros(3)
         res = self.scale * a
+        if self.restoring_only:
+            # Only the part that pushes each joint toward its reference: a biased residual
+            # cannot drive a joint's error up and so open its own gate wider.
+            res = np.where(res * (obs[OBS.q] - obs[OBS.q_ref]) > 0.0, 0.0, res)
         if self.gate_error is not None:
             e = np.abs(obs[OBS.q] - obs[OBS.q_ref])
             if self.gate_floor.any():
@@ -305,7 +312,7 @@ def wrap_agent_env(env: gym.Env, mode: str, config: ResidualConfig | None = None
         env = ResidualAction(env, base=config.base, scale=scale, gate_error=config.gate_error,
                              hide_residual=config.hide_residual, residual_space=config.residual_space,
                              gate_floor=config.to_dict()["gate_floor"], active_after_s=config.active_after_s,
-                             residual_filter_s=config.residual_filter_s)
+                             residual_filter_s=config.residual_filter_s, restoring_only=config.restoring_only)
     else:
         env = TorqueAction(env, scale=scale)
     if config.action_penalty or config.log_error_weight or config.termination_penalty:

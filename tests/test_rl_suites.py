@@ -213,6 +213,24 @@ def test_per_joint_gate_floor_opens_only_the_joint_outside_its_own_floor(joint):
     env.close()
 
 
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_restoring_only_keeps_just_the_residual_that_pushes_toward_the_reference(sign):
+    env = ControllerActionWrapper(FaraAT2Env(), scale=10.0, residual_space="torque", restoring_only=True)
+    env.reset(seed=0)
+    obs = env.unwrapped._batch.obs[0].copy()
+    obs[OBS.q] = obs[OBS.q_ref] + sign * np.array([1e-3, -1e-3, 1e-3])
+    a = np.array([1.0, 1.0, -1.0])
+    # e = sign·(+, −, +): with sign +1 only joint 2's +10 N·m (against e2 < 0) and joint 3's
+    # −10 N·m restore; with sign −1 only joint 1's +10 N·m does.
+    expected = np.array([0.0, 10.0, -10.0]) if sign > 0 else np.array([10.0, 0.0, 0.0])
+    np.testing.assert_array_equal(_ra(env).residual(obs, a), expected)
+    _ra(env).restoring_only = False
+    np.testing.assert_array_equal(_ra(env).residual(obs, a), 10.0 * a)
+    env.close()
+    from agents.vector_residual import unbatched_reason
+    assert "restoring_only" in unbatched_reason(ResidualConfig(restoring_only=True), ["paper"])
+
+
 def test_default_residual_is_a4_bit_for_bit_where_a4_stays_inside_the_default_floors():
     # The shipped design (sac.yml's floors, [1.2e-5, 4.6e-5, 5.9e-5] rad): on the paper's
     # setup A4 keeps every joint inside them after 1.5 s (asserted), so full and random
