@@ -63,3 +63,14 @@ def test_coupling_replay_of_the_agents_own_space_matches_evaluate(tmp_path, monk
     np.testing.assert_array_equal(own["rmse_steady"], res["candidates"]["residual_sac"]["rmse_steady"]["mean"])
     torque_j3 = next(r for r in rows if r["space"] == "torque" and r["mask"] == "J3 only")
     assert torque_j3["rmse_steady"] != own["rmse_steady"]
+
+
+def test_gate_floor_and_replay_scripts_refuse_bad_input_before_any_work(tmp_path, capsys):
+    # Exit 2 with one line naming the value, and nothing written.
+    assert _load("rl_gate_floor").main(["--duration", "1.0", "--out", str(tmp_path / "g")]) == 2
+    assert "--duration must be > 1.5 s" in capsys.readouterr().err
+    replay = _load("rl_gate_replay")
+    assert replay.main(["some_agent", "--variant", "x={not json", "--out", str(tmp_path / "r")]) == 2
+    assert replay.main(["some_agent", "--suite", "nope", "--out", str(tmp_path / "r")]) == 2
+    assert "unknown suite 'nope'" in capsys.readouterr().err
+    assert not (tmp_path / "g").exists() and not (tmp_path / "r").exists()
