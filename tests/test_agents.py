@@ -231,8 +231,6 @@ def test_scenario_mix_cycles_through_the_vector_env_slots():
 def test_pretrained_agent_reproduces_its_readme_numbers():
     from pathlib import Path
 
-    from dataclasses import replace
-
     from agents.suite_eval import run_suite
     from agents.suites import suite
 
@@ -240,16 +238,18 @@ def test_pretrained_agent_reproduces_its_readme_numbers():
     agent = AgentPolicy(folder)
 
     assert agent.config["mode"] == "residual" and agent.config["scenario"] == "suite:train"
-    # Trained and measured on the printed reading of the plant (the default before issue 11).
-    episodes = {e.name: replace(e, options={**e.options, "plant": "as_printed"}) for e in suite("test")}
-    # The held-out payload episode of the README (13 s): the simulation is deterministic,
-    # so only the README's rounding to 4 significant digits (half a unit: 5e-4 relative) differs.
+    assert agent.config["timesteps"] == 20000 and agent.config["seed"] == 0
+    episodes = {e.name: e for e in suite("test")}
+    # The held-out payload episode of the README (13 s, default plant): A4's joint 3 peaks
+    # at 9.5e-5 rad there, above the agent's 5.9e-5 floor, so the residual acts. The
+    # simulation is deterministic, so only the README's rounding to 4 significant digits
+    # (half a unit: 5e-4 relative) differs.
     res = run_suite([episodes["payload10_paper"]], [("agent", lambda env: (agent.wrap(env), agent))],
                     13.0, progress=False)["agent"]["payload10_paper"]
     assert not res["terminated"]
-    np.testing.assert_allclose(res["rmse_steady"], [4.655e-07, 1.340e-06, 0.05613], rtol=5e-4)
-    np.testing.assert_allclose(res["max_abs_error_steady"], [1.067e-06, 4.351e-06, 0.1844], rtol=5e-4)
-    # On the paper's setup A4 stays inside the gate's dead band after 1.5 s, so the agent is
+    np.testing.assert_allclose(res["rmse_steady"], [2.897e-07, 5.360e-07, 8.643e-06], rtol=5e-4)
+    np.testing.assert_allclose(res["max_abs_error_steady"], [1.134e-06, 2.902e-06, 9.817e-05], rtol=5e-4)
+    # On the paper's setup A4 stays inside the gate's dead bands after 1.5 s, so the agent is
     # AFxTSMC bit for bit (3 s suffice: the bound is per step).
     runs = run_suite([episodes["paper"]], [("agent", lambda env: (agent.wrap(env), agent)),
                                           ("A4", lambda env: (env, AFxTSMC.from_env(env)))], 3.0, progress=False)
