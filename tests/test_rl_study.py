@@ -125,3 +125,25 @@ def test_two_trial_grid_on_ray_tune_end_to_end_and_restored(tmp_path):
     # Run again: Tune restores the finished experiment, nothing is trained again.
     run_study(tmp_path, grid, designs=TINY, suite_name="paper", duration_s=2.0, cpus=2)
     assert model.stat().st_mtime_ns == stamp
+
+
+def test_per_run_table_reports_each_hard_episode_on_a4s_worst_joint():
+    from agents.study import _per_seed_table
+    from agents.suites import suite
+
+    episodes = suite("test")
+
+    def ep(steady):
+        return {"rmse_transient": [1.0] * 3, "rmse_steady": steady, "max_abs_error_steady": steady,
+                "chattering": [1.0] * 3, "terminated": False}
+
+    base = {e.name: ep([1.0, 1.0, 4.0]) for e in episodes}  # joint 3 is A4's worst everywhere
+    agent = {n: dict(r) for n, r in base.items()}
+    agent["payload10_paper"] = ep([1.0, 1.0, 2.0])            # joint 3 halved: −50%
+    agent["disturbance2_random"] = ep([1.5, 1.0, 4.0])        # joint 1 +50%: harm, 0% on joint 3
+    rows = [{"design": "d", "seed": 3, "budget": b, "results": agent if b == 20 else base} for b in (10, 20)]
+    line = next(x for x in _per_seed_table(rows, base, episodes) if x.startswith("| d_3 "))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    hard = [e.name for e in episodes if e.hard]
+    assert cells[:4] == ["d_3", "20", "8%", "disturbance2_random +50%"]
+    assert dict(zip(hard, cells[4:])) == {n: ("-50%" if n == "payload10_paper" else "+0%") for n in hard}
