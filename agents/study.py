@@ -69,6 +69,12 @@ DESIGNS: dict[str, Design] = {
                               curve="pure PPO, log-error reward"),
     # Pure SAC (agents/hyperparams/sac.yml's pure block) at the residual's budgets.
     "pure_sac": Design("pure", "sac", (5_000, 20_000), 5_000, curve="pure SAC"),
+    # Not in the default grid: the one variant tried after the default's first test
+    # numbers (docs/rl_results.md), chosen on training episodes (scripts/rl_gate_replay.py
+    # on the train suite): the residual only where it pushes a joint toward its reference.
+    "residual_restoring": Design("residual", "sac", (2_000, 5_000, 10_000), 1_000,
+                                 overrides=("env_kwargs.restoring_only=true",),
+                                 curve="residual SAC, restoring only (post hoc)"),
     # The earlier round's designs (5e-3 rad floor), kept so its runs can be gathered.
     "residual_nofilter": Design("residual", "sac", (3_000, 10_000, 20_000), 1_000,
                                 overrides=("env_kwargs.residual_filter_s=0.0",),
