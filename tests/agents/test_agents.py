@@ -228,17 +228,19 @@ def test_scenario_mix_cycles_through_the_vector_env_slots():
     assert masses == [0.0, 10.0]
 
 
+@pytest.mark.slow  # measured 5.9 s on the shared 2-core machine
 def test_pretrained_agent_reproduces_its_readme_numbers():
     from pathlib import Path
 
     from agents.suite_eval import run_suite
     from agents.suites import suite
 
-    folder = Path(__file__).resolve().parent.parent / "agents" / "pretrained" / "residual_sac"
+    folder = Path(__file__).resolve().parents[2] / "agents" / "pretrained" / "residual_sac"
     agent = AgentPolicy(folder)
 
     assert agent.config["mode"] == "residual" and agent.config["scenario"] == "suite:train"
     assert agent.config["timesteps"] == 20000 and agent.config["seed"] == 0
+    # Trained and measured on the default plant with A4's default config (rho_res = 2e-7).
     episodes = {e.name: e for e in suite("test")}
     # The held-out payload episode of the README (13 s, default plant): A4's joint 3 peaks
     # at 9.5e-5 rad there, above the agent's 5.9e-5 floor, so the residual acts. The
@@ -295,7 +297,7 @@ def test_decoupled_residual_moves_only_its_own_joint():
     np.testing.assert_allclose(torques[1] - torques[0], w_nom[:, 2] * 5.0 * np.linalg.inv(w_nom)[2, 2],
                                rtol=1e-12, atol=1e-10)
     # One 1 ms step from the same state: the velocity change is dt·W⁻¹Δτ. Joints 1–2 differ
-    # only by rounding (|q̇| ≲ 1 rad/s, the step ~2.5e-14 relative, tests/test_env.py).
+    # only by rounding (|q̇| ≲ 1 rad/s, the step ~2.5e-14 relative, tests/fara_gym/test_env.py).
     dqd = qd[1] - qd[0]
     np.testing.assert_allclose(dqd[:2], 0.0, atol=1e-12)
     np.testing.assert_allclose(dqd[2], 1e-3 * 5.0 * np.linalg.inv(w_true)[2, 2], rtol=1e-9)

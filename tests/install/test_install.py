@@ -28,7 +28,10 @@ from pathlib import Path
 
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+# Builds venvs and installs the package into them (11-19 s a test, with the fixtures).
+pytestmark = pytest.mark.integration
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 SMOKE = r"""
 import sys

@@ -13,7 +13,7 @@ both branches of A4's adaptation on every joint (|s| < ρ_res from step 166, 226
 Bitwise equality of floating-point results is only promised on the same numpy build and
 CPU features (numpy's exp/log/pow dispatch to SIMD code by CPU), so on another platform the
 test skips, naming the difference. Re-record (only when a change of numbers is intended
-and explained) with ``python tests/test_controllers_reference.py --record``.
+and explained) with ``python tests/controllers/test_controllers_reference.py --record``.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).resolve().parents[1] / "data"
 OBS_FILE, HASH_FILE = DATA / "controllers_reference.npz", DATA / "controllers_reference.json"
 EPISODE_STARTS = (0, 600)
 
@@ -43,7 +43,7 @@ def _cases():
         "A1": (FTSMC, None), "A2": (NTSMC, None), "CT": (ComputedTorque, None),
         "A3": (ATDC, None), "A3_exponential": (ATDC, ATDCConfig(decay="exponential")),
         "A3_paper": (ATDC, ATDCConfig.paper()),
-        # Recorded with ρ_res = 1e-3, the default until issue 11 moved it to 1e-6 (a
+        # Recorded with ρ_res = 1e-3, the default until issue 11 moved it (now 2e-7, a
         # deliberate change of a free parameter, docs/plant_identification.md): pinned so
         # the recorded hashes keep guarding the law itself.
         "A4": (AFxTSMC, AFxTSMCConfig(rho_res=1e-3)),
@@ -131,5 +131,5 @@ def test_numpy_path_is_bit_identical_to_the_recorded_reference(name, monkeypatch
 
 if __name__ == "__main__":
     if sys.argv[1:] != ["--record"]:
-        sys.exit("usage: python tests/test_controllers_reference.py --record")
+        sys.exit("usage: python tests/controllers/test_controllers_reference.py --record")
     _record()
