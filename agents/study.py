@@ -424,6 +424,13 @@ def _per_seed_table(rows: list[dict], baseline: dict[str, dict], episodes) -> li
     return lines
 
 
+def _diverged_at(curves: dict[tuple[str, int], list[dict]], key: str) -> float:
+    """Where a diverged value (an infinite ratio) is drawn: a decade above every finite
+    value of ``key`` on any curve (at least +1000%), so it never looks better than one."""
+    finite = [r[key] for rs in curves.values() for r in rs if np.isfinite(r.get(key, np.nan))]
+    return max(10.0, 10.0 * max(finite, default=0.0))
+
+
 def _plot_curves(curves: dict[tuple[str, int], list[dict]], path: Path) -> None:
     import matplotlib
 
@@ -438,7 +445,7 @@ def _plot_curves(curves: dict[tuple[str, int], list[dict]], path: Path) -> None:
         budgets = sorted(b for c, b in curves if c == curve)
         for k, (key, title, symlog) in enumerate(panels):
             vals = [np.array([r.get(key, np.nan) for r in curves[(curve, b)]], float) for b in budgets]
-            vals = [np.where(np.isfinite(v), v, 10.0) for v in vals]  # diverged: drawn at +1000%
+            vals = [np.where(np.isfinite(v), v, _diverged_at(curves, key)) for v in vals]
             mean = [v.mean() for v in vals]
             ax[k].plot(budgets, mean, marker="o", label=f"{curve} (mean)")
             ax[k].fill_between(budgets, [v.min() for v in vals], [v.max() for v in vals], alpha=0.25)

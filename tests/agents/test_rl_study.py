@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
@@ -150,3 +151,11 @@ def test_per_run_table_reports_each_hard_episode_on_a4s_worst_joint():
     hard = [e.name for e in episodes if e.hard]
     assert cells[:4] == ["d_3", "20", "8%", "disturbance2_random +50%"]
     assert dict(zip(hard, cells[4:])) == {n: ("-50%" if n == "payload10_paper" else "+0%") for n in hard}
+
+
+def test_a_diverged_value_is_drawn_above_every_finite_one():
+    from agents.study import _diverged_at
+
+    curves = {("pure", 1): [{"k": 5e6}, {"k": np.inf}], ("res", 1): [{"k": -0.2}, {}]}
+    assert _diverged_at(curves, "k") == 5e7          # a decade above the largest finite ratio
+    assert _diverged_at({("res", 1): [{"k": 0.3}]}, "k") == 10.0  # never below +1000%
