@@ -48,27 +48,49 @@ class Design:
 
 
 DESIGNS: dict[str, Design] = {
-    # The default residual (agents/hyperparams/sac.yml), trained on the training distribution.
-    "residual": Design("residual", "sac", (2_000, 5_000, 10_000), 1_000, curve="residual SAC"),
-    # The same without the residual's low-pass filter (the design before it), to 20k.
+    # The default residual (agents/hyperparams/sac.yml: per-joint gate floors from A4 on the
+    # training distribution), trained on the training distribution; budgets on a log scale.
+    "residual": Design("residual", "sac", (2_000, 5_000, 10_000, 20_000), 1_000, curve="residual SAC"),
+    # Pure PPO (agents/hyperparams/ppo.yml), seeds 1-4 to 100k; seed 0 to 600k = 10x the
+    # earlier study's 60k (pure_ppo_long: the same configuration, its first budgets on the
+    # same curve).
+    "pure_ppo": Design("pure", "ppo", (20_000, 100_000), 20_000, curve="pure PPO"),
+    "pure_ppo_long": Design("pure", "ppo", (20_000, 100_000, 200_000, 600_000), 20_000, curve="pure PPO"),
+    # The pure sweep, one seed each at 100k (what the residual's tuning varied): half the
+    # action scale; a 10x smaller termination penalty; the residual's log-error reward.
+    "pure_ppo_halfscale": Design("pure", "ppo", (20_000, 100_000), 20_000,
+                                 overrides=("env_kwargs.scale=[50.0, 150.0, 75.0]",),
+                                 curve="pure PPO, half action scale"),
+    "pure_ppo_term1e3": Design("pure", "ppo", (20_000, 100_000), 20_000,
+                               overrides=("env_kwargs.termination_penalty=1000.0",),
+                               curve="pure PPO, termination penalty 1e3"),
+    "pure_ppo_logerr": Design("pure", "ppo", (20_000, 100_000), 20_000,
+                              overrides=("env_kwargs.log_error_weight=0.1",),
+                              curve="pure PPO, log-error reward"),
+    # Pure SAC (agents/hyperparams/sac.yml's pure block) at the residual's budgets.
+    "pure_sac": Design("pure", "sac", (5_000, 20_000), 5_000, curve="pure SAC"),
+    # Not in the default grid: the one variant tried after the default's first test
+    # numbers (docs/rl_results.md), chosen on training episodes (scripts/rl_gate_replay.py
+    # on the train suite): the residual only where it pushes a joint toward its reference.
+    "residual_restoring": Design("residual", "sac", (2_000, 5_000, 10_000), 1_000,
+                                 overrides=("env_kwargs.restoring_only=true",),
+                                 curve="residual SAC, restoring only (post hoc)"),
+    # The earlier round's designs (5e-3 rad floor), kept so its runs can be gathered.
     "residual_nofilter": Design("residual", "sac", (3_000, 10_000, 20_000), 1_000,
                                 overrides=("env_kwargs.residual_filter_s=0.0",),
                                 curve="residual SAC, no filter"),
-    # Pure PPO (agents/hyperparams/ppo.yml), 5 seeds to 60k = the old study's budget; seed 0 to
-    # 600k = 10x (pure_ppo_long: the same configuration, its first budgets on the same curve).
-    "pure_ppo": Design("pure", "ppo", (20_000, 60_000), 20_000, curve="pure PPO"),
-    "pure_ppo_long": Design("pure", "ppo", (20_000, 60_000, 200_000, 600_000), 20_000, curve="pure PPO"),
-    # Not in the default grid (compute): pure SAC at the residual's budget.
-    "pure_sac": Design("pure", "sac", (3_000, 10_000, 20_000), 1_000, curve="pure SAC"),
 }
 
-# The documented study: (design, seeds). pure PPO seed 0 is the long run.
+# The documented study: (design, seeds), the longest trial first.
 DEFAULT_GRID: tuple[tuple[str, tuple[int, ...]], ...] = (
     ("pure_ppo_long", (0,)),
-    ("residual", (0, 1, 2, 3, 4)),
     ("controllers", (0,)),
+    ("residual", (0, 1, 2, 3, 4)),
     ("pure_ppo", (1, 2, 3, 4)),
-    ("residual_nofilter", (0, 1)),
+    ("pure_ppo_halfscale", (0,)),
+    ("pure_ppo_term1e3", (0,)),
+    ("pure_ppo_logerr", (0,)),
+    ("pure_sac", (0,)),
 )
 
 
@@ -359,6 +381,7 @@ def gather(out: str | Path, suite_name: str = "test", duration_s: float = 13.0) 
                          + " | ".join(", ".join(f"{x:.2g}" for x in g[m]) for m in
                                       ("rmse_transient", "rmse_steady", "max_abs_error_steady", "chattering"))
                          + (f" | {100 * h['fraction']:.0f}% | {100 * h['worst']:+.1f}% ({h['worst_at']}) |" if h else " | — | — |"))
+    lines += _per_seed_table(rows, data["baseline"], episodes)
     text = "\n".join(lines) + "\n"
     write_text(out / "summary.md", text)
     write_json(out / "summary.json", {"suite": suite_name, "duration_s": duration_s,
@@ -369,6 +392,43 @@ def gather(out: str | Path, suite_name: str = "test", duration_s: float = 13.0) 
     except ImportError:
         pass
     return {"rows": rows, "final": s, "markdown": text}
+
+
+def _per_seed_table(rows: list[dict], baseline: dict[str, dict], episodes) -> list[str]:
+    """Each run at its largest budget: harm, the harmed episodes with their worst excess,
+    and per hard episode the change of the steady-state RMSE on the joint A4 holds worst."""
+    from agents.suite_eval import harm, relative
+
+    hard = [e.name for e in episodes if e.hard]
+    lines = ["", "## Per run at its largest budget", "",
+             "Per hard episode: (agent / A4 − 1) of the steady-state RMSE on the joint A4 holds worst there.", "",
+             "| run | agent steps | harm | harmed episodes (worst excess) | " + " | ".join(hard) + " |",
+             "|---|---|---|---|" + "---|" * len(hard)]
+    top: dict[tuple[str, int], dict] = {}
+    for r in rows:
+        key = (r["design"], r["seed"])
+        if key not in top or r["budget"] > top[key]["budget"]:
+            top[key] = r
+    for (design, seed), r in sorted(top.items()):
+        h = harm(r["results"], baseline)
+        harmed = ", ".join(f"{n} {100 * h['worst_per_episode'][n]:+.0f}%" for n in h["harmed"])
+        cells = ""
+        if hard:  # (the paper suite has none)
+            base = {n: baseline[n] for n in hard}
+            rel = relative({n: r["results"][n] for n in hard}, base, "rmse_steady")
+            worst = np.argmax(np.nan_to_num(np.array([base[n]["rmse_steady"] for n in hard], float),
+                                            nan=-1.0), axis=1)
+            cells = " | ".join("inf" if not np.isfinite(x) else f"{100 * x:+.0f}%"
+                               for x in rel[np.arange(len(hard)), worst])
+        lines.append(f"| {design}_{seed} | {r['budget']} | {100 * h['fraction']:.0f}% | {harmed or '—'} | {cells} |")
+    return lines
+
+
+def _diverged_at(curves: dict[tuple[str, int], list[dict]], key: str) -> float:
+    """Where a diverged value (an infinite ratio) is drawn: a decade above every finite
+    value of ``key`` on any curve (at least +1000%), so it never looks better than one."""
+    finite = [r[key] for rs in curves.values() for r in rs if np.isfinite(r.get(key, np.nan))]
+    return max(10.0, 10.0 * max(finite, default=0.0))
 
 
 def _plot_curves(curves: dict[tuple[str, int], list[dict]], path: Path) -> None:
@@ -385,7 +445,7 @@ def _plot_curves(curves: dict[tuple[str, int], list[dict]], path: Path) -> None:
         budgets = sorted(b for c, b in curves if c == curve)
         for k, (key, title, symlog) in enumerate(panels):
             vals = [np.array([r.get(key, np.nan) for r in curves[(curve, b)]], float) for b in budgets]
-            vals = [np.where(np.isfinite(v), v, 10.0) for v in vals]  # diverged: drawn at +1000%
+            vals = [np.where(np.isfinite(v), v, _diverged_at(curves, key)) for v in vals]
             mean = [v.mean() for v in vals]
             ax[k].plot(budgets, mean, marker="o", label=f"{curve} (mean)")
             ax[k].fill_between(budgets, [v.min() for v in vals], [v.max() for v in vals], alpha=0.25)

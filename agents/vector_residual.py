@@ -111,7 +111,9 @@ class ResidualVectorEnv(VectorEnv):
         self.log_error_weight, self.hide_residual = config.log_error_weight, config.hide_residual
         self.termination_penalty = config.termination_penalty
         self.residual_space = config.residual_space
-        self.gate_floor, self.active_after_s = config.gate_floor, config.active_after_s
+        # (3,) [rad]: a scalar is the same dead band on every joint (ResidualConfig's rule).
+        self.gate_floor = np.asarray(config.gate_floor, dtype=np.float64) * np.ones(3)
+        self.active_after_s, self.restoring_only = config.active_after_s, config.restoring_only
         self.features = config.features
         self._dt = float(inner.dt)
         # Exact discretisation of dr/dt = (r_raw − r)/T, as agents.wrappers.ResidualAction.
@@ -187,9 +189,12 @@ class ResidualVectorEnv(VectorEnv):
         zero = None
         if self.active_after_s:
             zero = obs[:, OBS.time.start] < self.active_after_s - 0.5 * self._dt
+        if self.restoring_only:
+            # Only the part that pushes each joint toward its reference (as ResidualAction).
+            res = np.where(res * (obs[:, OBS.q] - obs[:, OBS.q_ref]) > 0.0, 0.0, res)
         if self.gate_error is not None:
             e = np.abs(obs[:, OBS.q] - obs[:, OBS.q_ref])
-            if self.gate_floor > 0:
+            if self.gate_floor.any():
                 gate = np.clip((e - self.gate_floor) / self.gate_error, 0.0, 1.0)
                 closed = ~gate.any(axis=1)
                 zero = closed if zero is None else zero | closed

@@ -115,9 +115,10 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
             keeps the torque residual's authority ((W⁻¹)_ii · W_ii is 2.0–2.5 on joints 2–3
             along the paper's reference). In torque space a joint-3 residual that speeds up
             joint 3's transient slows joint 2's through W_23 (docs/rl_results.md).
-        gate_floor: a dead band [rad] below the gate (needs ``gate_error``, the ramp's
-            width): g_i = clip((|e1_i| − gate_floor) / gate_error, 0, 1), so the residual of
-            joint i is exactly 0 while |e1_i| ≤ gate_floor. 0 is the proportional gate.
+        gate_floor: a dead band [rad] below the gate, scalar or one per joint (needs
+            ``gate_error``, the ramp's width): g_i = clip((|e1_i| − gate_floor_i) / gate_error,
+            0, 1), so the residual of joint i is exactly 0 while |e1_i| ≤ gate_floor_i. 0 is
+            the proportional gate.
         active_after_s: the residual is exactly 0 before this simulated time [s]. With
             ``gate_floor`` it bounds the residual by construction: in an episode where the
             base controller alone keeps every joint within ``gate_floor`` from
@@ -129,18 +130,20 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
             joint leaks into the others; the base controller's observer cancels a slow leak
             but not the 100 Hz steps of a held action. The filter starts at 0 and stays
             exactly 0 while the gate is closed, so the bound above still holds.
+        restoring_only: keep r_i only where it pushes joint i toward its reference
+            (r_i · e1_i ≤ 0, before the mapping of ``residual_space``), else 0.
 
     ``base_torque`` (3,) [N·m] is the base controller's torque for the current observation.
     """
 
     def __init__(self, env: gym.Env, base: str = "A4", scale: float | list[float] = 20.0,
                  gate_error: float | None = None, hide_residual: bool = False,
-                 residual_space: str = "torque", gate_floor: float = 0.0, active_after_s: float = 0.0,
-                 residual_filter_s: float = 0.0) -> None:
+                 residual_space: str = "torque", gate_floor: float | list[float] = 0.0, active_after_s: float = 0.0,
+                 residual_filter_s: float = 0.0, restoring_only: bool = False) -> None:
         RecordConstructorArgs.__init__(self, base=base, scale=scale, gate_error=gate_error,
                                        hide_residual=hide_residual, residual_space=residual_space,
                                        gate_floor=gate_floor, active_after_s=active_after_s,
-                                       residual_filter_s=residual_filter_s)
+                                       residual_filter_s=residual_filter_s, restoring_only=restoring_only)
         gym.Wrapper.__init__(self, env)
         from controllers import METHODS
 
@@ -151,11 +154,12 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
                                                                        low_open=True)
         self.hide_residual = check_bool("hide_residual", hide_residual)
         self.residual_space = residual_space
-        self.gate_floor = check_number("gate_floor", gate_floor, 0.0)
-        if self.gate_floor > 0 and self.gate_error is None:
-            raise ValueError("gate_floor > 0 needs gate_error (the width of the gate's ramp)")
+        # (3,) [rad]: a scalar is the same dead band on every joint (ResidualConfig's rule).
+        self.gate_floor = np.asarray(ResidualConfig(gate_floor=gate_floor, gate_error=gate_error).gate_floor,
+                                     dtype=np.float64) * np.ones(3)
         self.active_after_s = check_number("active_after_s", active_after_s, 0.0)
         self.residual_filter_s = check_number("residual_filter_s", residual_filter_s, 0.0)
+        self.restoring_only = check_bool("restoring_only", restoring_only)
         # Exact discretisation of dr/dt = (r_raw − r)/T at the physics step.
         self._filter_gain = (1.0 - np.exp(-env.unwrapped.dt / self.residual_filter_s)
                              if self.residual_filter_s > 0 else 1.0)
@@ -205,9 +209,13 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
         if self.active_after_s and obs[OBS.time][0] < self.active_after_s - 0.5 * self.env.unwrapped.dt:
             return np.zeros(3)
         res = self.scale * a
+        if self.restoring_only:
+            # Only the part that pushes each joint toward its reference: a biased residual
+            # cannot drive a joint's error up and so open its own gate wider.
+            res = np.where(res * (obs[OBS.q] - obs[OBS.q_ref]) > 0.0, 0.0, res)
         if self.gate_error is not None:
             e = np.abs(obs[OBS.q] - obs[OBS.q_ref])
-            if self.gate_floor > 0:
+            if self.gate_floor.any():
                 gate = np.clip((e - self.gate_floor) / self.gate_error, 0.0, 1.0)
                 if not gate.any():
                     return np.zeros(3)  # exactly 0, whatever the mapping below would round to
@@ -304,8 +312,8 @@ def wrap_agent_env(env: gym.Env, mode: str, config: ResidualConfig | None = None
     if mode == "residual":
         env = ResidualAction(env, base=config.base, scale=scale, gate_error=config.gate_error,
                              hide_residual=config.hide_residual, residual_space=config.residual_space,
-                             gate_floor=config.gate_floor, active_after_s=config.active_after_s,
-                             residual_filter_s=config.residual_filter_s)
+                             gate_floor=config.to_dict()["gate_floor"], active_after_s=config.active_after_s,
+                             residual_filter_s=config.residual_filter_s, restoring_only=config.restoring_only)
     else:
         env = TorqueAction(env, scale=scale)
     if config.action_penalty or config.log_error_weight or config.termination_penalty:

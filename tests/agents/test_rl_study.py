@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
@@ -31,8 +32,15 @@ def test_default_grid_covers_the_documented_designs():
     names = [(s["design"], s["seed"]) for s in specs]
     assert len(names) == len(set(names))
     assert {d for d, _ in DEFAULT_GRID} == {"controllers", "residual", "pure_ppo", "pure_ppo_long",
-                                            "residual_nofilter"}
+                                            "pure_ppo_halfscale", "pure_ppo_term1e3", "pure_ppo_logerr",
+                                            "pure_sac"}
     assert [s for _, s in names if _ == "residual"] == [0, 1, 2, 3, 4]
+    # The pure sweep varies what the residual's tuning varied: action scale, termination
+    # penalty, reward, and the algorithm.
+    pure = [DESIGNS[d] for d, _ in DEFAULT_GRID if d.startswith("pure")]
+    assert {d.algo for d in pure} == {"ppo", "sac"}
+    assert {o.split("=")[0] for d in pure for o in d.overrides} == {
+        "env_kwargs.scale", "env_kwargs.termination_penalty", "env_kwargs.log_error_weight"}
     # pure PPO: 5 seeds on one curve (seed 0 is the long run), the long run at 10x the old 60k.
     assert sorted(s["seed"] for s in specs if s.get("curve") == "pure PPO") == [0, 1, 2, 3, 4]
     assert max(DESIGNS["pure_ppo_long"].budgets) >= 10 * 60_000
@@ -81,6 +89,9 @@ def test_gather_writes_tables_and_curves(tmp_path):
     g = gather(tmp_path, "paper", 2.0)
     md = (tmp_path / "summary.md").read_text()
     assert "| tiny | 100 | 1 |" in md and "| tiny | 200 | 1 |" in md
+    # The per-run table: each run once, at its largest budget.
+    per_run = md.split("## Per run at its largest budget")[1]
+    assert "| tiny_0 | 200 | " in per_run and "| tiny_0 | 100 | " not in per_run
     assert (tmp_path / "summary.json").is_file()
     pytest.importorskip("matplotlib")
     assert (tmp_path / "learning_curves.png").stat().st_size > 1000
@@ -118,3 +129,33 @@ def test_two_trial_grid_on_ray_tune_end_to_end_and_restored(tmp_path):
     # Run again: Tune restores the finished experiment, nothing is trained again.
     run_study(tmp_path, grid, designs=TINY, suite_name="paper", duration_s=2.0, cpus=2)
     assert model.stat().st_mtime_ns == stamp
+
+
+def test_per_run_table_reports_each_hard_episode_on_a4s_worst_joint():
+    from agents.study import _per_seed_table
+    from agents.suites import suite
+
+    episodes = suite("test")
+
+    def ep(steady):
+        return {"rmse_transient": [1.0] * 3, "rmse_steady": steady, "max_abs_error_steady": steady,
+                "chattering": [1.0] * 3, "terminated": False}
+
+    base = {e.name: ep([1.0, 1.0, 4.0]) for e in episodes}  # joint 3 is A4's worst everywhere
+    agent = {n: dict(r) for n, r in base.items()}
+    agent["payload10_paper"] = ep([1.0, 1.0, 2.0])            # joint 3 halved: −50%
+    agent["disturbance2_random"] = ep([1.5, 1.0, 4.0])        # joint 1 +50%: harm, 0% on joint 3
+    rows = [{"design": "d", "seed": 3, "budget": b, "results": agent if b == 20 else base} for b in (10, 20)]
+    line = next(x for x in _per_seed_table(rows, base, episodes) if x.startswith("| d_3 "))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    hard = [e.name for e in episodes if e.hard]
+    assert cells[:4] == ["d_3", "20", "8%", "disturbance2_random +50%"]
+    assert dict(zip(hard, cells[4:])) == {n: ("-50%" if n == "payload10_paper" else "+0%") for n in hard}
+
+
+def test_a_diverged_value_is_drawn_above_every_finite_one():
+    from agents.study import _diverged_at
+
+    curves = {("pure", 1): [{"k": 5e6}, {"k": np.inf}], ("res", 1): [{"k": -0.2}, {}]}
+    assert _diverged_at(curves, "k") == 5e7          # a decade above the largest finite ratio
+    assert _diverged_at({("res", 1): [{"k": 0.3}]}, "k") == 10.0  # never below +1000%

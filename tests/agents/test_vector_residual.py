@@ -55,12 +55,16 @@ OPTION_CASES = {
     "active_after_s=0.1": dict(active_after_s=0.1),
     "residual_filter_s=0.002": dict(residual_filter_s=0.002),
     "residual_filter_s=0.05": dict(residual_filter_s=0.05),
+    "gate_floor=per_joint": dict(gate_error=0.001, gate_floor=(2e-4, 0.05, 1e-3)),
+    "restoring_only": dict(restoring_only=True),
+    "restoring_only+gate_floor": dict(restoring_only=True, gate_error=0.001, gate_floor=2e-4),
     "features=no_time": dict(features="no_time"),
     "termination_penalty=5": dict(termination_penalty=5.0),
     "termination_penalty=100_unshaped": dict(termination_penalty=100.0, action_penalty=0.0,
                                              log_error_weight=0.0),
-    "all": dict(gate_error=0.001, gate_floor=2e-4, active_after_s=0.005, residual_filter_s=0.01,
-                features="no_time", termination_penalty=5.0),
+    "all": dict(gate_error=0.001, gate_floor=(2e-4, 5e-4, 1e-4), active_after_s=0.005,
+                residual_filter_s=0.01, restoring_only=True, features="no_time",
+                termination_penalty=5.0),
 }
 
 
@@ -80,8 +84,8 @@ def test_the_options_change_the_batched_run():
     steps, n = 40, len(OPTIONS)
     actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, n, 3))
     plain = _batched("residual", DESIGN, steps, actions)
-    for case in ("gate_floor=2e-4", "active_after_s=0.005", "residual_filter_s=0.002",
-                 "termination_penalty=5"):
+    for case in ("gate_floor=2e-4", "gate_floor=per_joint", "active_after_s=0.005",
+                 "residual_filter_s=0.002", "restoring_only", "termination_penalty=5"):
         other = _batched("residual", dict(DESIGN, **OPTION_CASES[case]), steps, actions)
         assert not (np.array_equal(np.array(other["reward"]), np.array(plain["reward"]))
                     and np.array_equal(np.array(other["obs"]), np.array(plain["obs"]))), case
@@ -216,7 +220,7 @@ def test_batched_training_is_the_per_env_training_bit_for_bit(tmp_path):
 
 @pytest.mark.parametrize("option, value", [("gate_floor", 0.005), ("active_after_s", 1.5),
                                            ("residual_filter_s", 0.2), ("features", "no_time"),
-                                           ("termination_penalty", 10.0)])
+                                           ("termination_penalty", 10.0), ("restoring_only", True)])
 def test_residual_options_train_on_the_batched_path(option, value):
     """Every option the RL study uses keeps `fara-gym train --n-envs N` on the one-world
     batched stack (it used to fall back to SB3's per-env path)."""
@@ -238,6 +242,6 @@ def test_residual_options_train_on_the_batched_path(option, value):
         elif option == "features":
             assert venv.observation_space.shape == (18,)
         else:
-            assert getattr(stack, option) == value
+            assert np.all(np.asarray(getattr(stack, option)) == value)
     finally:
         venv.close()
