@@ -67,6 +67,12 @@ DESIGNS: dict[str, Design] = {
     "pure_ppo_logerr": Design("pure", "ppo", (20_000, 100_000), 20_000,
                               overrides=("env_kwargs.log_error_weight=0.1",),
                               curve="pure PPO, log-error reward"),
+    # Added after the study, not in the default grid: one factor the residual's tuning had
+    # and the pure sweep did not, the residual's initial action std (log_std_init -2: std
+    # 0.14 x the 100/300/150 N·m scale instead of 1 x it).
+    "pure_ppo_std": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000), 10_000,
+                           overrides=("policy_kwargs.log_std_init=-2.0",),
+                           curve="pure PPO, log_std_init -2 (after the study)"),
     # Pure SAC (agents/hyperparams/sac.yml's pure block) at the residual's budgets.
     "pure_sac": Design("pure", "sac", (5_000, 20_000), 5_000, curve="pure SAC"),
     # Not in the default grid: the one variant tried after the default's first test

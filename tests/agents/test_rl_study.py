@@ -50,6 +50,29 @@ def test_default_grid_covers_the_documented_designs():
         grid_specs((("nope", (0,)),))
 
 
+def test_grid_holds_the_after_study_pure_design_with_the_residuals_initial_std():
+    """``pure_ppo_std`` (added after the study, docs/rl_results.md): pure PPO exactly as
+    ppo.yml's pure block but for the residual PPO's ``log_std_init``; not in the default grid."""
+    from agents.train import load_hyperparams
+
+    d = DESIGNS["pure_ppo_std"]
+    assert "pure_ppo_std" not in {n for n, _ in DEFAULT_GRID}
+    assert (d.mode, d.algo, d.scenario) == ("pure", "ppo", DESIGNS["pure_ppo"].scenario)
+    assert d.overrides == ("policy_kwargs.log_std_init=-2.0",)
+    assert list(d.budgets) == sorted(set(d.budgets)) and max(d.budgets) >= 200_000
+    spec = grid_specs((("pure_ppo_std", (0, 1)),))
+    assert [s["seed"] for s in spec] == [0, 1]
+    cfg = load_hyperparams("ppo", "pure", overrides=list(d.overrides))
+    default = load_hyperparams("ppo", "pure")
+    residual = load_hyperparams("ppo", "residual")
+    # The one factor: the residual's initial std; everything else is the default pure block.
+    assert cfg.algo_kwargs["policy_kwargs"]["log_std_init"] == residual.algo_kwargs["policy_kwargs"]["log_std_init"] == -2.0
+    assert "log_std_init" not in default.algo_kwargs["policy_kwargs"]
+    strip = lambda c: {**c.algo_kwargs, "policy_kwargs": {k: v for k, v in c.algo_kwargs["policy_kwargs"].items()
+                                                           if k != "log_std_init"}}
+    assert strip(cfg) == strip(default) and cfg.env_kwargs == default.env_kwargs and cfg.n_envs == default.n_envs
+
+
 def test_trial_reports_each_budget_and_a_rerun_repeats_nothing(tmp_path):
     first = _trial(tmp_path)
     assert [r["budget"] for r in first] == [100, 200]
