@@ -70,7 +70,7 @@ DESIGNS: dict[str, Design] = {
     # Added after the study, not in the default grid: one factor the residual's tuning had
     # and the pure sweep did not, the residual's initial action std (log_std_init -2: std
     # 0.14 x the 100/300/150 N·m scale instead of 1 x it).
-    "pure_ppo_std": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000), 10_000,
+    "pure_ppo_std": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000, 400_000), 10_000,
                            overrides=("policy_kwargs.log_std_init=-2.0",),
                            curve="pure PPO, log_std_init -2 (after the study)"),
     # Pure SAC (agents/hyperparams/sac.yml's pure block) at the residual's budgets.
