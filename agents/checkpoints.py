@@ -278,57 +278,10 @@ def restore(path: Path, model: Any) -> bool:
 
 
 # ---------------------------------------------------------------- hyperparameter values
-# Types and ranges of the SB3 hyperparameters this project's YAML files use; a key not
-# listed here is left to the algorithm's constructor (whose errors train maps to
-# ValueError). Until the training config dataclass lands, this table is the check.
-def _number(lo, hi, lo_open=False):
-    from fara_gym.validation import check_number
-
-    return lambda name, v: check_number(name, v, lo, hi, low_open=lo_open)
-
-
-def _integer(lo, hi=None):
-    from fara_gym.validation import check_int
-
-    return lambda name, v: check_int(name, v, lo, hi)
-
-
-def _boolean(name, v):
-    from fara_gym.validation import check_bool
-
-    return check_bool(name, v)
-
-
-HYPERPARAM_CHECKS = {
-    "learning_rate": _number(0.0, 1.0, lo_open=True),
-    "gamma": _number(0.0, 1.0),
-    "tau": _number(0.0, 1.0, lo_open=True),
-    "gae_lambda": _number(0.0, 1.0),
-    "clip_range": _number(0.0, 1.0, lo_open=True),
-    "vf_coef": _number(0.0, None),
-    "max_grad_norm": _number(0.0, None, lo_open=True),
-    "action_noise_std": _number(0.0, 10.0),
-    "policy_delay": _integer(1),
-    "target_policy_noise": _number(0.0, 10.0),
-    "target_noise_clip": _number(0.0, 10.0),
-    "batch_size": _integer(1),
-    "buffer_size": _integer(1),
-    "learning_starts": _integer(0),
-    "gradient_steps": _integer(-1),
-    "n_steps": _integer(1),
-    "n_epochs": _integer(1),
-    "n_envs": _integer(1, 256),
-    "normalize_obs": _boolean,
-}
-
-
 def check_hyperparams(hp: dict) -> dict:
-    """Values of the known keys of a hyperparameter block (``ValueError`` naming the key)."""
-    for key, check in HYPERPARAM_CHECKS.items():
-        if key in hp:
-            check(f"hyperparameter {key}", hp[key])
-    if "train_freq" in hp and not isinstance(hp["train_freq"], (list, tuple)):
-        _integer(1)("hyperparameter train_freq", hp["train_freq"])
-    if "ent_coef" in hp and not (isinstance(hp["ent_coef"], str) and hp["ent_coef"].startswith("auto")):
-        _number(0.0, None)("hyperparameter ent_coef", hp["ent_coef"])
-    return hp
+    """Values of the known keys of a hyperparameter block (``ValueError`` naming the key);
+    the table lives with the training config (``agents.config.check_hyperparams``), which
+    applies it to every ``TrainConfig`` however it is built."""
+    from agents.config import check_hyperparams as check
+
+    return check(hp)

@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from fara_gym.validation import check_bool, check_choice, check_int, check_keys, check_number, check_vector3, is_number
+from fara_gym.validation import (check_bool, check_choice, check_int, check_keys, check_length,
+                                 check_number, check_seed, check_vector3, is_number)
 
 # Each mode is one registered env id; the id is the Zoo's top-level YAML key.
 MODES: dict[str, str] = {"residual": "FaraAT2Residual-v0", "pure": "FaraAT2Pure-v0"}
@@ -94,10 +95,9 @@ class ResidualConfig:
         check_choice("residual_space", self.residual_space, RESIDUAL_SPACES)
         if isinstance(self.gate_floor, (list, tuple, np.ndarray)):
             # One dead band per joint [rad]: A4 holds the joints at different precisions.
-            if len(self.gate_floor) != 3:
-                raise ValueError(f"gate_floor must be a number or 3 numbers [rad], got {self.gate_floor!r}")
+            floors = check_length("gate_floor", self.gate_floor, 3, "numbers [rad] (or one number)")
             object.__setattr__(self, "gate_floor", tuple(check_number(f"gate_floor[{i}]", g, 0.0)
-                                                         for i, g in enumerate(self.gate_floor)))
+                                                         for i, g in enumerate(floors)))
         else:
             object.__setattr__(self, "gate_floor", check_number("gate_floor", self.gate_floor, 0.0))
         for name in ("active_after_s", "residual_filter_s", "termination_penalty"):
@@ -163,6 +163,69 @@ def split_env_kwargs(env_kwargs: dict[str, Any], mode: str) -> tuple[str | None,
 _SCHEDULE = re.compile(r"^lin_[0-9.eE+-]+$")  # the Zoo's linear schedules, "lin_0.001"
 
 
+# Types and ranges of the SB3 hyperparameters this project's YAML files use, applied by
+# ``TrainConfig`` to its ``algo_kwargs`` (and ``n_envs``) however the config is built; a
+# key not listed is type-checked against the algorithm's default.
+def _number(lo: float | None, hi: float | None, lo_open: bool = False):
+    return lambda name, v: check_number(name, v, lo, hi, low_open=lo_open)
+
+
+def _integer(lo: int | None, hi: int | None = None):
+    return lambda name, v: check_int(name, v, lo, hi)
+
+
+MAX_N_ENVS = 256  # training envs: arms of one PyBullet world
+
+HYPERPARAM_CHECKS = {
+    "learning_rate": _number(0.0, 1.0, lo_open=True),
+    "gamma": _number(0.0, 1.0),
+    "tau": _number(0.0, 1.0, lo_open=True),
+    "gae_lambda": _number(0.0, 1.0),
+    "clip_range": _number(0.0, 1.0, lo_open=True),
+    "vf_coef": _number(0.0, None),
+    "max_grad_norm": _number(0.0, None, lo_open=True),
+    "action_noise_std": _number(0.0, 10.0),
+    "policy_delay": _integer(1),
+    "target_policy_noise": _number(0.0, 10.0),
+    "target_noise_clip": _number(0.0, 10.0),
+    "batch_size": _integer(1),
+    "buffer_size": _integer(1),
+    "learning_starts": _integer(0),
+    "gradient_steps": _integer(-1),
+    "n_steps": _integer(1),
+    "n_epochs": _integer(1),
+    "n_envs": _integer(1, MAX_N_ENVS),
+    "normalize_obs": check_bool,
+    "train_freq": _integer(1),
+}
+_SCHEDULED = ("learning_rate", "clip_range", "clip_range_vf")
+
+
+def check_hyperparam(key: str, value: Any) -> bool:
+    """Range-check ``value`` if ``key`` is in the table (``ValueError`` naming the key);
+    ``True`` if it was checked. Schedules (``lin_3e-4``) and ``train_freq``'s
+    (frequency, unit) pair are SB3's own forms and pass; ``ent_coef`` may be ``auto…``."""
+    if key in _SCHEDULED and isinstance(value, str) and _SCHEDULE.match(value):
+        return True
+    if key == "train_freq" and isinstance(value, (list, tuple)):
+        return True
+    if key == "ent_coef":
+        if not (isinstance(value, str) and value.startswith("auto")):
+            check_number(f"hyperparameter {key}", value, 0.0)
+        return True
+    if key in HYPERPARAM_CHECKS:
+        HYPERPARAM_CHECKS[key](f"hyperparameter {key}", value)
+        return True
+    return False
+
+
+def check_hyperparams(hp: dict) -> dict:
+    """Values of the known keys of a hyperparameter block (``ValueError`` naming the key)."""
+    for key, value in hp.items():
+        check_hyperparam(key, value)
+    return hp
+
+
 @dataclass
 class TrainConfig:
     """One block of an RL-Zoo hyperparameter file, resolved and validated.
@@ -195,6 +258,7 @@ class TrainConfig:
         if not isinstance(self.policy, str):
             raise ValueError(f"policy must be a name (MlpPolicy or a dotted class path), got {self.policy!r}")
         check_int("n_envs", self.n_envs, 1)
+        check_hyperparam("n_envs", self.n_envs)
         if not isinstance(self.normalize, (bool, dict)):
             raise ValueError(f"normalize must be true/false or a mapping of VecNormalize arguments, "
                              f"got {self.normalize!r}")
@@ -210,6 +274,9 @@ class TrainConfig:
         self._check_algo_kwargs()
 
     def _check_algo_kwargs(self) -> None:
+        for key, value in self.algo_kwargs.items():  # ranges first: no SB3 needed for them
+            if key not in self.RESERVED:
+                check_hyperparam(key, value)
         params = inspect.signature(algo_class(self.algo).__init__).parameters
         valid = set(params) - {"self", "policy", *self.RESERVED}
         for key, value in self.algo_kwargs.items():

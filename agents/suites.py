@@ -28,6 +28,8 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
+from fara_gym.validation import check_optional_seed
+
 TEST_SEED_BASE = 1_000_000  # reset seeds of test episodes; training draws seeds below it
 SUITE_PREFIX = "suite:"
 
@@ -129,7 +131,7 @@ class SampledEpisodeEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         # Drawn from gymnasium's own generator: seeded here, and saved and restored with
         # the env by the exact resume of agents/checkpoints.py.
-        super().reset(seed=seed)
+        super().reset(seed=check_optional_seed("seed", seed))
         self.episode = sample_training_episode(self.np_random)
         self._env.close()
         self._env = self._factory(dict(self.episode.options))

@@ -54,11 +54,8 @@ def load_hyperparams(algo: str, mode: str, path: str | Path | None = None,
         found = sorted(data) if isinstance(data, dict) else []
         raise ValueError(f"hyperparameter file {path} has no mapping for {env_id} (mode {mode!r}); "
                          f"its top-level keys are {found}")
-    cfg = TrainConfig.from_block(algo, mode, apply_overrides(data[env_id], overrides or []))
-    from agents.checkpoints import check_hyperparams
-
-    check_hyperparams({**cfg.algo_kwargs, "n_envs": cfg.n_envs})  # value ranges
-    return cfg
+    # TrainConfig checks the values' ranges itself (agents.config.HYPERPARAM_CHECKS).
+    return TrainConfig.from_block(algo, mode, apply_overrides(data[env_id], overrides or []))
 
 
 def make_env(scenario: str, mode: str, wrapper: dict | None = None, env_options: dict | None = None):

@@ -14,6 +14,7 @@ from controllers.base import ControllerPolicy, StepModel
 from controllers.config import NON_NEGATIVE, POSITIVE, check_fields
 from controllers.laws import afxtsmc_adapt, afxtsmc_law, afxtsmc_step, as_record, as_struct, record_type
 from controllers.observers import TOSMO, TOSMOGains
+from fara_gym.validation import check_sign
 
 GAMMA_READINGS = ("psi2_squared", "psi2_half")
 DECAY_READINGS = ("product", "difference")
@@ -87,8 +88,7 @@ class AFxTSMCConfig:
             raise ValueError(f"gamma_reading must be one of {GAMMA_READINGS}, got {self.gamma_reading!r}")
         if self.decay_reading not in DECAY_READINGS:
             raise ValueError(f"decay_reading must be one of {DECAY_READINGS}, got {self.decay_reading!r}")
-        if self.kappa3_sign not in (-1.0, 1.0):
-            raise ValueError(f"kappa3_sign must be -1 or 1, got {self.kappa3_sign!r}")
+        check_sign("kappa3_sign", self.kappa3_sign)
         if not isinstance(self.observer, TOSMOGains):
             raise ValueError(f"observer must be TOSMOGains, got {type(self.observer).__name__}")
 

@@ -4,50 +4,126 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
+from typing import Any, Callable, NoReturn
 
 DESCRIPTION = ("fara-gym: the FARA-AT2 arm of Vo et al. (2025) as a Gymnasium env; reproduce the "
                "paper, train and evaluate RL agents, benchmark.")
 
 
-def _positive_float(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not (x > 0 and x < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return x
+class OneLineParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line on stderr and exit status 2, like
+    every other bad input of the CLI (subparsers inherit it through ``parser_class``)."""
+
+    def error(self, message: str) -> NoReturn:
+        m = re.match(r"argument ([^:]+): (.*)", message, flags=re.S)
+        if m:  # "argument --duration: --duration must be ..." → "--duration must be ..."
+            flag, rest = m.group(1).split("/")[0], m.group(2)
+            message = rest if rest.startswith(flag + " ") else f"{flag}: {rest}"
+        line = " ".join(message.split())
+        self.exit(2, f"{self.prog}: error: {line}\n")
+
+
+def _flag(kind: type, check: Callable[[Any], Any]) -> Callable[[str], Any]:
+    """An argparse ``type``: ``text`` read as ``kind`` (int or float), then ``check`` from
+    ``fara_gym.validation`` — the same check, range and message as the Python API. Text
+    that is not a number reaches ``check`` as it is, so its message gives the range too."""
+
+    def parse(text: str) -> Any:
+        try:
+            value: Any = kind(text)
+        except ValueError:
+            value = text
+        try:
+            return check(value)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def _check_duration_reproduce(x: Any) -> float:
+    from fara_gym.experiments.reproduce import MAX_DURATION_S, MIN_DURATION_S
+    from fara_gym.validation import check_number
+
+    return check_number("--duration", x, MIN_DURATION_S, MAX_DURATION_S)
+
+
+def _check_duration_evaluate(x: Any) -> float:
+    from fara_gym.env import MAX_TIME_S
+    from fara_gym.validation import check_number
+
+    return check_number("--duration", x, 0.0, MAX_TIME_S, low_open=True)
+
+
+def _int_check(flag: str, low: int, high: int | None = None) -> Callable[[Any], int]:
+    from fara_gym.validation import check_int
+
+    return lambda x: check_int(flag, x, low, high)
+
+
+def _seed_check(x: Any) -> int:
+    from fara_gym.validation import check_seed
+
+    return check_seed("--seed", x)
+
+
+def _jobs_check(x: Any) -> int:
+    from fara_gym.experiments.reproduce import MAX_JOBS
+
+    return _int_check("--jobs", 1, MAX_JOBS)(x)
+
+
+def _n_envs_check(x: Any) -> int:
+    from agents.config import MAX_N_ENVS
+
+    return _int_check("--n-envs", 1, MAX_N_ENVS)(x)
+
+
+def _initial_noise_check(x: Any) -> float:
+    import math
+
+    from fara_gym.validation import check_number
+
+    return check_number("--initial-noise", x, 0.0, math.pi)
 
 
 def _experiments(text: str) -> tuple[str, ...]:
     from fara_gym.experiments.reproduce import EXPERIMENTS
+    from fara_gym.validation import check_unique
 
     names = tuple(x.strip() for x in text.split(",") if x.strip())
     bad = [n for n in names if n not in EXPERIMENTS]
     if bad or not names:
         raise argparse.ArgumentTypeError(
             f"unknown experiment(s) {bad or text!r}; choose from {', '.join(EXPERIMENTS)}")
-    return names
+    try:
+        return tuple(check_unique("--experiments", names))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
     from fara_gym import __version__
 
     # Plain text, not the module docstring: argparse prints RST markup as it is.
-    parser = argparse.ArgumentParser(prog="fara-gym", description=DESCRIPTION)
+    parser = OneLineParser(prog="fara-gym", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     parser.add_argument("--debug", action="store_true",
                         help="show the full traceback of any error (also: FARA_GYM_DEBUG=1)")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+    parser.set_defaults(_commands=sub.choices)
+    seed = _flag(int, _seed_check)
     rep = sub.add_parser("reproduce", help="run the paper's Examples 1 and 2, write tables and figures")
     rep.add_argument("--out", default="results", help="output folder (default: %(default)s)")
-    rep.add_argument("--duration", type=_positive_float, default=30.0,
+    rep.add_argument("--duration", type=_flag(float, _check_duration_reproduce), default=30.0,
                      help="episode length in simulated seconds (default: %(default)s)")
     rep.add_argument("--experiments", type=_experiments, default=("example1", "example2", "variants"),
                      help="comma-separated: example1, example2, variants (default: all)")
-    rep.add_argument("--seed", type=int, default=0, help="reset seed (default: %(default)s)")
-    rep.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    rep.add_argument("--seed", type=seed, default=0, help="reset seed (default: %(default)s)")
+    rep.add_argument("--jobs", type=_flag(int, _jobs_check), default=None, help="worker processes (default: all cores)")
     rep.add_argument("--force", action="store_true", help="rerun runs already finished in --out")
     rep.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     rep.add_argument("--plant", default=None, help="plant reading, e.g. as_printed (default: the env's)")
@@ -56,12 +132,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train a Stable-Baselines3 agent (needs the 'rl' extra)")
     tr.add_argument("--mode", choices=tuple(MODES), default="residual")
     tr.add_argument("--algo", choices=ALGOS, default="sac")
-    tr.add_argument("--timesteps", type=_positive_int, default=None,
+    tr.add_argument("--timesteps", type=_flag(int, _int_check("--timesteps", 1)), default=None,
                     help="the run's total agent steps (default: the file's n_timesteps). With "
                          "--resume, training continues up to this total (at least the "
                          "checkpoint's); a folder that already has it is reported and left "
                          "unchanged")
-    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--seed", type=seed, default=0)
     tr.add_argument("--scenario", default=None,
                     help="paper, payload, heavy_mismatch or a mix such as paper+payload "
                          "(default: the file's env_kwargs.scenario)")
@@ -71,14 +147,15 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a hyperparameter (dotted keys for nested ones, e.g. "
                          "env_kwargs.scale=20); repeatable")
-    tr.add_argument("--eval-freq", type=_positive_int, default=5000)
-    tr.add_argument("--checkpoint-freq", type=_positive_int, default=5000)
+    tr.add_argument("--eval-freq", type=_flag(int, _int_check("--eval-freq", 1)), default=5000)
+    tr.add_argument("--checkpoint-freq", type=_flag(int, _int_check("--checkpoint-freq", 1)),
+                    default=5000)
     tr.add_argument("--resume", action="store_true",
                     help="continue from the newest complete checkpoint in --out, or from its "
                          "model.zip if the run was shorter than --checkpoint-freq (same mode, "
                          "algo, scenario, seed and hyperparameters, or it refuses)")
     tr.add_argument("--no-progress", action="store_true")
-    tr.add_argument("--n-envs", type=_positive_int, default=None,
+    tr.add_argument("--n-envs", type=_flag(int, _n_envs_check), default=None,
                     help="training envs (overrides the hyperparameters' n_envs); more than one "
                          "run as arms of one PyBullet world, the base controller batched over them")
 
@@ -91,10 +168,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--scenario", default="paper")
     ev.add_argument("--controllers", default="", help="comma-separated: A1,A2,A3,A4,CT")
     ev.add_argument("--agent", action="append", default=[], help="trained agent folder; repeatable")
-    ev.add_argument("--episodes", type=_positive_int, default=1)
-    ev.add_argument("--duration", type=_positive_float, default=30.0, help="episode length [s]")
-    ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--initial-noise", type=float, default=0.0,
+    ev.add_argument("--episodes", type=_flag(int, _int_check("--episodes", 1, 10_000)), default=1)
+    ev.add_argument("--duration", type=_flag(float, _check_duration_evaluate), default=30.0,
+                    help="episode length [s]")
+    ev.add_argument("--seed", type=seed, default=0)
+    ev.add_argument("--initial-noise", type=_flag(float, _initial_noise_check), default=0.0,
                     help="half-width of a uniform offset on q(0) [rad], drawn per seed")
     ev.add_argument("--env-kwargs", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                     help="FaraAT2-v0 options on top of the scenario (e.g. payload_mass=5 "
@@ -108,16 +186,6 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", default="evaluation")
     ev.add_argument("--plant", default=None, help="plant reading, e.g. as_printed (default: the env's)")
     return parser
-
-
-def _positive_int(text: str) -> int:
-    try:
-        x = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if x < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return x
 
 
 # Which extra brings which top-level module, for "install the X extra" messages.
@@ -171,8 +239,6 @@ def _preflight(args: argparse.Namespace) -> None:
         if args.plant not in PLANTS:
             raise UsageError(f"--plant must be one of {tuple(PLANTS)}, got {args.plant!r}")
     check_output_dir("--out", args.out)
-    if args.command == "reproduce" and args.jobs is not None and args.jobs < 1:
-        raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
     if args.command == "train":
         missing_extra(*NEEDS["train"])
         if args.hyperparams is not None:
@@ -264,7 +330,11 @@ def main(argv: list[str] | None = None) -> int:
     path are expected and print ``fara-gym CMD: error: ...``; anything else is a bug and
     keeps its traceback. ``--debug`` (or ``FARA_GYM_DEBUG=1``) shows the traceback always.
     """
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # named by the subcommand's parser, as its other errors are
+        args._commands[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
+    del args._commands
     debug = args.debug or bool(os.environ.get("FARA_GYM_DEBUG"))
     try:
         _preflight(args)

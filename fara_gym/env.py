@@ -15,7 +15,7 @@ from fara_gym.plants import DEFAULT_PLANT, PlantReading, get_plant
 from fara_gym.references import DERIVATIVE_MODES
 from fara_gym.spaces import OBS, OBS_DIM
 from fara_gym.validation import (ValidationError, check_bool, check_choice, check_keys,
-                                 check_number, check_vector3)
+                                 check_number, check_optional_seed, check_vector3)
 
 # ``_info``'s layout: the (3,) fields of the core's info row come first, in INFO_ARRAYS'
 # order (checked here, so a reordered INFO cannot silently mislabel a field).
@@ -164,9 +164,8 @@ class FaraAT2Env(gym.Env):
         self.disturbance_scale = _scalar("disturbance_scale", disturbance_scale, 0.0,
                                          MAX_DISTURBANCE_SCALE)
         self.friction = check_bool("friction", friction)
-        self.mismatch = _scalar("mismatch", mismatch, 0.0, 1.0)
-        if self.mismatch >= 1.0:
-            raise ValueError(f"mismatch must be in [0, 1), got {mismatch!r}")
+        # 1 − mismatch scales the controller's model: it must stay > 0, so 1 is excluded.
+        self.mismatch = check_number("mismatch", mismatch, 0.0, 1.0, high_open=True)
         self.payload_mass = _scalar("payload_mass", payload_mass, 0.0, 1000.0)
         self.torque_limit = _vector3("torque_limit", torque_limit, 0.0, MAX_TORQUE_LIMIT,
                                      strict_low=True)
@@ -208,6 +207,7 @@ class FaraAT2Env(gym.Env):
         """Start an episode. ``options`` may hold ``initial_position`` ((3,) rad, this
         episode only, within ``max_position``); any other key is refused, not ignored."""
         self._check_open("reset")
+        seed = check_optional_seed("seed", seed)
         q0 = self.initial_position.copy()
         if options is not None:
             check_keys("reset options", options, RESET_OPTIONS)

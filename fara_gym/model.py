@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fara_gym import kernels
 from fara_gym.assets import URDF_PATH
+from fara_gym.validation import check_number
 
 N_JOINTS = 3
 GRAVITY = 9.81  # m/s², the same constant the PyBullet plant uses
@@ -208,8 +209,7 @@ class RobotModel:
     """
 
     def __init__(self, params: ArmParameters | None = None, scale: float = 1.0) -> None:
-        if not (np.isfinite(scale) and scale > 0):
-            raise ValueError(f"scale must be a finite number > 0, got {scale}")
+        scale = check_number("scale", scale, 0.0, low_open=True)
         self.params = params if params is not None else ArmParameters.from_urdf()
         self.scale = float(scale)
         p = self.params
@@ -221,8 +221,7 @@ class RobotModel:
 
     def scaled(self, factor: float) -> RobotModel:
         """The same arm with W, Q, g multiplied by ``factor`` (on top of this scale)."""
-        if not (np.isfinite(factor) and factor > 0):
-            raise ValueError(f"factor must be a finite number > 0, got {factor}")
+        factor = check_number("factor", factor, 0.0, low_open=True)
         other = copy.copy(self)  # shares params and the fitted basis coefficients
         other.scale = self.scale * float(factor)
         return other

@@ -29,9 +29,16 @@ class ValidationError(ValueError):
     """Bad input: the message names the field, the value and what is valid."""
 
 
+def _num_text(x: float) -> str:
+    """A bound as text: an integer as an integer (4294967295, not 4.29497e+09)."""
+    if isinstance(x, numbers.Integral) or (isinstance(x, float) and x.is_integer() and abs(x) < 1e16):
+        return str(int(x))
+    return f"{x:g}"
+
+
 def _range_text(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
-    lo = "-inf" if low is None else f"{low:g}"
-    hi = "inf" if high is None else f"{high:g}"
+    lo = "-inf" if low is None else _num_text(low)
+    hi = "inf" if high is None else _num_text(high)
     return f"{'(' if low_open or low is None else '['}{lo}, {hi}{')' if high_open or high is None else ']'}"
 
 
@@ -50,13 +57,13 @@ def check_bool(name: str, value: Any) -> bool:
 def check_number(name: str, value: Any, low: float | None = None, high: float | None = None,
                  low_open: bool = False, high_open: bool = False) -> float:
     """A finite real number in the given range (``low_open``: ``low`` itself excluded)."""
-    valid = _range_text(low, high, low_open, high_open)
+    valid = "" if low is None and high is None else f" in {_range_text(low, high, low_open, high_open)}"
     if not is_number(value):
-        raise ValidationError(f"{name} must be a number in {valid}, got {value!r}")
+        raise ValidationError(f"{name} must be a number{valid}, got {value!r}")
     x = float(value)
     if (not math.isfinite(x) or (low is not None and (x <= low if low_open else x < low))
             or (high is not None and (x >= high if high_open else x > high))):
-        raise ValidationError(f"{name} must be a finite number in {valid}, got {value!r}")
+        raise ValidationError(f"{name} must be a finite number{valid}, got {value!r}")
     return x
 
 
@@ -74,6 +81,29 @@ def check_int(name: str, value: Any, low: int | None = None, high: int | None = 
 def check_seed(name: str, value: Any) -> int:
     """A reset seed: an integer in [0, 2**32 − 1]."""
     return check_int(name, value, 0, SEED_MAX)
+
+
+def check_optional_seed(name: str, value: Any) -> int | None:
+    """``None`` (draw fresh entropy) or a reset seed in [0, 2**32 − 1]."""
+    return None if value is None else check_seed(name, value)
+
+
+def check_sign(name: str, value: Any) -> float:
+    """-1 or +1 as a number (not a bool) → float."""
+    x = check_number(name, value)
+    if x not in (-1.0, 1.0):
+        raise ValidationError(f"{name} must be -1 or 1, got {value!r}")
+    return x
+
+
+def check_length(name: str, value: Any, n: int, what: str = "values") -> list:
+    """A sequence (not a string or mapping) of exactly ``n`` items → list."""
+    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Iterable):
+        raise ValidationError(f"{name} must be {n} {what}, got {value!r}")
+    items = list(value)
+    if len(items) != n:
+        raise ValidationError(f"{name} must be {n} {what}, got {len(items)}: {value!r}")
+    return items
 
 
 def check_vector3(name: str, value: Any, low: float | None = None, high: float | None = None,

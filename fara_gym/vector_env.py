@@ -8,7 +8,7 @@ trajectory of ``FaraAT2Env(**o)`` reset with seed s, through resets and divergen
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -19,7 +19,8 @@ from numpy.typing import ArrayLike, NDArray
 from fara_gym.batch import ArmBatch
 from fara_gym.env import FaraAT2Env
 from fara_gym.kernels import INFO
-from fara_gym.validation import check_keys, check_vector3
+from fara_gym.validation import (SEED_MAX, ValidationError, check_int, check_keys, check_length,
+                                 check_optional_seed, check_seed, check_vector3)
 
 _STEP_KEYS = tuple(name for name, width in INFO.fields if width == 3) + (
     "reward_tracking", "reward_velocity", "reward_torque_rate", "action_clipped",
@@ -71,13 +72,9 @@ class FaraAT2VectorEnv(VectorEnv):
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  arm_options: Sequence[Mapping[str, Any]] | None = None,
                  render_mode: str | None = None, **options: Any) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if max_episode_steps is not None and (
-                isinstance(max_episode_steps, bool)
-                or not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1):
-            raise ValueError(f"max_episode_steps must be None or an integer >= 1, "
-                             f"got {max_episode_steps!r}")
+        num_envs = check_int("num_envs", num_envs, 1)
+        if max_episode_steps is not None:
+            max_episode_steps = check_int("max_episode_steps", max_episode_steps, 1)
         try:
             mode = AutoresetMode(autoreset_mode)
         except ValueError:
@@ -133,13 +130,17 @@ class FaraAT2VectorEnv(VectorEnv):
         n = self.num_envs
         if seed is None:
             seeds: list[int | None] = [None] * n
-        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-            seeds = [int(seed) + i for i in range(n)]
-            super().reset(seed=int(seed))
+        elif isinstance(seed, (bool, np.bool_, str, bytes)) or not isinstance(seed, Iterable):
+            # One seed: arm i gets seed + i, so the last arm's must be in range too.
+            base = check_seed("seed", seed)
+            if base + n - 1 > SEED_MAX:
+                raise ValidationError(f"seed must be an integer in [0, {SEED_MAX - n + 1}] with "
+                                 f"{n} arms (arm i is seeded seed + i), got {seed!r}")
+            seeds = [base + i for i in range(n)]
+            super().reset(seed=base)
         else:
-            seeds = list(seed)
-            if len(seeds) != n:
-                raise ValueError(f"seed must be None, an int or a list of {n} seeds, got {seed!r}")
+            seeds = [check_optional_seed(f"seed[{i}]", s)
+                     for i, s in enumerate(check_length("seed", seed, n, "seeds (or None)"))]
         mask = np.ones(n, dtype=np.bool_)
         starts: list[NDArray | None] = [None] * n
         if options is not None:

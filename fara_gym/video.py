@@ -17,6 +17,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import RecordConstructorArgs
 
+from fara_gym.validation import check_int, check_number
+
 
 def check_video_support() -> None:
     """``ValueError`` naming the extra if moviepy is missing."""
@@ -47,11 +49,8 @@ class RealTimeVideo(gym.Wrapper, RecordConstructorArgs):
                              f"got render_mode={env.unwrapped.render_mode!r}")
         check_video_support()
         dt = float(env.unwrapped.dt)
-        if not (isinstance(fps, (int, float)) and 0 < fps <= 1.0 / dt):
-            raise ValueError(f"fps must be in (0, {1.0 / dt:g}], got {fps!r}")
-        for name, v in (("width", width), ("height", height)):
-            if not (isinstance(v, int) and 16 <= v <= 4096):
-                raise ValueError(f"{name} must be an integer in [16, 4096] px, got {v!r}")
+        fps = check_number("fps", fps, 0.0, 1.0 / dt, low_open=True)
+        width, height = check_int("width", width, 16, 4096), check_int("height", height, 16, 4096)
         self.path = Path(path)
         self.every = max(1, round(1.0 / (fps * dt)))  # physics steps per frame
         self.fps = 1.0 / (self.every * dt)  # the clip's rate: real time

@@ -236,6 +236,9 @@ def test_default_residual_is_a4_bit_for_bit_where_a4_stays_inside_the_default_fl
     # The shipped design (sac.yml's floors, [1.2e-5, 4.6e-5, 5.9e-5] rad): on the paper's
     # setup A4 keeps every joint inside them after 1.5 s (asserted), so full and random
     # actions leave the run A4's exactly.
+    # sac.yml is read through TrainConfig, which checks its keys against SB3's classes.
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("yaml")
     from agents.train import load_hyperparams
     from agents.config import split_env_kwargs
 
@@ -286,7 +289,7 @@ def test_design_suite_is_a_training_sample_disjoint_from_the_test_suite():
 
 
 @pytest.mark.parametrize("kwargs,match", [
-    ({"gate_floor": [1e-3, 1e-3], "gate_error": 1e-3}, "gate_floor must be a number or 3"),
+    ({"gate_floor": [1e-3, 1e-3], "gate_error": 1e-3}, "gate_floor must be 3 numbers"),
     ({"gate_floor": [1e-3, -1e-3, 1e-3], "gate_error": 1e-3}, r"gate_floor\[1\]"),
     ({"gate_floor": [0.0, 0.0, 1e-3]}, "gate_floor > 0 needs gate_error"),
     ({"gate_floor": -1e-3, "gate_error": 1e-3}, "gate_floor"),

@@ -171,12 +171,17 @@ def test_cli_rejects(case, argv, match, tmp_path, capsys, monkeypatch):
         pytest.importorskip("stable_baselines3")
     monkeypatch.chdir(tmp_path)
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
-    with pytest.raises(SystemExit) if _argparse_level(argv) else _nothing():
+    # Whether argparse (its types, choices) or a later check refuses, the CLI's contract
+    # is the same: one line on stderr, exit status 2, nothing written.
+    try:
         code = main(argv)
-        assert code != 0
+    except SystemExit as exc:
+        code = exc.code
     err = capsys.readouterr().err
+    assert code == 2, (code, err)
     assert match in err and "Traceback" not in err, err
-    assert not (tmp_path / "X").exists(), "work started before the input was checked"
+    assert len(err.strip().splitlines()) == 1, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == [], "work started before the input was checked"
 
 
 def _argparse_level(argv):
@@ -184,14 +189,6 @@ def _argparse_level(argv):
     text = " ".join(argv)
     return any(k in text for k in ("--duration -1", "example9", "--algo dqn", "--mode hybrid",
                                    "--timesteps 0", "--episodes 0", "--duration nan"))
-
-
-class _nothing:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
 
 @pytest.mark.parametrize("value", ["garbage", "Numba"])

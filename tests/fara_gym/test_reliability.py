@@ -479,18 +479,32 @@ def test_reproduction_killed_at_random_moments_finishes_with_the_same_numbers(
     subprocess.run([*cmd[:5], str(tmp_path / "timing"), *cmd[6:]], check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     whole = time.monotonic() - start
+    # An attempt can run faster than the timing run (warm file caches, a quieter moment:
+    # the reproduction got ~4x faster, and a draw late in the window then landed after
+    # completion, killing nothing). Such a miss tests nothing, so it is not counted: the
+    # folder is emptied and the window halved, and the draws go on until up to 4 kills
+    # have landed while the command was running (checked with poll() just before).
+    import shutil
+
     rng = np.random.default_rng(170)
-    kills = 0
-    for _ in range(4):
+    window, kills, misses = whole, 0, 0
+    while kills < 4 and misses < 8:
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(float(rng.uniform(0.1, 0.9)) * whole)
+        time.sleep(float(rng.uniform(0.1, 0.9)) * window)
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
             kills += 1
+            proc.wait(30)
+            if (out / "results.json").exists():
+                break
+            continue
         proc.wait(30)
-        if (out / "results.json").exists():
+        if kills:  # it finished what an earlier kill interrupted: the resume under test
             break
-    assert kills >= 1, "every attempt finished before its kill"
+        misses += 1
+        shutil.rmtree(out, ignore_errors=True)
+        window /= 2
+    assert kills >= 1, f"every attempt finished before its kill ({misses} draws, window {window:.3f} s)"
     done = subprocess.run(cmd, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-2000:]
     again = json.loads((out / "results.json").read_text())
