@@ -105,7 +105,7 @@ def _experiments(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> OneLineParser:
     from fara_gym import __version__
 
     # Plain text, not the module docstring: argparse prints RST markup as it is.
@@ -114,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true",
                         help="show the full traceback of any error (also: FARA_GYM_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
-    parser.set_defaults(_commands=sub.choices)
+    parser.commands = sub.choices  # the subcommands' parsers, by name
     seed = _flag(int, _seed_check)
     rep = sub.add_parser("reproduce", help="run the paper's Examples 1 and 2, write tables and figures")
     rep.add_argument("--out", default="results", help="output folder (default: %(default)s)")
@@ -333,8 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra:  # named by the subcommand's parser, as its other errors are
-        args._commands[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
-    del args._commands
+        parser.commands[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
     debug = args.debug or bool(os.environ.get("FARA_GYM_DEBUG"))
     try:
         _preflight(args)

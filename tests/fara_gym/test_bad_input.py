@@ -161,6 +161,11 @@ CLI_CASES = [
     ("evaluate nothing", ["evaluate"], "nothing to evaluate"),
     ("evaluate episodes", ["evaluate", "--controllers", "A4", "--episodes", "0"], "episodes"),
     ("evaluate duration", ["evaluate", "--controllers", "A4", "--duration", "nan"], "duration"),
+    # An unknown env option is a one-line refusal here, not gym.make's TypeError.
+    ("evaluate env-kwargs unknown", ["evaluate", "--controllers", "A4", "--env-kwargs", "bogus=1"],
+     "unknown env option 'bogus'"),
+    ("evaluate env-kwargs mismatch", ["evaluate", "--controllers", "A4", "--env-kwargs",
+                                      "mismatch=2"], "mismatch must be a finite number in [0, 1)"),
 ]
 
 
