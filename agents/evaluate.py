@@ -65,7 +65,7 @@ def agent_labels(agents: list[str], taken: list[str] = ()) -> list[str]:
     return labels
 
 
-def _candidates(controllers: list[str], agents: list[str]):
+def build_candidates(controllers: list[str], agents: list[str]):
     import controllers as ctrl
     from fara_gym.validation import check_unique
 
@@ -163,7 +163,7 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
 
         check_video_support()
     # Every candidate (and every agent folder's files) loaded before the first episode.
-    candidates = list(_candidates(controllers, agents))
+    candidates = list(build_candidates(controllers, agents))
     results: dict[str, Any] = {"scenario": scenario, "plant": get_plant(kwargs.get("plant", DEFAULT_PLANT)).name, "episodes": episodes, "duration_s": duration_s,
                                "seed": seed, "initial_noise": initial_noise, "candidates": {}}
     if env_kwargs:

@@ -125,11 +125,11 @@ def _cached_eval(path: Path, label: str, build: Callable, suite_name: str,
 
 def controller_results(out: Path, suite_name: str, duration_s: float,
                        names: tuple[str, ...] = CONTROLLERS) -> dict[str, dict]:
-    from agents.evaluate import _candidates
+    from agents.evaluate import build_candidates
 
     folder = eval_dir(out, suite_name, duration_s)
     return {label: _cached_eval(folder / f"{label}.json", label, build, suite_name, duration_s)
-            for label, build in _candidates(list(names), [])}
+            for label, build in build_candidates(list(names), [])}
 
 
 def _old_checkpoint(run: Path, budget: int) -> Path:

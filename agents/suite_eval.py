@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.evaluate import _candidates, run_episode
+from agents.evaluate import build_candidates, run_episode
 from agents.suites import Episode, suite
 from fara_gym.experiments.io import write_json, write_text
 
@@ -205,7 +205,7 @@ def evaluate_suite(name: str, controllers: list[str], agents: list[str], out: st
     if not (duration_s > 1.5):
         raise ValueError(f"duration must be > 1.5 s (the steady-state window starts there), got {duration_s}")
     controllers = [BASELINE] + [c for c in controllers if c != BASELINE]
-    candidates = list(_candidates(controllers, agents))
+    candidates = list(build_candidates(controllers, agents))
     labels = [label for label, _ in candidates]
     if len(set(labels)) != len(labels):
         raise ValueError(f"candidate labels must be unique, got {labels}")

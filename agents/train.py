@@ -91,7 +91,7 @@ def _env_wrapper(spec: Any):
     return apply
 
 
-def _vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int, batched: bool = True,
+def build_vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int, batched: bool = True,
              log=print):
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
@@ -251,8 +251,8 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
 
     config = {"mode": mode, "algo": algo, "env_id": MODES[mode], "timesteps": timesteps,
               "seed": seed, "scenario": scenario, "hyperparams": block}
-    venv = _vec_env(scenario, cfg, seed, cfg.n_envs, batched, log=log)
-    eval_env = _vec_env(names[-1], cfg, seed + 1000, 1)
+    venv = build_vec_env(scenario, cfg, seed, cfg.n_envs, batched, log=log)
+    eval_env = build_vec_env(names[-1], cfg, seed + 1000, 1)
     normalize = cfg.normalize is not False
     if normalize:
         norm_kwargs = cfg.normalize if isinstance(cfg.normalize, dict) else {}

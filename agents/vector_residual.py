@@ -53,7 +53,7 @@ def _model_key(model: Any) -> tuple:
 
 # ResidualConfig options the batched stack does not implement, at the value that switches
 # them off. A config that turns any of them on trains on the per-env wrapper stack
-# (agents.train._vec_env falls back, and says so) instead of having the batch ignore it.
+# (agents.train.build_vec_env falls back, and says so) instead of having the batch ignore it.
 # Empty: every option of agents.wrappers is implemented here too (tested bit for bit).
 UNBATCHED_OPTIONS: dict[str, Any] = {}
 

@@ -94,9 +94,9 @@ def arm_coefficients(arm: ArmOptions) -> NDArray:
 # ---------------------------------------------------------------------- numpy reference
 def _basis(q: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     """φ, ∂φ/∂q2, ∂φ/∂q3 (n, 13) in the order of ``kernels.trig_basis_into``."""
-    from fara_gym.model import _trig_basis  # the one definition of the basis
+    from fara_gym.model import trig_basis  # the one definition of the basis
 
-    return _trig_basis(q)
+    return trig_basis(q)
 
 
 def _solve3(w: NDArray, r: NDArray) -> NDArray:

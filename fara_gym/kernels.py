@@ -65,7 +65,7 @@ def njit(fn):
 
 @njit
 def trig_basis_into(q2, q3, phi, d2, d3):  # pragma: no cover - compiled
-    """φ and ∂φ/∂q2, ∂φ/∂q3 (13,) of ``fara_gym.model._trig_basis`` for one state."""
+    """φ and ∂φ/∂q2, ∂φ/∂q3 (13,) of ``fara_gym.model.trig_basis`` for one state."""
     a = q2 + q3
     th = (q2, a, 2.0 * q2, 2.0 * a, 2.0 * q2 + q3, q3)
     t2 = (1.0, 1.0, 2.0, 2.0, 2.0, 0.0)

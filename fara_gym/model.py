@@ -162,7 +162,7 @@ def _christoffel(dw: NDArray, qd: NDArray) -> NDArray:
     return 0.5 * (t1 + t2 - t3)
 
 
-def _trig_basis(q: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+def trig_basis(q: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     """The 13 functions spanning W(q) and g(q), and their derivatives in q2 and q3.
 
     φ = [1, cos θ_k, sin θ_k] for θ = (q2, q2+q3, 2q2, 2(q2+q3), 2q2+q3, q3): (..., 13) each.
@@ -239,7 +239,7 @@ class RobotModel:
     @property
     def basis_coefficients(self) -> tuple[NDArray, NDArray]:
         """(c_W (13, 9), c_g (13, 3)), unscaled: W(q) = scale · φ(q) c_W reshaped (3, 3),
-        g(q) = scale · φ(q) c_g, with φ the 13-function basis of ``_trig_basis``. What a
+        g(q) = scale · φ(q) c_g, with φ the 13-function basis of ``trig_basis``. What a
         compiled kernel needs to evaluate this model; read-only views."""
         cw, cg = self._cw.view(), self._cg.view()
         cw.flags.writeable = cg.flags.writeable = False
@@ -324,7 +324,7 @@ class RobotModel:
 
     # ------------------------------------------------------------------ fast path
     # Every entry of W(q) is a fixed linear combination of the 13 functions of
-    # _trig_basis (products of the link rotations' cos/sin of q2 and q2 + q3; the waist
+    # trig_basis (products of the link rotations' cos/sin of q2 and q2 + q3; the waist
     # angle never enters W or g), and g(q) of 5 of them. The coefficients are fitted once
     # from the reference Jacobian computation below; the fit is exact (checked at
     # construction to 1e-9 relative, measured ~1e-14), and then W, ∂W/∂q, g cost a few
@@ -343,12 +343,12 @@ class RobotModel:
     def _fit_basis_uncached(self) -> None:
         q = np.random.default_rng(0).uniform(-np.pi, np.pi, size=(64, N_JOINTS))
         w, g, _ = self._reference_terms(q, derivative=False)
-        phi = _trig_basis(q)[0]
+        phi = trig_basis(q)[0]
         self._cw = np.linalg.lstsq(phi, w.reshape(len(q), 9), rcond=None)[0]
         self._cg = np.linalg.lstsq(phi, g, rcond=None)[0]
         check = np.random.default_rng(1).uniform(-np.pi, np.pi, size=(16, N_JOINTS))
         w_ref, g_ref, _ = self._reference_terms(check, derivative=False)
-        phi = _trig_basis(check)[0]
+        phi = trig_basis(check)[0]
         err = max(np.abs(phi @ self._cw - w_ref.reshape(16, 9)).max() / np.abs(w_ref).max(),
                   np.abs(phi @ self._cg - g_ref).max() / max(np.abs(g_ref).max(), 1.0))
         if not err < 1e-9:
@@ -356,7 +356,7 @@ class RobotModel:
 
     def _fast_terms(self, q: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """Unscaled W (..., 3, 3), g (..., 3), ∂W/∂q2 and ∂W/∂q3 (..., 3, 3)."""
-        phi, dphi2, dphi3 = _trig_basis(q)
+        phi, dphi2, dphi3 = trig_basis(q)
         shape = q.shape[:-1] + (3, 3)
         return (_rows_times(phi, self._cw).reshape(shape), _rows_times(phi, self._cg),
                 _rows_times(dphi2, self._cw).reshape(shape), _rows_times(dphi3, self._cw).reshape(shape))

@@ -372,7 +372,7 @@ def bench_ppo_training(arms: int = 16, rollouts: int = 3) -> dict[str, float] | 
         from stable_baselines3 import PPO
         from stable_baselines3.common.vec_env import VecNormalize
 
-        from agents.train import _vec_env, resolve_policy
+        from agents.train import build_vec_env, resolve_policy
     except ImportError:
         return None
     torch.set_num_threads(1)  # as agents.train does
@@ -380,7 +380,7 @@ def bench_ppo_training(arms: int = 16, rollouts: int = 3) -> dict[str, float] | 
     models, steps, times, updates = {}, {}, {}, {}
     for label, n_envs in (("single", 1), ("batched", arms)):
         cfg, _, _ = _batchable_config(n_envs)
-        venv = VecNormalize(_vec_env("paper", cfg, 0, n_envs), norm_obs=True,
+        venv = VecNormalize(build_vec_env("paper", cfg, 0, n_envs), norm_obs=True,
                             norm_reward=False, clip_obs=10.0)
         models[label] = PPO(resolve_policy(cfg.policy), venv, seed=0, device="cpu", **cfg.algo_kwargs)
         steps[label] = cfg.algo_kwargs["n_steps"] * n_envs  # one rollout and its update

@@ -217,12 +217,12 @@ def test_agent_policy_rejects_bad_folders(tmp_path):
 
 def test_scenario_mix_cycles_through_the_vector_env_slots():
     from agents.scenarios import scenario_names
-    from agents.train import _vec_env
+    from agents.train import build_vec_env
 
     assert scenario_names("paper+payload") == ["paper", "payload"]
     with pytest.raises(ValueError, match="unknown scenario"):
         scenario_names("paper+moon")
-    venv = _vec_env("paper+payload", load_hyperparams("sac", "residual"), seed=0, n_envs=2)
+    venv = build_vec_env("paper+payload", load_hyperparams("sac", "residual"), seed=0, n_envs=2)
     masses = list(venv.get_attr("payload_mass"))  # (arms of one world or one env per slot)
     venv.close()
     assert masses == [0.0, 10.0]

@@ -187,7 +187,7 @@ def test_batched_training_is_the_per_env_training_bit_for_bit(tmp_path):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from agents.sb3_vec import SB3VecEnv
-    from agents.train import _vec_env, train
+    from agents.train import build_vec_env, train
 
     from agents.train import load_hyperparams
     from agents.vector_residual import UNBATCHED_OPTIONS
@@ -197,7 +197,7 @@ def test_batched_training_is_the_per_env_training_bit_for_bit(tmp_path):
     plain = [f"env_kwargs.{k}={v}" for k, v in UNBATCHED_OPTIONS.items()]
     cfg = load_hyperparams("ppo", "residual", overrides=plain)
     for batched, cls in ((True, SB3VecEnv), (False, DummyVecEnv)):  # the two paths differ
-        venv = _vec_env("paper", cfg, 0, 2, batched)
+        venv = build_vec_env("paper", cfg, 0, 2, batched)
         assert isinstance(venv, cls)
         venv.close()
     fast = ["env_kwargs.episode_length_s=0.3", "n_steps=32", "batch_size=32", "n_epochs=1",
@@ -226,14 +226,14 @@ def test_residual_options_train_on_the_batched_path(option, value):
     batched stack (it used to fall back to SB3's per-env path)."""
     pytest.importorskip("stable_baselines3")
     from agents.sb3_vec import SB3VecEnv
-    from agents.train import _vec_env, load_hyperparams
+    from agents.train import build_vec_env, load_hyperparams
 
     overrides = [f"env_kwargs.{option}={value}"]
     if option == "gate_floor":
         overrides.append("env_kwargs.gate_error=0.005")
     cfg = load_hyperparams("ppo", "residual", overrides=overrides)
     said = []
-    venv = _vec_env("paper", cfg, 0, 2, True, log=said.append)
+    venv = build_vec_env("paper", cfg, 0, 2, True, log=said.append)
     try:
         assert isinstance(venv, SB3VecEnv) and not said, said
         stack = venv.venv  # the ResidualVectorEnv under the adapter

@@ -88,13 +88,13 @@ def reproduce_pins(tmp: Path) -> dict:
 
 
 def suite_pins() -> dict:
-    from agents.evaluate import _candidates
+    from agents.evaluate import build_candidates
     from agents.suite_eval import run_suite
     from agents.suites import Episode, suite
 
     episodes = [Episode(e.name, e.seed, {**e.options, "plant": PLANT}, e.hard)
                 for e in suite("test") if e.name in SUITE_EPISODES]
-    results = run_suite(episodes, list(_candidates(["A4"], [str(AGENT)])), SUITE_DURATION_S, progress=False)
+    results = run_suite(episodes, list(build_candidates(["A4"], [str(AGENT)])), SUITE_DURATION_S, progress=False)
     return _exact(results)
 
 
