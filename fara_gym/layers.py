@@ -17,11 +17,20 @@ write results (the episode loop against ``fara_gym.protocols``, the metrics, ato
 files); the application layer (CLI, reproduction, benchmark, figures) lives in the
 modules it names. ``tests/fara_gym/test_layers.py`` runs ``check`` on the source, lazy
 (function-level) imports included, and shows that an upward import fails it.
+
+An import is any reference to a module that ``check`` can read off the source: import
+statements, ``importlib.import_module``/``__import__``/``runpy.run_module`` of a constant
+name, Gymnasium entry-point strings ``"pkg.mod:attr"``, and the imports inside
+``exec``/``eval`` of a constant string (see ``_imports`` for what it cannot see). The one
+upward reference allowed is ``ALLOWED_UPWARD``: the core's registration of the agents'
+Gymnasium ids, by string. ``private_reads`` is the companion check that no module uses
+another's private (single-underscore) names.
 """
 
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 from typing import NamedTuple
 
@@ -79,21 +88,102 @@ def source_modules(root: str | Path) -> dict[str, Path]:
     return out
 
 
+# Calls whose first constant-string argument is a module name (``importlib.import_module``,
+# however imported or aliased, ``__import__``, ``runpy.run_module``).
+_IMPORT_CALLS = {"import_module", "__import__", "run_module"}
+# A Gymnasium entry point / ``pkgutil.resolve_name`` string: "pkg.mod:attr".
+_ENTRY_POINT = re.compile(r"^([A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*):[A-Za-z_][\w.]*$")
+
+# Upward references the table allows, each exact (importing module, target module,
+# attribute) of an entry-point string "target:attribute", with its reason. Nothing else
+# may point up, by import or by string. (Kept in three parts so that this table is not
+# itself an entry-point string.)
+ALLOWED_UPWARD = {
+    # fara_gym registers the agents' tasks so that `gym.make("FaraAT2Residual-v0")` works
+    # after `import fara_gym`; the entry point is a string, so fara_gym never imports
+    # agents at import time: Gymnasium imports agents.envs only when such an id is made.
+    ("fara_gym", "agents.envs", "make_residual"): "registers FaraAT2Residual-v0 (lazy, by string)",
+    ("fara_gym", "agents.envs", "make_pure"): "registers FaraAT2Pure-v0 (lazy, by string)",
+}
+
+
+def _call_name(func: ast.AST) -> str | None:
+    if isinstance(func, ast.Name):
+        return func.id
+    if isinstance(func, ast.Attribute):
+        return func.attr
+    return None
+
+
+def _docstrings(tree: ast.AST) -> set[int]:
+    """ids of the docstring constants of ``tree`` (prose, not references)."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+                out.add(id(body[0].value))
+    return out
+
+
 def _imports(tree: ast.AST, module: str, is_package: bool, known: set[str]):
-    """(line, imported module) for every import statement anywhere in ``tree``."""
+    """(line, imported module, entry-point string or None) for every reference to a module
+    anywhere in ``tree``: import statements (also inside functions and ``if TYPE_CHECKING:``),
+    ``importlib.import_module("m")`` under any alias, ``__import__("m")``,
+    ``runpy.run_module("m")``, every non-docstring string ``"pkg.mod:attr"`` (a Gymnasium
+    ``entry_point=`` / ``vector_entry_point=``, also when it sits in a tuple that a loop
+    passes to ``register``), and the imports inside ``exec``/``eval`` of a constant string.
+
+    What it cannot see: a module name computed at run time (``import_module(name)`` with
+    a variable, string concatenation), ``sys.modules[...]`` look-ups and writes, and
+    ``exec``/``eval``/``compile`` of a non-constant string."""
     package = module if is_package else module.rpartition(".")[0]
-    for node in ast.walk(tree):  # every statement, also inside functions and `if TYPE_CHECKING:`
+    prose = _docstrings(tree)
+    aliases = {"import_module", "__import__", "run_module"}
+    for node in ast.walk(tree):  # `from importlib import import_module as im` binds `im`
+        if isinstance(node, ast.ImportFrom) and node.module in ("importlib", "runpy", "builtins"):
+            aliases |= {a.asname for a in node.names if a.name in _IMPORT_CALLS and a.asname}
+
+    def resolve(level: int, base: str) -> str:
+        if not level:
+            return base
+        anchor = package.split(".")[: len(package.split(".")) - level + 1]
+        return ".".join(anchor + ([base] if base else []))
+
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
-                yield node.lineno, alias.name
+                yield node.lineno, alias.name, None
         elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:  # relative: resolve against this module's package
-                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
-                base = ".".join(anchor + ([base] if base else []))
+            base = resolve(node.level, node.module or "")
             for alias in node.names:
                 sub = f"{base}.{alias.name}"
-                yield node.lineno, sub if sub in known else base
+                yield node.lineno, sub if sub in known else base, None
+        elif isinstance(node, ast.Call):
+            name = _call_name(node.func)
+            first = node.args[0] if node.args else None
+            if (name in aliases and isinstance(first, ast.Constant) and isinstance(first.value, str)):
+                target = first.value
+                level = len(target) - len(target.lstrip("."))
+                if level:  # import_module("..m", "pkg"): relative to its package argument
+                    anchor = _const_str(node.args[1] if len(node.args) > 1 else next(
+                        (k.value for k in node.keywords if k.arg == "package"), None)) or package
+                    parts = anchor.split(".")[: len(anchor.split(".")) - level + 1]
+                    target = ".".join(parts + [target.lstrip(".")])
+                yield node.lineno, target, None
+            elif (name in ("exec", "eval") and isinstance(first, ast.Constant)
+                  and isinstance(first.value, str)):
+                try:
+                    inner = ast.parse(first.value)
+                except SyntaxError:
+                    continue
+                for _, imported, entry in _imports(inner, module, is_package, known):
+                    yield node.lineno, imported, entry
+        elif (isinstance(node, ast.Constant) and isinstance(node.value, str)
+              and id(node) not in prose):
+            match = _ENTRY_POINT.match(node.value)
+            if match:
+                yield node.lineno, match.group(1), node.value
 
 
 def check(root: str | Path) -> list[Violation]:
@@ -109,8 +199,12 @@ def check(root: str | Path) -> list[Violation]:
             found.append(Violation(module, 0, module, "module is in no layer of fara_gym.layers.LAYERS"))
             continue
         tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-        for line, imported in _imports(tree, module, path.name == "__init__.py", known):
+        for line, imported, entry in _imports(tree, module, path.name == "__init__.py", known):
             top = imported.split(".")[0]
+            if entry is not None and top not in tops:
+                continue  # "x:y" naming no project module: not a reference to the layers
+            if entry is not None and (module, *entry.split(":", 1)) in ALLOWED_UPWARD:
+                continue
             if top in tops:
                 target = layer_of(imported)
                 if target is None or _RANK[target] > _RANK[layer]:
@@ -145,18 +239,73 @@ def _is_super_call(node: ast.AST) -> bool:
             and node.func.id == "super")
 
 
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__") and name not in _PUBLIC_UNDERSCORED
+
+
+def _own(node: ast.AST) -> bool:
+    """``self``, ``cls`` or ``super()``: an object reading its own attributes."""
+    return (isinstance(node, ast.Name) and node.id in ("self", "cls")) or _is_super_call(node)
+
+
+def _const_str(node: ast.AST | None) -> str | None:
+    return node.value if isinstance(node, ast.Constant) and isinstance(node.value, str) else None
+
+
+def _private_refs(tree: ast.AST, module: str, is_package: bool, known: set[str]):
+    """(line, text) for every reference in ``tree`` to another object's private name."""
+    package = module if is_package else module.rpartition(".")[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute):  # x._name
+            if _private(node.attr) and not _own(node.value):
+                yield node.lineno, node.attr, ast.unparse(node)
+        elif isinstance(node, ast.ImportFrom):  # from m import _name
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(anchor + ([base] if base else []))
+            for alias in node.names:
+                if _private(alias.name) and f"{base}.{alias.name}" not in known and base != module:
+                    yield node.lineno, alias.name, f"from {base} import {alias.name}"
+        elif isinstance(node, ast.Call):
+            name = _call_name(node.func)
+            args = node.args
+            if name in ("getattr", "setattr", "hasattr", "delattr") and len(args) >= 2:
+                attr = _const_str(args[1])
+                if attr is not None and _private(attr) and not _own(args[0]):
+                    yield node.lineno, attr, ast.unparse(node)
+            elif name in ("attrgetter", "methodcaller"):
+                for arg in args if name == "attrgetter" else args[:1]:
+                    path = _const_str(arg) or ""
+                    hit = next((part for part in path.split(".") if _private(part)), None)
+                    if hit:
+                        yield node.lineno, hit, ast.unparse(node)
+        elif isinstance(node, ast.Subscript):  # vars(x)["_name"], x.__dict__["_name"]
+            key, holder = _const_str(node.slice), node.value
+            if key is None or not _private(key):
+                continue
+            if (isinstance(holder, ast.Call) and _call_name(holder.func) == "vars"
+                    and holder.args and not _own(holder.args[0])):
+                yield node.lineno, key, ast.unparse(node)
+            elif (isinstance(holder, ast.Attribute) and holder.attr == "__dict__"
+                  and not _own(holder.value)):
+                yield node.lineno, key, ast.unparse(node)
+
+
 def private_reads(root: str | Path) -> list[Violation]:
-    """Every ``x._name`` in the source where ``x`` is not ``self`` or ``cls``: a module
-    reading another object's private attribute instead of a public contract."""
+    """Every reference in the source to another object's or module's private (single
+    underscore, not dunder) name: ``x._name`` where ``x`` is not ``self``/``cls``/``super()``,
+    ``from m import _name`` from another module, ``getattr``/``setattr``/``hasattr``/``delattr``
+    of a constant private name on another object, ``vars(x)["_name"]``,
+    ``x.__dict__["_name"]``, ``operator.attrgetter("a._name")`` / ``methodcaller("_name")``:
+    a module using another's internals instead of a public contract. Only the pairs of
+    ``THIRD_PARTY_INTERNALS`` pass. Not seen: names computed at run time."""
     found = []
-    for module, path in source_modules(root).items():
+    modules = source_modules(root)
+    known = set(modules)
+    for module, path in modules.items():
         tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-        for node in ast.walk(tree):
-            if (isinstance(node, ast.Attribute) and node.attr.startswith("_")
-                    and not node.attr.startswith("__") and node.attr not in _PUBLIC_UNDERSCORED
-                    and not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"))
-                    and not _is_super_call(node.value)
-                    and (module, node.attr) not in THIRD_PARTY_INTERNALS):
-                found.append(Violation(module, node.lineno, f"{ast.unparse(node)}",
-                                       "reads a private attribute of another object"))
+        for line, name, text in _private_refs(tree, module, path.name == "__init__.py", known):
+            if (module, name) not in THIRD_PARTY_INTERNALS:
+                found.append(Violation(module, line, text, "reads a private attribute of another object"))
     return found

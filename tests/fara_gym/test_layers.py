@@ -1,6 +1,8 @@
 """The layers import only downward: the table is ``fara_gym.layers.LAYERS``, the check
 scans every import statement of the source with ``ast`` (function-level lazy imports and
-``TYPE_CHECKING`` blocks included), and the checker is shown to catch an upward import."""
+``TYPE_CHECKING`` blocks included) and every import by string (importlib, ``__import__``,
+runpy, Gymnasium entry points, ``exec``/``eval`` of a constant), and the checker is shown to
+catch each form of an upward import; likewise for reads of another module's private names."""
 
 from __future__ import annotations
 
@@ -51,11 +53,30 @@ def _append(path: Path, code: str) -> None:
     ("controllers/atdc.py", "def _f():\n    import torch", "torch"),
     ("controllers/laws.py", "import pybullet as pb", "pybullet"),
     ("fara_gym/model.py", "from stable_baselines3 import SAC", "stable_baselines3"),
+    # importlib, plain and aliased, relative to its package argument; __import__; runpy.
+    ("controllers/base.py", "import importlib\ndef _f():\n    return importlib.import_module('agents')", "agents"),
+    ("fara_gym/env.py", "from importlib import import_module as im\ndef _f():\n    return im('fara_gym.cli')",
+     "fara_gym.cli"),
+    ("agents/train.py", "import importlib\nimportlib.import_module('.cli', package='fara_gym')", "fara_gym.cli"),
+    ("fara_gym/model.py", "def _f():\n    return __import__('agents.train')", "agents.train"),
+    ("agents/study.py", "import runpy\nrunpy.run_module('scripts.bench')", "scripts.bench"),
+    # Gymnasium entry points: keyword strings, and a string a loop passes to register.
+    ("fara_gym/spaces.py", "import gymnasium as gym\ngym.register(id='X-v0', entry_point='agents.envs:Foo')",
+     "agents.envs"),
+    ("controllers/smc.py", "from gymnasium import register\n"
+     "register(id='X-v0', entry_point='fara_gym.env:FaraAT2Env', vector_entry_point='agents.envs:Vec')",
+     "agents.envs"),
+    ("fara_gym/batch.py", "for _e in ('fara_gym.cli:main',):\n    pass", "fara_gym.cli"),
+    # The allowlist is exact: the same module registering another agents entry fails.
+    ("fara_gym/__init__.py", "register(id='Other-v0', entry_point='agents.envs:make_other')", "agents.envs"),
+    # exec / eval of a constant string that imports.
+    ("controllers/laws.py", "exec('import torch')", "torch"),
+    ("controllers/observers.py", "def _f():\n    return eval('__import__(\"agents\")')", "agents"),
 ])
 def test_an_upward_import_fails_the_check(tree, module, code, imported):
     _append(tree / module, code)
     violations = layers.check(tree)
-    name = module[:-3].replace("/", ".")
+    name = module[:-3].replace("/", ".").removesuffix(".__init__")
     assert [(v.module, v.imported) for v in violations] == [(name, imported)], violations
     assert "may not import" in violations[0].reason
 
@@ -78,9 +99,53 @@ def test_importing_controllers_or_the_model_loads_no_simulator_or_learning_libra
     assert out == ["[]", "True False"], out
 
 
-def test_no_module_reads_another_objects_private_attribute(tree):
+def test_the_allowed_upward_entry_points_are_the_registered_ones():
+    # fara_gym/__init__.py registers the agents' tasks by string (so it never imports
+    # agents); without the allowlist entries exactly those two strings fail the check.
+    import fara_gym  # noqa: F401  (registers)
+    from gymnasium.envs.registration import registry
+
+    allowed = {(m, f"{t}:{a}") for m, t, a in layers.ALLOWED_UPWARD}
+    assert allowed == {("fara_gym", registry[i].entry_point) for i in ("FaraAT2Residual-v0", "FaraAT2Pure-v0")}
+
+
+def test_without_the_allowlist_the_registrations_fail(monkeypatch):
+    monkeypatch.setattr(layers, "ALLOWED_UPWARD", {})
+    assert {(v.module, v.imported) for v in layers.check(ROOT)} == {("fara_gym", "agents.envs")}
+
+
+def test_no_module_reads_another_objects_private_attribute():
     violations = layers.private_reads(ROOT)
     assert not violations, "\n".join(map(str, violations))
-    _append(tree / "agents/wrappers.py", "def _peek(policy):\n    return policy.observer._q")
-    assert [(v.module, v.imported) for v in layers.private_reads(tree)] == [
-        ("agents.wrappers", "policy.observer._q")]
+
+
+@pytest.mark.parametrize("module, code, text", [
+    ("agents/wrappers.py", "def _peek(policy):\n    return policy.observer._q", "policy.observer._q"),
+    ("fara_gym/batch.py", "from fara_gym.model import _secret", "from fara_gym.model import _secret"),
+    ("agents/study.py", "def _f():\n    from .evaluate import _hidden, run_episode",
+     "from agents.evaluate import _hidden"),
+    ("agents/wrappers.py", "def _peek(p):\n    return getattr(p, '_q')", "getattr(p, '_q')"),
+    ("agents/wrappers.py", "def _poke(p):\n    setattr(p.observer, '_q', 0)", "setattr(p.observer, '_q', 0)"),
+    ("agents/wrappers.py", "def _has(p):\n    return hasattr(p, '_q')", "hasattr(p, '_q')"),
+    ("agents/wrappers.py", "def _peek(p):\n    return vars(p)['_q']", "vars(p)['_q']"),
+    ("agents/wrappers.py", "def _peek(p):\n    return p.__dict__['_q']", "p.__dict__['_q']"),
+    ("agents/wrappers.py", "import operator\nPEEK = operator.attrgetter('observer._q')",
+     "operator.attrgetter('observer._q')"),
+    ("agents/wrappers.py", "from operator import methodcaller\nRUN = methodcaller('_step', 1)",
+     "methodcaller('_step', 1)"),
+])
+def test_a_private_read_fails_the_check(tree, module, code, text):
+    _append(tree / module, code)
+    name = module[:-3].replace("/", ".")
+    assert [(v.module, v.imported) for v in layers.private_reads(tree)] == [(name, text)]
+
+
+def test_own_and_dunder_names_are_not_private_reads(tree):
+    _append(tree / "agents/wrappers.py", "\n".join((
+        "from fara_gym import __version__",
+        "class _Own:",
+        "    def f(self, p):",
+        "        return (getattr(self, '_q'), vars(self)['_q'], self.__dict__['_q'], hasattr(cls, '_q'),",
+        "                getattr(p, '__name__'), p.__dict__['__doc__'], super()._q)",
+    )))
+    assert layers.private_reads(tree) == []
