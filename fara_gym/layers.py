@@ -201,8 +201,6 @@ def check(root: str | Path) -> list[Violation]:
         tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
         for line, imported, entry in _imports(tree, module, path.name == "__init__.py", known):
             top = imported.split(".")[0]
-            if entry is not None and top not in tops:
-                continue  # "x:y" naming no project module: not a reference to the layers
             if entry is not None and (module, *entry.split(":", 1)) in ALLOWED_UPWARD:
                 continue
             if top in tops:

@@ -71,6 +71,7 @@ def _append(path: Path, code: str) -> None:
     ("fara_gym/__init__.py", "register(id='Other-v0', entry_point='agents.envs:make_other')", "agents.envs"),
     # exec / eval of a constant string that imports.
     ("controllers/laws.py", "exec('import torch')", "torch"),
+    ("controllers/atdc.py", "POLICY = 'stable_baselines3.sac:SAC'", "stable_baselines3.sac"),
     ("controllers/observers.py", "def _f():\n    return eval('__import__(\"agents\")')", "agents"),
 ])
 def test_an_upward_import_fails_the_check(tree, module, code, imported):
