@@ -331,9 +331,12 @@ def main(argv: list[str] | None = None) -> int:
     keeps its traceback. ``--debug`` (or ``FARA_GYM_DEBUG=1``) shows the traceback always.
     """
     parser = build_parser()
-    args, extra = parser.parse_known_args(argv)
-    if extra:  # named by the subcommand's parser, as its other errors are
-        parser.commands[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
+    try:
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # named by the subcommand's parser, as its other errors are
+            parser.commands[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
+    except SystemExit as exc:  # a parser error (its one line is printed), --help, --version
+        return exc.code if isinstance(exc.code, int) else 0 if exc.code is None else 2
     debug = args.debug or bool(os.environ.get("FARA_GYM_DEBUG"))
     try:
         _preflight(args)

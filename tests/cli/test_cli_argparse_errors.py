@@ -46,6 +46,7 @@ BAD = {
         (["--env-kwargs"], "expected at least one argument"),
     ],
     "bench": [
+        (["--quick=yes"], "--quick: ignored explicit argument 'yes'"),
         (["--quick", "3"], "unrecognized arguments: 3"),
     ],
 }
@@ -63,9 +64,7 @@ def test_every_parser_error_is_one_line_exit_2_and_writes_nothing(cmd, flags, ma
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "out"
     argv = [cmd, "--out", str(out), *flags]
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert exc.value.code == 2
+    assert main(argv) == 2  # the console script exits with main's return value
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1, captured.err
@@ -83,9 +82,7 @@ def test_every_parser_error_is_one_line_exit_2_and_writes_nothing(cmd, flags, ma
 def test_top_level_and_missing_argument_errors_are_one_line(argv, match, tmp_path, capsys,
                                                             monkeypatch):
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert exc.value.code == 2
+    assert main(argv) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and match in lines[0], lines
     assert _tree(tmp_path) == set()
@@ -93,7 +90,5 @@ def test_top_level_and_missing_argument_errors_are_one_line(argv, match, tmp_pat
 
 def test_help_and_version_still_exit_0(capsys):
     for argv in (["--help"], ["reproduce", "--help"], ["--version"]):
-        with pytest.raises(SystemExit) as exc:
-            main(argv)
-        assert exc.value.code == 0
+        assert main(argv) == 0
     assert "usage:" in capsys.readouterr().out
