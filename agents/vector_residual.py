@@ -27,7 +27,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.config import ResidualConfig
 from agents.wrappers import FEATURE_DIMS, LOG_ERROR_FLOOR
+from fara_gym.kernels import INFO
 from fara_gym.spaces import OBS
+
+_ERROR, _TORQUE = INFO.slice("tracking_error"), INFO.slice("applied_torque")
 
 
 def agent_features_batch(obs: NDArray, base_torque: NDArray, scale: NDArray,
@@ -140,6 +143,9 @@ class ResidualVectorEnv(VectorEnv):
         self._base_tau = np.zeros((n, 3))
         self._last_residual = np.zeros((n, 3))
         self._start = np.ones(n, dtype=bool)
+        # The vector env itself (no wrapper of it to honour): its physics steps are taken
+        # with FaraAT2VectorEnv.substep (the same step, its info built only when returned).
+        self._direct = venv is inner and hasattr(inner, "substep")
 
     def get_attr(self, name: str) -> tuple[Any, ...]:
         """``name`` of every arm (``torque_limit``, ``nominal_model``, ``dt``, …)."""
@@ -262,32 +268,46 @@ class ResidualVectorEnv(VectorEnv):
                 tau = self._base_tau + res
             else:
                 tau = self.scale * a
-            new_obs, reward, term, trunc, info = self.venv.step(tau / self.torque_limit)
+            if self._direct:
+                # The vector env's own step, without the info dict of every substep: the
+                # core's info columns are read here, and the dict is built only for the
+                # substeps whose info is returned (an arm's last one).
+                new_obs, reward, term, trunc, core = self.inner.substep(tau / self.torque_limit)
+                tracking_error, applied = core[:, _ERROR], core[:, _TORQUE]
+                info = None
+            else:
+                new_obs, reward, term, trunc, info = self.venv.step(tau / self.torque_limit)
+                tracking_error, applied = info["tracking_error"], info["applied_torque"]
             if shaping:  # as RewardShaping: reward + (−w Σa²) + (−w' Σ log10(1 + |e|/1e-7)) + end
                 log_term = -self.log_error_weight * np.sum(
-                    np.log10(1.0 + np.abs(info["tracking_error"]) / LOG_ERROR_FLOOR), axis=1)
+                    np.log10(1.0 + np.abs(tracking_error) / LOG_ERROR_FLOOR), axis=1)
                 end = np.where(term, -self.termination_penalty, 0.0)
                 reward = reward + penalty + log_term + end
+            ended = term | trunc
             if live.all():  # the common case: whole rows, no masks
                 total += reward
-                errors[j] = info["tracking_error"]
-                torques[j] = info["applied_torque"]
+                errors[j] = tracking_error
+                torques[j] = applied
                 obs[:] = new_obs
             else:
                 total[live] += reward[live]
-                errors[j, live] = info["tracking_error"][live]
-                torques[j, live] = info["applied_torque"][live]
+                errors[j, live] = tracking_error[live]
+                torques[j, live] = applied[live]
                 obs[live] = new_obs[live]
-            ended = live & (term | trunc)
-            terminated |= ended & term
-            truncated |= ended & trunc
-            live &= ~ended
-            if not live.any():
+                ended &= live
+            any_ended = ended.any()
+            if any_ended:
+                terminated |= ended & term
+                truncated |= ended & trunc
+                live &= ~ended
+            last = j == repeat - 1 or (any_ended and not live.any())
+            if info is None and (any_ended or last):
+                info = self.inner.substep_info(term)
+            if last:
                 break
-            if ended.any():
+            if any_ended:
                 early_ends.append((ended, info))
-            if j < repeat - 1:
-                self._base_torque(obs, live)
+            self._base_torque(obs, live)
         # Each arm's info of its last substep: the final substep's, patched for the arms
         # that ended before it.
         last_info = {k: v for k, v in info.items() if not k.startswith("_")}

@@ -183,16 +183,8 @@ class FaraAT2VectorEnv(VectorEnv):
         bad = batch.step(a)
         if bad >= 0:
             raise ValueError(f"actions[{bad}] must be finite (no NaN or inf), got {a[bad]}")
-        terminated = batch.code != 0
-        truncated = batch.truncated.copy()
-        if self.max_episode_steps is not None:
-            truncated |= batch.k >= self.max_episode_steps
-        reward = batch.info[:, INFO.reward].copy()
-        infos: dict[str, Any] = batch.info_dict()
-        reasons = np.full(n, "", dtype=object)
-        for i in np.flatnonzero(terminated):
-            reasons[i] = batch.reason(i)
-        infos["termination_reason"] = reasons
+        terminated, truncated, reward = self._outcome()
+        infos = self._step_info(terminated)
         stepped = self._all
         if resetting is not None and resetting.any():
             stepped = ~resetting
@@ -203,13 +195,8 @@ class FaraAT2VectorEnv(VectorEnv):
             for key in _STEP_KEYS:
                 infos[key][resetting] = "" if key == "termination_reason" else 0
             infos["time"][resetting] = 0.0
-        for key in _STEP_KEYS:
-            infos["_" + key] = stepped
-        infos["_time"] = self._all
-        obs = batch.obs.copy()
-        if terminated.any():  # as the single env: a run-away arm's last observation clipped
-            obs[terminated] = np.clip(obs[terminated], self.observation_space.low[terminated],
-                                      self.observation_space.high[terminated])
+        self._set_masks(infos, stepped)
+        obs = self._observation(terminated)
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
             final_obs = np.full(n, None, dtype=object)
@@ -222,6 +209,72 @@ class FaraAT2VectorEnv(VectorEnv):
                          _final_info=done.copy())
         self._autoreset = done
         return obs, reward, terminated, truncated, infos
+
+    # ------------------------------------------------------------------ one physics step
+    def substep(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+        """``step`` without building ``info``, for a caller that composes several physics
+        steps per step of its own (``agents.vector_residual.ResidualVectorEnv``): only with
+        ``autoreset_mode=DISABLED``, where ``step`` resets nothing, so that ``step(a)``'s
+        (obs, reward, terminated, truncated) are these, bit for bit, and its ``info`` is
+        ``substep_info(terminated)`` called before the next step.
+
+        Args:
+            actions: (N, 3) normalised torques, as ``step``'s.
+
+        Returns:
+            obs (N, 19), reward (N,), terminated (N,), truncated (N,) (fresh arrays), and
+            the core's info buffer (N, ``kernels.INFO.size``) [columns named by
+            ``kernels.INFO``]: a view the next step overwrites (read it, do not keep it).
+        """
+        if self.autoreset_mode != AutoresetMode.DISABLED:
+            raise RuntimeError("substep() needs autoreset_mode=DISABLED (it resets no arm)")
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        a = self._check_actions(actions)
+        bad = self._batch.step(a)
+        if bad >= 0:
+            raise ValueError(f"actions[{bad}] must be finite (no NaN or inf), got {a[bad]}")
+        terminated, truncated, reward = self._outcome()
+        return self._observation(terminated), reward, terminated, truncated, self._batch.info
+
+    def substep_info(self, terminated: NDArray) -> dict[str, Any]:
+        """The ``info`` that ``step`` returns for the latest ``substep`` (whose
+        ``terminated`` this is): fresh arrays, every arm marked as stepped."""
+        infos = self._step_info(terminated)
+        self._set_masks(infos, self._all)
+        return infos
+
+    def _outcome(self) -> tuple[NDArray, NDArray, NDArray]:
+        """terminated, truncated, reward (N,) of the core's latest step (fresh arrays)."""
+        batch = self._batch
+        terminated = batch.code != 0
+        truncated = batch.truncated.copy()
+        if self.max_episode_steps is not None:
+            truncated |= batch.k >= self.max_episode_steps
+        return terminated, truncated, batch.info[:, INFO.reward].copy()
+
+    def _step_info(self, terminated: NDArray) -> dict[str, Any]:
+        """The info fields of the core's latest step (fresh arrays), without the masks."""
+        batch = self._batch
+        infos: dict[str, Any] = batch.info_dict()
+        reasons = np.full(self.num_envs, "", dtype=object)
+        for i in np.flatnonzero(terminated):
+            reasons[i] = batch.reason(i)
+        infos["termination_reason"] = reasons
+        return infos
+
+    def _set_masks(self, infos: dict[str, Any], stepped: NDArray) -> None:
+        for key in _STEP_KEYS:
+            infos["_" + key] = stepped
+        infos["_time"] = self._all
+
+    def _observation(self, terminated: NDArray) -> NDArray:
+        """Every arm's observation (N, 19) after the core's latest step (a fresh array)."""
+        obs = self._batch.obs.copy()
+        if terminated.any():  # as the single env: a run-away arm's last observation clipped
+            obs[terminated] = np.clip(obs[terminated], self.observation_space.low[terminated],
+                                      self.observation_space.high[terminated])
+        return obs
 
     def _reset_arm(self, i: int, q0: NDArray | None = None) -> NDArray:
         # Recorded so that a resumed training run can redo this reset exactly

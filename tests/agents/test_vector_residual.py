@@ -142,6 +142,73 @@ def test_the_residual_vector_env_needs_disabled_autoreset_and_valid_options():
     venv.close()
 
 
+def _assert_same_info(a, b, where):
+    assert a.keys() == b.keys(), where
+    for key in a:
+        if isinstance(a[key], dict):
+            _assert_same_info(a[key], b[key], f"{where}[{key}]")
+        elif isinstance(a[key], np.ndarray) and a[key].dtype == object:
+            assert len(a[key]) == len(b[key]), (where, key)
+            for x, y in zip(a[key], b[key]):  # final_obs rows (None for arms that ran on)
+                np.testing.assert_array_equal(x, y, err_msg=f"{where}[{key}]")
+        else:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=f"{where}[{key}]")
+
+
+@pytest.mark.parametrize("mode", ["residual", "pure"])
+def test_the_direct_substeps_return_the_vector_env_steps_infos(mode):
+    # Over the vector env itself ResidualVectorEnv takes FaraAT2VectorEnv.substep (info
+    # built only for the substeps it returns); over a wrapper of it, each wrapped step with
+    # its info. Every returned value and info, final_info of arms that ended inside an
+    # agent step included, must be the same.
+    import gymnasium as gym
+
+    wrapper = DESIGN if mode == "residual" else {"scale": 300.0}
+    runs = []
+    for wrap in (False, True):
+        inner = FaraAT2VectorEnv(num_envs=len(OPTIONS), arm_options=OPTIONS,
+                                 autoreset_mode="Disabled")
+        venv = ResidualVectorEnv(gym.vector.VectorWrapper(inner) if wrap else inner,
+                                 mode=mode, config=ResidualConfig(**wrapper))
+        assert venv._direct is not wrap
+        rec = [venv.reset(seed=3)[0]]
+        actions = np.random.default_rng(0).uniform(-1, 1, size=(40, len(OPTIONS), 3))
+        rec += [venv.step(a) for a in actions]
+        venv.close()
+        runs.append(rec)
+    direct, wrapped = runs
+    np.testing.assert_array_equal(direct[0], wrapped[0])
+    ended = 0
+    for k, (a, b) in enumerate(zip(direct[1:], wrapped[1:])):
+        for x, y in zip(a[:4], b[:4]):
+            np.testing.assert_array_equal(x, y)
+        _assert_same_info(a[4], b[4], f"step {k}")
+        ended += "final_info" in a[4]
+    assert ended >= 10  # arm 0's 15.5 ms episodes end inside agent steps
+
+
+def test_substep_needs_disabled_autoreset_and_is_step_without_info():
+    venv = FaraAT2VectorEnv(num_envs=2)
+    venv.reset(seed=0)
+    with pytest.raises(RuntimeError, match="DISABLED"):
+        venv.substep(np.zeros((2, 3)))
+    venv.close()
+    a = np.random.default_rng(4).uniform(-1, 1, size=(20, 2, 3))
+    one, two = (FaraAT2VectorEnv(num_envs=2, autoreset_mode="Disabled",
+                                 arm_options=[{}, {"max_velocity": 0.3}]) for _ in range(2))
+    one.reset(seed=1)
+    two.reset(seed=1)
+    for k in range(20):
+        obs, reward, term, trunc, info = one.step(a[k])
+        obs2, reward2, term2, trunc2, _ = two.substep(a[k])
+        for x, y in ((obs, obs2), (reward, reward2), (term, term2), (trunc, trunc2)):
+            np.testing.assert_array_equal(x, y)
+        _assert_same_info(info, two.substep_info(term2), f"step {k}")
+    assert term.any()  # the 0.3 rad/s arm diverged: its termination_reason was compared
+    one.close()
+    two.close()
+
+
 def test_sb3_adapter_matches_dummy_vec_env():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import DummyVecEnv
