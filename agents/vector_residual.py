@@ -143,6 +143,8 @@ class ResidualVectorEnv(VectorEnv):
         self._base_tau = np.zeros((n, 3))
         self._last_residual = np.zeros((n, 3))
         self._start = np.ones(n, dtype=bool)
+        self._every = np.ones(n, dtype=bool)  # the write mask of a call for every arm
+        self._every.flags.writeable = False
         # The vector env itself (no wrapper of it to honour): its physics steps are taken
         # with FaraAT2VectorEnv.substep (the same step, its info built only when returned).
         self._direct = venv is inner and hasattr(inner, "substep")
@@ -156,8 +158,9 @@ class ResidualVectorEnv(VectorEnv):
         self.inner.restore_reset_rng(i, state)
 
     # ------------------------------------------------------------------ base controller
-    def _base_torque(self, obs: NDArray, write: NDArray) -> None:
-        """One base-controller call per group for every arm; τ_base kept for ``write``.
+    def _base_torque(self, obs: NDArray, write: NDArray | None = None) -> None:
+        """One base-controller call per group for every arm; τ_base kept for ``write``
+        (n,) (None: every arm).
 
         Every arm's controller slot advances once per call, so each call must be the one
         the single-env wrapper would make for each arm still in its episode. Arms whose
@@ -176,7 +179,9 @@ class ResidualVectorEnv(VectorEnv):
             else:
                 hidden = ~self._start
                 obs[hidden, OBS.torque] -= self._last_residual[hidden]
-        if self._one_group and write.all():
+        if write is None:
+            write = self._every
+        if self._one_group and write is self._every:
             action, _ = self._bases[0].predict(obs, episode_start=self._start)
             np.multiply(action, self.torque_limit, out=self._base_tau)
             self._start[:] = False
@@ -207,8 +212,18 @@ class ResidualVectorEnv(VectorEnv):
                 res = res * gate
             else:
                 res = res * np.minimum(1.0, e / self.gate_error)
-        if zero is not None and zero.all():
-            return np.zeros_like(res)  # nothing to map (the shipped design's first 1.5 s)
+        if zero is not None:
+            if zero.all():
+                return np.zeros_like(res)  # nothing to map (the shipped design's first 1.5 s)
+            if not zero.any():
+                zero = None
+        if self.residual_space != "torque" and self._one_group and zero is None:
+            # Every arm mapped by the one nominal model: whole arrays, no gather or scatter
+            # (row by row the same operations as the loop below).
+            w_nom = self._group_models[0].mass_matrix(obs[:, OBS.q])
+            if self.residual_space == "decoupled":
+                res = res * np.diagonal(np.linalg.inv(w_nom), axis1=-2, axis2=-1)
+            return (w_nom @ res[..., None])[..., 0]
         if self.residual_space != "torque":
             out = np.zeros_like(res)
             for idx, model in zip(self._groups, self._group_models):  # Ŵ of each group's arms
@@ -222,7 +237,7 @@ class ResidualVectorEnv(VectorEnv):
                     r = r * np.diagonal(np.linalg.inv(w_nom), axis1=-2, axis2=-1)
                 out[idx] = (w_nom @ r[..., None])[..., 0]
             res = out
-        if zero is not None and zero.any():
+        if zero is not None:
             res[zero] = 0.0
         return res
 
@@ -235,7 +250,7 @@ class ResidualVectorEnv(VectorEnv):
         self._obs[:] = obs
         self._start[:] = True
         self._last_residual[:] = 0.0
-        self._base_torque(self._obs, np.ones(self.num_envs, dtype=bool))
+        self._base_torque(self._obs)
         return agent_features_batch(self._obs, self._base_tau, self.scale, self.features), info
 
     def step(self, actions: ArrayLike):
@@ -245,6 +260,7 @@ class ResidualVectorEnv(VectorEnv):
             raise ValueError(f"actions must be a finite array of shape ({n}, 3), got {actions!r}")
         a = np.clip(a, -1.0, 1.0)
         live = np.ones(n, dtype=bool)
+        all_live = True  # live.all(), kept as a flag: it only changes when an arm ends
         total = np.zeros(n)
         terminated = np.zeros(n, dtype=bool)
         truncated = np.zeros(n, dtype=bool)
@@ -261,7 +277,7 @@ class ResidualVectorEnv(VectorEnv):
                 res = self._residual(obs, a)
                 if self._filter_gain != 1.0:  # the low-pass of ResidualAction, from its last value
                     res = self._last_residual + self._filter_gain * (res - self._last_residual)
-                if live.all():
+                if all_live:
                     self._last_residual[:] = res
                 else:
                     self._last_residual[live] = res[live]
@@ -279,16 +295,19 @@ class ResidualVectorEnv(VectorEnv):
                 new_obs, reward, term, trunc, info = self.venv.step(tau / self.torque_limit)
                 tracking_error, applied = info["tracking_error"], info["applied_torque"]
             if shaping:  # as RewardShaping: reward + (−w Σa²) + (−w' Σ log10(1 + |e|/1e-7)) + end
-                log_term = -self.log_error_weight * np.sum(
-                    np.log10(1.0 + np.abs(tracking_error) / LOG_ERROR_FLOOR), axis=1)
+                log_term = -self.log_error_weight * (
+                    np.log10(1.0 + np.abs(tracking_error) / LOG_ERROR_FLOOR).sum(axis=1))
                 end = np.where(term, -self.termination_penalty, 0.0)
                 reward = reward + penalty + log_term + end
             ended = term | trunc
-            if live.all():  # the common case: whole rows, no masks
+            if all_live:  # the common case: whole rows, no masks
                 total += reward
                 errors[j] = tracking_error
                 torques[j] = applied
-                obs[:] = new_obs
+                if self._direct:
+                    obs = new_obs  # a fresh array of the vector env's, no one else's
+                else:
+                    obs[:] = new_obs
             else:
                 total[live] += reward[live]
                 errors[j, live] = tracking_error[live]
@@ -300,6 +319,7 @@ class ResidualVectorEnv(VectorEnv):
                 terminated |= ended & term
                 truncated |= ended & trunc
                 live &= ~ended
+                all_live = False
             last = j == repeat - 1 or (any_ended and not live.any())
             if info is None and (any_ended or last):
                 info = self.inner.substep_info(term)
@@ -307,7 +327,7 @@ class ResidualVectorEnv(VectorEnv):
                 break
             if any_ended:
                 early_ends.append((ended, info))
-            self._base_torque(obs, live)
+            self._base_torque(obs, None if all_live else live)
         # Each arm's info of its last substep: the final substep's, patched for the arms
         # that ended before it.
         last_info = {k: v for k, v in info.items() if not k.startswith("_")}
@@ -331,7 +351,7 @@ class ResidualVectorEnv(VectorEnv):
         self._obs = obs
         # The last call of this agent step for the arms still running and the first of
         # the new episode for the arms just reset: one call per group for all.
-        self._base_torque(obs, np.ones(n, dtype=bool))
+        self._base_torque(obs)
         if done.any():
             features[done] = agent_features_batch(obs[done], self._base_tau[done], self.scale, self.features)
         if not done.all() and live.any():

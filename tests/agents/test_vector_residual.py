@@ -20,10 +20,17 @@ DESIGN = dict(action_repeat=10, scale=10.0, gate_error=0.001, action_penalty=0.0
               log_error_weight=0.1, hide_residual=True)
 
 
-def _batched(mode, wrapper, steps, actions):
-    venv = ResidualVectorEnv(FaraAT2VectorEnv(num_envs=len(OPTIONS), arm_options=OPTIONS,
+# The same without the arm of a nominal model of its own: one base-controller group, the
+# whole-array path of ResidualVectorEnv (no gather or scatter of arms).
+ONE_GROUP = [{"episode_length_s": 0.0155}, {"payload_mass": 10.0, "episode_length_s": 0.2},
+             {"disturbance_scale": 2.0}, {"max_velocity": 0.3}]
+
+
+def _batched(mode, wrapper, steps, actions, options=OPTIONS):
+    venv = ResidualVectorEnv(FaraAT2VectorEnv(num_envs=len(options), arm_options=options,
                                               autoreset_mode="Disabled"),
                              mode=mode, config=ResidualConfig(**wrapper))
+    assert venv._one_group is (options is ONE_GROUP)
     obs, _ = venv.reset(seed=3)
     rec = {"obs": [obs], "reward": [], "done": [], "final": []}
     for k in range(steps):
@@ -32,7 +39,7 @@ def _batched(mode, wrapper, steps, actions):
         rec["reward"].append(r)
         rec["done"].append(term | trunc)
         rec["final"].append([info["final_obs"][i] if "final_obs" in info and info["_final_obs"][i]
-                             else None for i in range(len(OPTIONS))])
+                             else None for i in range(len(options))])
     venv.close()
     return rec
 
@@ -78,6 +85,15 @@ def test_every_residual_option_is_batched_bit_for_bit(case, space):
     _compare_with_single_envs("residual", wrapper)
 
 
+@pytest.mark.parametrize("case", ["plain", "gate_floor=2e-4", "gate_floor=0.05", "all"])
+@pytest.mark.parametrize("space", ["decoupled", "acceleration", "torque"])
+def test_one_group_of_arms_is_batched_bit_for_bit(case, space):
+    # Arms of one nominal model: the base controller and the residual map over whole
+    # arrays, with the gate closing on some rows (the gather path) or on none.
+    wrapper = dict(DESIGN, residual_space=space, **OPTION_CASES.get(case, {}))
+    _compare_with_single_envs("residual", wrapper, ONE_GROUP)
+
+
 def test_the_options_change_the_batched_run():
     # The comparison above cannot pass by ignoring an option on both sides: each option
     # changes the batched rewards or observations (against the same design without it).
@@ -93,13 +109,13 @@ def test_the_options_change_the_batched_run():
     assert no_time["obs"][0].shape == (n, 18) and plain["obs"][0].shape == (n, 20)
 
 
-def _compare_with_single_envs(mode, wrapper):
-    steps, n = 40, len(OPTIONS)
+def _compare_with_single_envs(mode, wrapper, arms=OPTIONS):
+    steps, n = 40, len(arms)
     actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, n, 3))
-    batch = _batched(mode, wrapper, steps, actions)
+    batch = _batched(mode, wrapper, steps, actions, arms)
     done = np.array(batch["done"])
     assert done[:, 0].sum() >= 10 and done[:, 3].any()  # ends inside agent steps happened
-    for i, options in enumerate(OPTIONS):
+    for i, options in enumerate(arms):
         env = wrap_agent_env(FaraAT2Env(**options), mode, ResidualConfig(**wrapper))
         obs, _ = env.reset(seed=3 + i)
         obs_rec, rewards = [obs], []
