@@ -54,11 +54,8 @@ def load_hyperparams(algo: str, mode: str, path: str | Path | None = None,
         found = sorted(data) if isinstance(data, dict) else []
         raise ValueError(f"hyperparameter file {path} has no mapping for {env_id} (mode {mode!r}); "
                          f"its top-level keys are {found}")
-    cfg = TrainConfig.from_block(algo, mode, apply_overrides(data[env_id], overrides or []))
-    from agents.checkpoints import check_hyperparams
-
-    check_hyperparams({**cfg.algo_kwargs, "n_envs": cfg.n_envs})  # value ranges
-    return cfg
+    # TrainConfig checks the values' ranges itself (agents.config.HYPERPARAM_CHECKS).
+    return TrainConfig.from_block(algo, mode, apply_overrides(data[env_id], overrides or []))
 
 
 def make_env(scenario: str, mode: str, wrapper: dict | None = None, env_options: dict | None = None):
@@ -91,7 +88,7 @@ def _env_wrapper(spec: Any):
     return apply
 
 
-def _vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int, batched: bool = True,
+def build_vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int, batched: bool = True,
              log=print):
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
@@ -251,8 +248,8 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
 
     config = {"mode": mode, "algo": algo, "env_id": MODES[mode], "timesteps": timesteps,
               "seed": seed, "scenario": scenario, "hyperparams": block}
-    venv = _vec_env(scenario, cfg, seed, cfg.n_envs, batched, log=log)
-    eval_env = _vec_env(names[-1], cfg, seed + 1000, 1)
+    venv = build_vec_env(scenario, cfg, seed, cfg.n_envs, batched, log=log)
+    eval_env = build_vec_env(names[-1], cfg, seed + 1000, 1)
     normalize = cfg.normalize is not False
     if normalize:
         norm_kwargs = cfg.normalize if isinstance(cfg.normalize, dict) else {}

@@ -8,7 +8,7 @@ trajectory of ``FaraAT2Env(**o)`` reset with seed s, through resets and divergen
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -19,7 +19,8 @@ from numpy.typing import ArrayLike, NDArray
 from fara_gym.batch import ArmBatch
 from fara_gym.env import FaraAT2Env
 from fara_gym.kernels import INFO
-from fara_gym.validation import check_keys, check_vector3
+from fara_gym.validation import (SEED_MAX, ValidationError, check_int, check_keys, check_length,
+                                 check_optional_seed, check_seed, check_vector3)
 
 _STEP_KEYS = tuple(name for name, width in INFO.fields if width == 3) + (
     "reward_tracking", "reward_velocity", "reward_torque_rate", "action_clipped",
@@ -71,13 +72,9 @@ class FaraAT2VectorEnv(VectorEnv):
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  arm_options: Sequence[Mapping[str, Any]] | None = None,
                  render_mode: str | None = None, **options: Any) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if max_episode_steps is not None and (
-                isinstance(max_episode_steps, bool)
-                or not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1):
-            raise ValueError(f"max_episode_steps must be None or an integer >= 1, "
-                             f"got {max_episode_steps!r}")
+        num_envs = check_int("num_envs", num_envs, 1)
+        if max_episode_steps is not None:
+            max_episode_steps = check_int("max_episode_steps", max_episode_steps, 1)
         try:
             mode = AutoresetMode(autoreset_mode)
         except ValueError:
@@ -133,13 +130,17 @@ class FaraAT2VectorEnv(VectorEnv):
         n = self.num_envs
         if seed is None:
             seeds: list[int | None] = [None] * n
-        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-            seeds = [int(seed) + i for i in range(n)]
-            super().reset(seed=int(seed))
+        elif isinstance(seed, (bool, np.bool_, str, bytes)) or not isinstance(seed, Iterable):
+            # One seed: arm i gets seed + i, so the last arm's must be in range too.
+            base = check_seed("seed", seed)
+            if base + n - 1 > SEED_MAX:
+                raise ValidationError(f"seed must be an integer in [0, {SEED_MAX - n + 1}] with "
+                                 f"{n} arms (arm i is seeded seed + i), got {seed!r}")
+            seeds = [base + i for i in range(n)]
+            super().reset(seed=base)
         else:
-            seeds = list(seed)
-            if len(seeds) != n:
-                raise ValueError(f"seed must be None, an int or a list of {n} seeds, got {seed!r}")
+            seeds = [check_optional_seed(f"seed[{i}]", s)
+                     for i, s in enumerate(check_length("seed", seed, n, "seeds (or None)"))]
         mask = np.ones(n, dtype=np.bool_)
         starts: list[NDArray | None] = [None] * n
         if options is not None:
@@ -183,16 +184,8 @@ class FaraAT2VectorEnv(VectorEnv):
         bad = batch.step(a)
         if bad >= 0:
             raise ValueError(f"actions[{bad}] must be finite (no NaN or inf), got {a[bad]}")
-        terminated = batch.code != 0
-        truncated = batch.truncated.copy()
-        if self.max_episode_steps is not None:
-            truncated |= batch.k >= self.max_episode_steps
-        reward = batch.info[:, INFO.reward].copy()
-        infos: dict[str, Any] = batch.info_dict()
-        reasons = np.full(n, "", dtype=object)
-        for i in np.flatnonzero(terminated):
-            reasons[i] = batch.reason(i)
-        infos["termination_reason"] = reasons
+        terminated, truncated, reward = self._outcome()
+        infos = self._step_info(terminated)
         stepped = self._all
         if resetting is not None and resetting.any():
             stepped = ~resetting
@@ -203,13 +196,8 @@ class FaraAT2VectorEnv(VectorEnv):
             for key in _STEP_KEYS:
                 infos[key][resetting] = "" if key == "termination_reason" else 0
             infos["time"][resetting] = 0.0
-        for key in _STEP_KEYS:
-            infos["_" + key] = stepped
-        infos["_time"] = self._all
-        obs = batch.obs.copy()
-        if terminated.any():  # as the single env: a run-away arm's last observation clipped
-            obs[terminated] = np.clip(obs[terminated], self.observation_space.low[terminated],
-                                      self.observation_space.high[terminated])
+        self._set_masks(infos, stepped)
+        obs = self._observation(terminated)
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
             final_obs = np.full(n, None, dtype=object)
@@ -222,6 +210,72 @@ class FaraAT2VectorEnv(VectorEnv):
                          _final_info=done.copy())
         self._autoreset = done
         return obs, reward, terminated, truncated, infos
+
+    # ------------------------------------------------------------------ one physics step
+    def substep(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+        """``step`` without building ``info``, for a caller that composes several physics
+        steps per step of its own (``agents.vector_residual.ResidualVectorEnv``): only with
+        ``autoreset_mode=DISABLED``, where ``step`` resets nothing, so that ``step(a)``'s
+        (obs, reward, terminated, truncated) are these, bit for bit, and its ``info`` is
+        ``substep_info(terminated)`` called before the next step.
+
+        Args:
+            actions: (N, 3) normalised torques, as ``step``'s.
+
+        Returns:
+            obs (N, 19), reward (N,), terminated (N,), truncated (N,) (fresh arrays), and
+            the core's info buffer (N, ``kernels.INFO.size``) [columns named by
+            ``kernels.INFO``]: a view the next step overwrites (read it, do not keep it).
+        """
+        if self.autoreset_mode != AutoresetMode.DISABLED:
+            raise RuntimeError("substep() needs autoreset_mode=DISABLED (it resets no arm)")
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        a = self._check_actions(actions)
+        bad = self._batch.step(a)
+        if bad >= 0:
+            raise ValueError(f"actions[{bad}] must be finite (no NaN or inf), got {a[bad]}")
+        terminated, truncated, reward = self._outcome()
+        return self._observation(terminated), reward, terminated, truncated, self._batch.info
+
+    def substep_info(self, terminated: NDArray) -> dict[str, Any]:
+        """The ``info`` that ``step`` returns for the latest ``substep`` (whose
+        ``terminated`` this is): fresh arrays, every arm marked as stepped."""
+        infos = self._step_info(terminated)
+        self._set_masks(infos, self._all)
+        return infos
+
+    def _outcome(self) -> tuple[NDArray, NDArray, NDArray]:
+        """terminated, truncated, reward (N,) of the core's latest step (fresh arrays)."""
+        batch = self._batch
+        terminated = batch.code != 0
+        truncated = batch.truncated.copy()
+        if self.max_episode_steps is not None:
+            truncated |= batch.k >= self.max_episode_steps
+        return terminated, truncated, batch.info[:, INFO.reward].copy()
+
+    def _step_info(self, terminated: NDArray) -> dict[str, Any]:
+        """The info fields of the core's latest step (fresh arrays), without the masks."""
+        batch = self._batch
+        infos: dict[str, Any] = batch.info_dict()
+        reasons = np.full(self.num_envs, "", dtype=object)
+        for i in np.flatnonzero(terminated):
+            reasons[i] = batch.reason(i)
+        infos["termination_reason"] = reasons
+        return infos
+
+    def _set_masks(self, infos: dict[str, Any], stepped: NDArray) -> None:
+        for key in _STEP_KEYS:
+            infos["_" + key] = stepped
+        infos["_time"] = self._all
+
+    def _observation(self, terminated: NDArray) -> NDArray:
+        """Every arm's observation (N, 19) after the core's latest step (a fresh array)."""
+        obs = self._batch.obs.copy()
+        if terminated.any():  # as the single env: a run-away arm's last observation clipped
+            obs[terminated] = np.clip(obs[terminated], self.observation_space.low[terminated],
+                                      self.observation_space.high[terminated])
+        return obs
 
     def _reset_arm(self, i: int, q0: NDArray | None = None) -> NDArray:
         # Recorded so that a resumed training run can redo this reset exactly

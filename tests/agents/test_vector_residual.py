@@ -20,10 +20,17 @@ DESIGN = dict(action_repeat=10, scale=10.0, gate_error=0.001, action_penalty=0.0
               log_error_weight=0.1, hide_residual=True)
 
 
-def _batched(mode, wrapper, steps, actions):
-    venv = ResidualVectorEnv(FaraAT2VectorEnv(num_envs=len(OPTIONS), arm_options=OPTIONS,
+# The same without the arm of a nominal model of its own: one base-controller group, the
+# whole-array path of ResidualVectorEnv (no gather or scatter of arms).
+ONE_GROUP = [{"episode_length_s": 0.0155}, {"payload_mass": 10.0, "episode_length_s": 0.2},
+             {"disturbance_scale": 2.0}, {"max_velocity": 0.3}]
+
+
+def _batched(mode, wrapper, steps, actions, options=OPTIONS):
+    venv = ResidualVectorEnv(FaraAT2VectorEnv(num_envs=len(options), arm_options=options,
                                               autoreset_mode="Disabled"),
                              mode=mode, config=ResidualConfig(**wrapper))
+    assert venv._one_group is (options is ONE_GROUP)
     obs, _ = venv.reset(seed=3)
     rec = {"obs": [obs], "reward": [], "done": [], "final": []}
     for k in range(steps):
@@ -32,7 +39,7 @@ def _batched(mode, wrapper, steps, actions):
         rec["reward"].append(r)
         rec["done"].append(term | trunc)
         rec["final"].append([info["final_obs"][i] if "final_obs" in info and info["_final_obs"][i]
-                             else None for i in range(len(OPTIONS))])
+                             else None for i in range(len(options))])
     venv.close()
     return rec
 
@@ -78,6 +85,15 @@ def test_every_residual_option_is_batched_bit_for_bit(case, space):
     _compare_with_single_envs("residual", wrapper)
 
 
+@pytest.mark.parametrize("case", ["plain", "gate_floor=2e-4", "gate_floor=0.05", "all"])
+@pytest.mark.parametrize("space", ["decoupled", "acceleration", "torque"])
+def test_one_group_of_arms_is_batched_bit_for_bit(case, space):
+    # Arms of one nominal model: the base controller and the residual map over whole
+    # arrays, with the gate closing on some rows (the gather path) or on none.
+    wrapper = dict(DESIGN, residual_space=space, **OPTION_CASES.get(case, {}))
+    _compare_with_single_envs("residual", wrapper, ONE_GROUP)
+
+
 def test_the_options_change_the_batched_run():
     # The comparison above cannot pass by ignoring an option on both sides: each option
     # changes the batched rewards or observations (against the same design without it).
@@ -93,13 +109,13 @@ def test_the_options_change_the_batched_run():
     assert no_time["obs"][0].shape == (n, 18) and plain["obs"][0].shape == (n, 20)
 
 
-def _compare_with_single_envs(mode, wrapper):
-    steps, n = 40, len(OPTIONS)
+def _compare_with_single_envs(mode, wrapper, arms=OPTIONS):
+    steps, n = 40, len(arms)
     actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, n, 3))
-    batch = _batched(mode, wrapper, steps, actions)
+    batch = _batched(mode, wrapper, steps, actions, arms)
     done = np.array(batch["done"])
     assert done[:, 0].sum() >= 10 and done[:, 3].any()  # ends inside agent steps happened
-    for i, options in enumerate(OPTIONS):
+    for i, options in enumerate(arms):
         env = wrap_agent_env(FaraAT2Env(**options), mode, ResidualConfig(**wrapper))
         obs, _ = env.reset(seed=3 + i)
         obs_rec, rewards = [obs], []
@@ -140,6 +156,73 @@ def test_the_residual_vector_env_needs_disabled_autoreset_and_valid_options():
     with pytest.raises(ValueError, match=r"shape \(2, 3\)"):
         venv.step(np.zeros((3, 3)))
     venv.close()
+
+
+def _assert_same_info(a, b, where):
+    assert a.keys() == b.keys(), where
+    for key in a:
+        if isinstance(a[key], dict):
+            _assert_same_info(a[key], b[key], f"{where}[{key}]")
+        elif isinstance(a[key], np.ndarray) and a[key].dtype == object:
+            assert len(a[key]) == len(b[key]), (where, key)
+            for x, y in zip(a[key], b[key]):  # final_obs rows (None for arms that ran on)
+                np.testing.assert_array_equal(x, y, err_msg=f"{where}[{key}]")
+        else:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=f"{where}[{key}]")
+
+
+@pytest.mark.parametrize("mode", ["residual", "pure"])
+def test_the_direct_substeps_return_the_vector_env_steps_infos(mode):
+    # Over the vector env itself ResidualVectorEnv takes FaraAT2VectorEnv.substep (info
+    # built only for the substeps it returns); over a wrapper of it, each wrapped step with
+    # its info. Every returned value and info, final_info of arms that ended inside an
+    # agent step included, must be the same.
+    import gymnasium as gym
+
+    wrapper = DESIGN if mode == "residual" else {"scale": 300.0}
+    runs = []
+    for wrap in (False, True):
+        inner = FaraAT2VectorEnv(num_envs=len(OPTIONS), arm_options=OPTIONS,
+                                 autoreset_mode="Disabled")
+        venv = ResidualVectorEnv(gym.vector.VectorWrapper(inner) if wrap else inner,
+                                 mode=mode, config=ResidualConfig(**wrapper))
+        assert venv._direct is not wrap
+        rec = [venv.reset(seed=3)[0]]
+        actions = np.random.default_rng(0).uniform(-1, 1, size=(40, len(OPTIONS), 3))
+        rec += [venv.step(a) for a in actions]
+        venv.close()
+        runs.append(rec)
+    direct, wrapped = runs
+    np.testing.assert_array_equal(direct[0], wrapped[0])
+    ended = 0
+    for k, (a, b) in enumerate(zip(direct[1:], wrapped[1:])):
+        for x, y in zip(a[:4], b[:4]):
+            np.testing.assert_array_equal(x, y)
+        _assert_same_info(a[4], b[4], f"step {k}")
+        ended += "final_info" in a[4]
+    assert ended >= 10  # arm 0's 15.5 ms episodes end inside agent steps
+
+
+def test_substep_needs_disabled_autoreset_and_is_step_without_info():
+    venv = FaraAT2VectorEnv(num_envs=2)
+    venv.reset(seed=0)
+    with pytest.raises(RuntimeError, match="DISABLED"):
+        venv.substep(np.zeros((2, 3)))
+    venv.close()
+    a = np.random.default_rng(4).uniform(-1, 1, size=(20, 2, 3))
+    one, two = (FaraAT2VectorEnv(num_envs=2, autoreset_mode="Disabled",
+                                 arm_options=[{}, {"max_velocity": 0.3}]) for _ in range(2))
+    one.reset(seed=1)
+    two.reset(seed=1)
+    for k in range(20):
+        obs, reward, term, trunc, info = one.step(a[k])
+        obs2, reward2, term2, trunc2, _ = two.substep(a[k])
+        for x, y in ((obs, obs2), (reward, reward2), (term, term2), (trunc, trunc2)):
+            np.testing.assert_array_equal(x, y)
+        _assert_same_info(info, two.substep_info(term2), f"step {k}")
+    assert term.any()  # the 0.3 rad/s arm diverged: its termination_reason was compared
+    one.close()
+    two.close()
 
 
 def test_sb3_adapter_matches_dummy_vec_env():
@@ -187,7 +270,7 @@ def test_batched_training_is_the_per_env_training_bit_for_bit(tmp_path):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from agents.sb3_vec import SB3VecEnv
-    from agents.train import _vec_env, train
+    from agents.train import build_vec_env, train
 
     from agents.train import load_hyperparams
     from agents.vector_residual import UNBATCHED_OPTIONS
@@ -197,7 +280,7 @@ def test_batched_training_is_the_per_env_training_bit_for_bit(tmp_path):
     plain = [f"env_kwargs.{k}={v}" for k, v in UNBATCHED_OPTIONS.items()]
     cfg = load_hyperparams("ppo", "residual", overrides=plain)
     for batched, cls in ((True, SB3VecEnv), (False, DummyVecEnv)):  # the two paths differ
-        venv = _vec_env("paper", cfg, 0, 2, batched)
+        venv = build_vec_env("paper", cfg, 0, 2, batched)
         assert isinstance(venv, cls)
         venv.close()
     fast = ["env_kwargs.episode_length_s=0.3", "n_steps=32", "batch_size=32", "n_epochs=1",
@@ -226,14 +309,14 @@ def test_residual_options_train_on_the_batched_path(option, value):
     batched stack (it used to fall back to SB3's per-env path)."""
     pytest.importorskip("stable_baselines3")
     from agents.sb3_vec import SB3VecEnv
-    from agents.train import _vec_env, load_hyperparams
+    from agents.train import build_vec_env, load_hyperparams
 
     overrides = [f"env_kwargs.{option}={value}"]
     if option == "gate_floor":
         overrides.append("env_kwargs.gate_error=0.005")
     cfg = load_hyperparams("ppo", "residual", overrides=overrides)
     said = []
-    venv = _vec_env("paper", cfg, 0, 2, True, log=said.append)
+    venv = build_vec_env("paper", cfg, 0, 2, True, log=said.append)
     try:
         assert isinstance(venv, SB3VecEnv) and not said, said
         stack = venv.venv  # the ResidualVectorEnv under the adapter
