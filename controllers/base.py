@@ -30,6 +30,7 @@ from typing import Any, final
 import numpy as np
 from numpy.typing import NDArray
 
+from controllers.laws import as_record, as_struct
 from fara_gym.kernels import njit
 from fara_gym.model import RobotModel
 from fara_gym.spaces import OBS, OBS_DIM
@@ -251,3 +252,38 @@ class ControllerPolicy(ABC):
         return StepModel(q=q, qd=qd, e1=q - obs[:, OBS.q_ref], e2=qd - obs[:, OBS.qd_ref],
                          qdd_ref=obs[:, OBS.qdd_ref], w=w, h=h, tau_prev=obs[:, OBS.torque],
                          time=obs[:, OBS.time][:, 0])
+
+
+class SlidingModePolicy(ControllerPolicy):
+    """A1 and A2's common frame: a sliding-mode law ``law(e1, e2, p̈_d, params) -> (s, a_eq,
+    a_r)`` (accelerations, (n, 3) [rad/s²]) turned into torques through the nominal model,
+    u_eq = ĥ + Ŵ a_eq and u_r = Ŵ a_r [N·m]; with a numba-backed model one call of
+    ``step`` (the compiled step calling the same ``law``) does it all. A subclass names its
+    ``config_class``, ``params_class`` (the law's record), ``law`` and ``step``;
+    ``internals`` holds s, u_eq, u_r and the torque, each (n, 3)."""
+
+    params_class: type
+    law: Any
+    step: Any
+
+    def __init__(self, nominal_model, dt, torque_limit, config=None):
+        super().__init__(nominal_model, dt, torque_limit, config)
+        self.params = as_record(self.params_class, self.config)
+        self._struct = as_struct(self.params)
+
+    def _compute_torque(self, obs, reset):
+        if not self._compiled:
+            return super()._compute_torque(obs, reset)
+        out = np.empty((4, obs.shape[0], 3))
+        type(self).step(obs, *self._model_args, self._struct, out)
+        return self._record(*out)
+
+    def _control(self, m: StepModel, reset):
+        s, a_eq, a_r = type(self).law(m.e1, m.e2, m.qdd_ref, self.params)
+        u_eq = m.torque(a_eq)
+        u_r = (m.w @ a_r[..., None])[..., 0]
+        return self._record(s, u_eq, u_r, u_eq + u_r)
+
+    def _record(self, s, u_eq, u_r, tau):
+        self.internals = {"s": s, "u_eq": u_eq, "u_r": u_r, "torque": tau}
+        return tau

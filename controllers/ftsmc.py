@@ -4,10 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from controllers.base import ControllerPolicy, StepModel
-from controllers.laws import as_record, as_struct, ftsmc_law, ftsmc_step, record_type
+from controllers.base import SlidingModePolicy
+from controllers.laws import ftsmc_law, ftsmc_step, record_type
 from controllers.config import POSITIVE, check_fields
 
 
@@ -41,30 +39,9 @@ class FTSMCConfig:
 FTSMCParams = record_type(FTSMCConfig, "FTSMCParams")  # what ``ftsmc_law`` reads
 
 
-class FTSMC(ControllerPolicy):
+class FTSMC(SlidingModePolicy):
     """A1. The law is ``controllers.laws.ftsmc_law``; with a numba-backed nominal model each
     call is one compiled step (``controllers.laws.ftsmc_step``) calling the same law."""
 
-    config_class = FTSMCConfig
-
-    def __init__(self, nominal_model, dt, torque_limit, config: FTSMCConfig | None = None):
-        super().__init__(nominal_model, dt, torque_limit, config)
-        self.params = as_record(FTSMCParams, self.config)
-        self._struct = as_struct(self.params)
-
-    def _compute_torque(self, obs, reset):
-        if not self._compiled:
-            return super()._compute_torque(obs, reset)
-        out = np.empty((4, obs.shape[0], 3))
-        ftsmc_step(obs, *self._model_args, self._struct, out)
-        s, u_eq, u_r, tau = out
-        self.internals = {"s": s, "u_eq": u_eq, "u_r": u_r, "torque": tau}
-        return tau
-
-    def _control(self, m: StepModel, reset):
-        s, a_eq, a_r = ftsmc_law(m.e1, m.e2, m.qdd_ref, self.params)
-        u_eq = m.torque(a_eq)
-        u_r = (m.w @ a_r[..., None])[..., 0]
-        tau = u_eq + u_r
-        self.internals = {"s": s, "u_eq": u_eq, "u_r": u_r, "torque": tau}
-        return tau
+    config_class, params_class = FTSMCConfig, FTSMCParams
+    law, step = staticmethod(ftsmc_law), staticmethod(ftsmc_step)

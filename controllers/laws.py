@@ -385,33 +385,52 @@ def _model_torques(w, h, a_eq, a_r, out, b, k_eq, k_r, k_tau):  # pragma: no cov
 
 
 @njit
-def ftsmc_step(obs, cw, cg, scale, p_struct, out):  # pragma: no cover - compiled
-    """A1 for a batch: obs (n, 19); out (4, n, 3): s, u_eq, u_r, τ."""
-    p = p_struct[0]
+def _sliding_inputs(obs):  # pragma: no cover - compiled
+    """The tracking errors of a batch, obs (n, 19) -> e1 [rad], e2 [rad/s], p̈_d [rad/s²],
+    flat (3n,) joint-fastest, and three empty (3n,) outputs for a law's s, a_eq, a_r."""
+    n = obs.shape[0]
+    e1, e2, qdd_ref = np.empty(3 * n), np.empty(3 * n), np.empty(3 * n)
+    for b in range(n):
+        for i in range(3):
+            k = 3 * b + i
+            e1[k] = obs[b, _Q + i] - obs[b, _Q_REF + i]
+            e2[k] = obs[b, _QD + i] - obs[b, _QD_REF + i]
+            qdd_ref[k] = obs[b, _QDD_REF + i]
+    return e1, e2, qdd_ref, np.empty(3 * n), np.empty(3 * n), np.empty(3 * n)
+
+
+@njit
+def _sliding_outputs(obs, cw, cg, scale, s, a_eq, a_r, out):  # pragma: no cover - compiled
+    """A1's and A2's common tail: out (4, n, 3) = s, u_eq = ĥ + Ŵ a_eq, u_r = Ŵ a_r, τ,
+    from the flat (3n,) law outputs and the nominal model of each environment."""
     phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
-    w, h, a_eq, a_r = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3)
+    w, h = np.empty((3, 3)), np.empty(3)
     for b in range(obs.shape[0]):
         dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, phi, d2, d3, w, h)
         for i in range(3):
-            out[0, b, i], a_eq[i], a_r[i] = ftsmc_law(obs[b, _Q + i] - obs[b, _Q_REF + i],
-                                                      obs[b, _QD + i] - obs[b, _QD_REF + i],
-                                                      obs[b, _QDD_REF + i], p)
-        _model_torques(w, h, a_eq, a_r, out, b, 1, 2, 3)
+            out[0, b, i] = s[3 * b + i]
+        _model_torques(w, h, a_eq[3 * b:3 * b + 3], a_r[3 * b:3 * b + 3], out, b, 1, 2, 3)
+
+
+# A1 and A2 differ only in their law; everything else is the two helpers above (a factory
+# of compiled closures would say it once more, but numba's cache does not hold closures:
+# measured, every new process recompiled them).
+@njit
+def ftsmc_step(obs, cw, cg, scale, p_struct, out):  # pragma: no cover - compiled
+    """A1 for a batch: obs (n, 19); out (4, n, 3): s, u_eq, u_r, τ."""
+    e1, e2, qdd_ref, s, a_eq, a_r = _sliding_inputs(obs)
+    for k in range(e1.size):
+        s[k], a_eq[k], a_r[k] = ftsmc_law(e1[k], e2[k], qdd_ref[k], p_struct[0])
+    _sliding_outputs(obs, cw, cg, scale, s, a_eq, a_r, out)
 
 
 @njit
 def ntsmc_step(obs, cw, cg, scale, p_struct, out):  # pragma: no cover - compiled
     """A2 for a batch: obs (n, 19); out (4, n, 3): s, u_eq, u_r, τ."""
-    p = p_struct[0]
-    phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
-    w, h, a_eq, a_r = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3)
-    for b in range(obs.shape[0]):
-        dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, phi, d2, d3, w, h)
-        for i in range(3):
-            out[0, b, i], a_eq[i], a_r[i] = ntsmc_law(obs[b, _Q + i] - obs[b, _Q_REF + i],
-                                                      obs[b, _QD + i] - obs[b, _QD_REF + i],
-                                                      obs[b, _QDD_REF + i], p)
-        _model_torques(w, h, a_eq, a_r, out, b, 1, 2, 3)
+    e1, e2, qdd_ref, s, a_eq, a_r = _sliding_inputs(obs)
+    for k in range(e1.size):
+        s[k], a_eq[k], a_r[k] = ntsmc_law(e1[k], e2[k], qdd_ref[k], p_struct[0])
+    _sliding_outputs(obs, cw, cg, scale, s, a_eq, a_r, out)
 
 
 @njit

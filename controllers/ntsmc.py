@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.base import ControllerPolicy, StepModel
-from controllers.laws import as_record, as_struct, ntsmc_law, ntsmc_step, record_type
+from controllers.base import SlidingModePolicy
+from controllers.laws import ntsmc_law, ntsmc_step, record_type
 from controllers.config import POSITIVE, check_fields
 
 
@@ -46,30 +46,9 @@ class NTSMCConfig:
 NTSMCParams = record_type(NTSMCConfig, "NTSMCParams")  # what ``ntsmc_law`` reads (j, l as floats)
 
 
-class NTSMC(ControllerPolicy):
+class NTSMC(SlidingModePolicy):
     """A2. The law is ``controllers.laws.ntsmc_law``; with a numba-backed nominal model each
     call is one compiled step (``controllers.laws.ntsmc_step``) calling the same law."""
 
-    config_class = NTSMCConfig
-
-    def __init__(self, nominal_model, dt, torque_limit, config: NTSMCConfig | None = None):
-        super().__init__(nominal_model, dt, torque_limit, config)
-        self.params = as_record(NTSMCParams, self.config)
-        self._struct = as_struct(self.params)
-
-    def _compute_torque(self, obs, reset):
-        if not self._compiled:
-            return super()._compute_torque(obs, reset)
-        out = np.empty((4, obs.shape[0], 3))
-        ntsmc_step(obs, *self._model_args, self._struct, out)
-        s, u_eq, u_r, tau = out
-        self.internals = {"s": s, "u_eq": u_eq, "u_r": u_r, "torque": tau}
-        return tau
-
-    def _control(self, m: StepModel, reset):
-        s, a_eq, a_r = ntsmc_law(m.e1, m.e2, m.qdd_ref, self.params)
-        u_eq = m.torque(a_eq)
-        u_r = (m.w @ a_r[..., None])[..., 0]
-        tau = u_eq + u_r
-        self.internals = {"s": s, "u_eq": u_eq, "u_r": u_r, "torque": tau}
-        return tau
+    config_class, params_class = NTSMCConfig, NTSMCParams
+    law, step = staticmethod(ntsmc_law), staticmethod(ntsmc_step)
