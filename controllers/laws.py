@@ -376,11 +376,17 @@ def afxtsmc_step(obs, reset, cw, cg, scale, p_struct, g_struct, dt, v1, v2, d_ha
 # functions above one element at a time, then the 3×3 products. Each writes the controller's
 # internals into ``out`` (k, n, 3) in the order its class documents.
 @njit
+def _row_times(w, a, i):  # pragma: no cover - compiled
+    """(Ŵ a)_i for a 3×3 Ŵ and a (3,), summed left to right as every compiled step does."""
+    return w[i, 0] * a[0] + w[i, 1] * a[1] + w[i, 2] * a[2]
+
+
+@njit
 def _model_torques(w, h, a_eq, a_r, out, b, k_eq, k_r, k_tau):  # pragma: no cover - compiled
     """out[k_eq] = ĥ + Ŵ a_eq, out[k_r] = Ŵ a_r, out[k_tau] = their sum, for environment b."""
     for i in range(3):
-        ue = h[i] + (w[i, 0] * a_eq[0] + w[i, 1] * a_eq[1] + w[i, 2] * a_eq[2])
-        ur = w[i, 0] * a_r[0] + w[i, 1] * a_r[1] + w[i, 2] * a_r[2]
+        ue = h[i] + _row_times(w, a_eq, i)
+        ur = _row_times(w, a_r, i)
         out[k_eq, b, i], out[k_r, b, i], out[k_tau, b, i] = ue, ur, ue + ur
 
 
@@ -445,7 +451,7 @@ def computed_torque_step(obs, cw, cg, scale, p_struct, out):  # pragma: no cover
             a[i] = computed_torque_law(obs[b, _Q + i] - obs[b, _Q_REF + i],
                                        obs[b, _QD + i] - obs[b, _QD_REF + i], obs[b, _QDD_REF + i], p)
         for i in range(3):
-            out[0, b, i] = h[i] + (w[i, 0] * a[0] + w[i, 1] * a[1] + w[i, 2] * a[2])
+            out[0, b, i] = h[i] + _row_times(w, a, i)
 
 
 @njit
@@ -533,7 +539,7 @@ def smc_step(obs, reset, cw, cg, scale, p_struct, kinds, tosmo_structs, fxtdo_st
             out[0, b, i], a[i] = smc_law(q[i] - obs[b, _Q_REF + i], qd[i] - obs[b, _QD_REF + i],
                                          obs[b, _QDD_REF + i], p)
         for i in range(3):
-            out[1, b, i] = h[i] + (w[i, 0] * a[0] + w[i, 1] * a[1] + w[i, 2] * a[2])
+            out[1, b, i] = h[i] + _row_times(w, a, i)
 
 
 __all__ = ["record_type", "as_record", "spow", "floored_abs", "select", "tosmo_advance", "fxtdo_advance",
