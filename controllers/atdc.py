@@ -8,8 +8,7 @@ import numpy as np
 
 from controllers.base import ControllerPolicy, StepModel
 from controllers.config import NON_NEGATIVE, POSITIVE, check_fields
-from controllers.laws import (as_record, as_struct, atdc_adapt, atdc_law, atdc_step, atdc_surface,
-                              record_type)
+from controllers.laws import atdc_adapt, atdc_law, atdc_step, atdc_surface, record_type
 
 DECAY_READINGS = ("proportional", "exponential")
 
@@ -70,13 +69,10 @@ class ATDC(ControllerPolicy):
     ``atdc_law``; with a numba-backed nominal model each call is one compiled step
     (``controllers.laws.atdc_step``) calling the same laws."""
 
-    config_class = ATDCConfig
+    config_class, params_class = ATDCConfig, ATDCParams
 
-    def __init__(self, nominal_model, dt, torque_limit, config: ATDCConfig | None = None):
-        super().__init__(nominal_model, dt, torque_limit, config)
-        self.params = as_record(ATDCParams, self.config,
-                                decay_proportional=self.config.decay == "proportional")
-        self._struct = as_struct(self.params)
+    def _derived_params(self):
+        return {"decay_proportional": self.config.decay == "proportional"}
 
     def _compute_torque(self, obs, reset):
         if not self._compiled:

@@ -116,6 +116,10 @@ class ControllerPolicy(ABC):
     """
 
     config_class: type | None = None  # the subclass's frozen config dataclass
+    # The laws' record of the config (``controllers.laws.record_type``); when set, the base
+    # builds ``self.params`` (what the numpy path's laws read) and ``self._struct`` (the
+    # compiled step's copy) from the config and ``_derived_params()``.
+    params_class: type | None = None
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -147,6 +151,9 @@ class ControllerPolicy(ABC):
                 raise ValueError(f"config must be a {self.config_class.__name__}, "
                                  f"got {type(config).__name__}")
             self.config = config if config is not None else self.config_class()
+        if self.params_class is not None:
+            self.params = as_record(self.params_class, self.config, **self._derived_params())
+            self._struct = as_struct(self.params)
 
     @final
     @classmethod
@@ -227,6 +234,11 @@ class ControllerPolicy(ABC):
                                     np.ascontiguousarray(reset, dtype=np.bool_))
 
     # ------------------------------------------------------------------ hooks
+    def _derived_params(self) -> dict[str, Any]:
+        """Values the laws read beyond the config's numeric fields (``params_class``'s
+        ``derived`` names), e.g. a reading as a flag; none by default."""
+        return {}
+
     def _allocate(self, n: int) -> None:
         """Create per-environment state arrays for ``n`` environments."""
 
@@ -262,14 +274,8 @@ class SlidingModePolicy(ControllerPolicy):
     ``config_class``, ``params_class`` (the law's record), ``law`` and ``step``;
     ``internals`` holds s, u_eq, u_r and the torque, each (n, 3)."""
 
-    params_class: type
     law: Any
     step: Any
-
-    def __init__(self, nominal_model, dt, torque_limit, config=None):
-        super().__init__(nominal_model, dt, torque_limit, config)
-        self.params = as_record(self.params_class, self.config)
-        self._struct = as_struct(self.params)
 
     def _compute_torque(self, obs, reset):
         if not self._compiled:

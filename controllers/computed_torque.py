@@ -8,7 +8,7 @@ import numpy as np
 
 from controllers.base import ControllerPolicy, StepModel
 from controllers.config import POSITIVE, check_fields
-from controllers.laws import as_record, as_struct, computed_torque_law, computed_torque_step, record_type
+from controllers.laws import computed_torque_law, computed_torque_step, record_type
 
 
 @dataclass(frozen=True)
@@ -30,12 +30,7 @@ class ComputedTorque(ControllerPolicy):
     """CT. The law is ``controllers.laws.computed_torque_law``; with a numba-backed nominal
     model each call is one compiled step (``controllers.laws.computed_torque_step``)."""
 
-    config_class = ComputedTorqueConfig
-
-    def __init__(self, nominal_model, dt, torque_limit, config: ComputedTorqueConfig | None = None):
-        super().__init__(nominal_model, dt, torque_limit, config)
-        self.params = as_record(ComputedTorqueParams, self.config)
-        self._struct = as_struct(self.params)
+    config_class, params_class = ComputedTorqueConfig, ComputedTorqueParams
 
     def _compute_torque(self, obs, reset):
         if not self._compiled:

@@ -12,7 +12,7 @@ import numpy as np
 
 from controllers.base import ControllerPolicy, StepModel
 from controllers.config import POSITIVE, check_fields
-from controllers.laws import as_record, as_struct, record_type, smc_law, smc_step
+from controllers.laws import as_struct, record_type, smc_law, smc_step
 from controllers.observers import FxTDO, FxTDOParams, TOSMO, TOSMOParams, make_observer
 
 REACHING_LAWS = ("saturation", "sign")
@@ -59,14 +59,12 @@ class ConventionalSMC(ControllerPolicy):
     (``controllers.laws.smc_step``) for the controller and all its observers, whose public
     state arrays are then views of one stacked array per field (updated in place)."""
 
-    config_class = SMCConfig
+    config_class, params_class = SMCConfig, SMCParams
 
     def __init__(self, nominal_model, dt, torque_limit, config: SMCConfig | None = None,
                  observers: tuple[str, ...] = ("observer1", "observer2", "observer3")):
         super().__init__(nominal_model, dt, torque_limit, config)
         self.observers = {name: make_observer(name, self.dt) for name in observers}
-        self.params = as_record(SMCParams, self.config, saturation=self.config.reaching == "saturation")
-        self._struct = as_struct(self.params)
         # The compiled step's gains: a TOSMO record and an FxTDO record per observer (the
         # one its kind does not read is zeros).
         obs = list(self.observers.values())
@@ -76,6 +74,9 @@ class ConventionalSMC(ControllerPolicy):
                                      or [as_struct(zero_t)[:0]])
         self._fxtdo = np.concatenate([as_struct(o.params if isinstance(o, FxTDO) else zero_f) for o in obs]
                                      or [as_struct(zero_f)[:0]])
+
+    def _derived_params(self):
+        return {"saturation": self.config.reaching == "saturation"}
 
     def _allocate(self, n):
         for obs in self.observers.values():
