@@ -7,7 +7,8 @@ replay buffer (off-policy algorithms), ``vecnormalize.pkl`` (if observations are
 normalised), ``rng.pkl`` (the random generators' states) and, written last,
 ``manifest.json`` (steps, the run's identity, each file's size and SHA-256). It is
 written in full into a temporary folder ``.tmp_step_<steps>_<pid>`` and then renamed, so
-after a kill at any moment the checkpoint is there complete or not at all. ``latest``
+after a kill at any moment the checkpoint is there complete or not at all; a checkpoint
+is deleted (pruned, or replaced by one of the same step) by the same rename first. ``latest``
 returns the newest one whose manifest and files verify, skipping a damaged one for the
 one before it; ``remove_torn`` deletes the temporaries a kill left.
 """
@@ -116,7 +117,7 @@ def save(folder: Path, steps: int, model: Any, venv_norm: Any, identity: dict,
     write_json(tmp / MANIFEST, manifest)
     _fsync_dir(tmp)
     if final.exists():  # a checkpoint of the same step from an earlier attempt
-        shutil.rmtree(final)
+        _discard(final)
     os.rename(tmp, final)
     _fsync_dir(folder)
     prune(folder)
@@ -126,7 +127,19 @@ def save(folder: Path, steps: int, model: Any, venv_norm: Any, identity: dict,
 def prune(folder: Path, keep: int = KEEP) -> None:
     complete = [p for p, _ in _complete(folder)]
     for old in complete[:-keep]:
-        shutil.rmtree(old, ignore_errors=True)
+        _discard(old)
+
+
+def _discard(path: Path) -> None:
+    """Delete a checkpoint folder complete-or-absent too: renamed to a temporary first (one
+    atomic step), then removed. A kill inside ``shutil.rmtree`` of the folder itself would
+    leave a ``step_`` folder with some files gone — a checkpoint that no longer verifies
+    under its final name; the temporary is what ``remove_torn`` deletes."""
+    doomed = path.with_name(f"{TMP_PREFIX}discard_{path.name}_{os.getpid()}")
+    if doomed.exists():
+        shutil.rmtree(doomed, ignore_errors=True)
+    os.rename(path, doomed)
+    shutil.rmtree(doomed, ignore_errors=True)
 
 
 def remove_torn(folder: Path) -> list[str]:
