@@ -27,7 +27,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.config import ResidualConfig
 from agents.wrappers import FEATURE_DIMS, LOG_ERROR_FLOOR
-from fara_gym.kernels import INFO
+from agents.residual_kernels import gate_kernel, shaping_kernel, torque_kernel
+from fara_gym.kernels import INFO, backend
 from fara_gym.spaces import OBS
 
 _ERROR, _TORQUE = INFO.slice("tracking_error"), INFO.slice("applied_torque")
@@ -145,6 +146,11 @@ class ResidualVectorEnv(VectorEnv):
         self._start = np.ones(n, dtype=bool)
         self._every = np.ones(n, dtype=bool)  # the write mask of a call for every arm
         self._every.flags.writeable = False
+        # Rows whose time is below this are zero (ResidualAction's active_after_s).
+        self._t_zero = self.active_after_s - 0.5 * self._dt
+        self._floor_on = bool(self.gate_floor.any())
+        self._compiled = backend() == "numba"
+        self._no_hidden = np.empty((0, 19))  # shaping_kernel's unused output (typed as arrays)
         # The vector env itself (no wrapper of it to honour): its physics steps are taken
         # with FaraAT2VectorEnv.substep (the same step, its info built only when returned).
         self._direct = venv is inner and hasattr(inner, "substep")
@@ -158,9 +164,11 @@ class ResidualVectorEnv(VectorEnv):
         self.inner.restore_reset_rng(i, state)
 
     # ------------------------------------------------------------------ base controller
-    def _base_torque(self, obs: NDArray, write: NDArray | None = None) -> None:
+    def _base_torque(self, obs: NDArray, write: NDArray | None = None,
+                     hidden: NDArray | None = None) -> None:
         """One base-controller call per group for every arm; τ_base kept for ``write``
-        (n,) (None: every arm).
+        (n,) (None: every arm). ``hidden``: the base controller's input already made from
+        ``obs`` (``agents.residual_kernels.shaping_kernel``), for no arm at an episode start.
 
         Every arm's controller slot advances once per call, so each call must be the one
         the single-env wrapper would make for each arm still in its episode. Arms whose
@@ -170,15 +178,10 @@ class ResidualVectorEnv(VectorEnv):
         """
         if self.mode != "residual":
             return
-        if self.hide_residual:
-            # The applied torque less the residual added to it: the base controller's own
-            # command (bit for bit when the residual is zero).
-            obs = obs.copy()
-            if not self._start.any():  # the common case: every arm inside its episode
-                obs[:, OBS.torque] -= self._last_residual
-            else:
-                hidden = ~self._start
-                obs[hidden, OBS.torque] -= self._last_residual[hidden]
+        if hidden is not None:
+            obs = hidden
+        elif self.hide_residual:
+            obs = self._hidden(obs)
         if write is None:
             write = self._every
         if self._one_group and write is self._every:
@@ -192,54 +195,90 @@ class ResidualVectorEnv(VectorEnv):
             self._base_tau[idx[w]] = action[w] * self.torque_limit[idx[w]]
         self._start[:] = False
 
-    def _residual(self, obs: NDArray, a: NDArray) -> NDArray:
-        """The raw residual torques (n, 3) [N·m]: ``ResidualAction.residual`` row by row.
-        Rows that the wrapper returns as exact zeros (before ``active_after_s``; a closed
-        dead-band gate on every joint) are exact zeros here too, whatever the map rounds to."""
+    def _hidden(self, obs: NDArray) -> NDArray:
+        """The base controller's input (a copy of ``obs`` (n, 19)): the applied torque less
+        the residual added to it, its own command (bit for bit when the residual is zero),
+        for the arms not at an episode start."""
+        obs = obs.copy()
+        if not self._start.any():  # the common case: every arm inside its episode
+            obs[:, OBS.torque] -= self._last_residual
+        else:
+            inside = ~self._start
+            obs[inside, OBS.torque] -= self._last_residual[inside]
+        return obs
+
+    def _shaped(self, reward: NDArray, tracking_error: NDArray, term: NDArray,
+                penalty: NDArray) -> NDArray:
+        """As RewardShaping: reward + (−w Σa²) + (−w' Σ log10(1 + |e|/1e-7)) + end, (n,)
+        from the env's reward (n,), tracking errors (n, 3) [rad], terminations (n,) and the
+        action penalty (n,)."""
+        log_term = -self.log_error_weight * (
+            np.log10(1.0 + np.abs(tracking_error) / LOG_ERROR_FLOOR).sum(axis=1))
+        end = np.where(term, -self.termination_penalty, 0.0)
+        return reward + penalty + log_term + end
+
+    def _gate(self, obs: NDArray, a: NDArray) -> tuple[NDArray, NDArray | None]:
+        """The raw residual scale·a gated, before the map (n, 3) [N·m], and the rows the
+        wrapper returns as exact zeros (n,) bool (None: no such row can occur): the numpy
+        reference of ``agents.residual_kernels.gate_kernel``."""
         res = self.scale * a
         zero = None
         if self.active_after_s:
-            zero = obs[:, OBS.time.start] < self.active_after_s - 0.5 * self._dt
+            zero = obs[:, OBS.time.start] < self._t_zero
         if self.restoring_only:
             # Only the part that pushes each joint toward its reference (as ResidualAction).
             res = np.where(res * (obs[:, OBS.q] - obs[:, OBS.q_ref]) > 0.0, 0.0, res)
         if self.gate_error is not None:
             e = np.abs(obs[:, OBS.q] - obs[:, OBS.q_ref])
-            if self.gate_floor.any():
+            if self._floor_on:
                 gate = np.clip((e - self.gate_floor) / self.gate_error, 0.0, 1.0)
                 closed = ~gate.any(axis=1)
                 zero = closed if zero is None else zero | closed
                 res = res * gate
             else:
                 res = res * np.minimum(1.0, e / self.gate_error)
+        return res, zero
+
+    def _residual(self, obs: NDArray, a: NDArray) -> NDArray:
+        """The raw residual torques (n, 3) [N·m]: ``ResidualAction.residual`` row by row.
+        Rows that the wrapper returns as exact zeros (before ``active_after_s``; a closed
+        dead-band gate on every joint) are exact zeros here too, whatever the map rounds to."""
+        res, zero = self._gate(obs, a)
         if zero is not None:
             if zero.all():
                 return np.zeros_like(res)  # nothing to map (the shipped design's first 1.5 s)
             if not zero.any():
                 zero = None
-        if self.residual_space != "torque" and self._one_group and zero is None:
+        res = self._map(obs, res, zero)
+        if zero is not None:
+            res[zero] = 0.0
+        return res
+
+    def _map(self, obs: NDArray, res: NDArray, zero: NDArray | None) -> NDArray:
+        """``res`` (n, 3) mapped through each arm's nominal mass matrix (the
+        ``residual_space``), for the rows not in ``zero`` (None: every row; the others
+        are 0). Stays numpy (cos, sin and the 3×3 inverse: numpy's SIMD and LAPACK)."""
+        if self.residual_space == "torque":
+            return res
+        if self._one_group and zero is None:
             # Every arm mapped by the one nominal model: whole arrays, no gather or scatter
             # (row by row the same operations as the loop below).
             w_nom = self._group_models[0].mass_matrix(obs[:, OBS.q])
             if self.residual_space == "decoupled":
                 res = res * np.diagonal(np.linalg.inv(w_nom), axis1=-2, axis2=-1)
             return (w_nom @ res[..., None])[..., 0]
-        if self.residual_space != "torque":
-            out = np.zeros_like(res)
-            for idx, model in zip(self._groups, self._group_models):  # Ŵ of each group's arms
-                if zero is not None:
-                    idx = idx[~zero[idx]]  # the rows set to 0 below are not mapped
-                    if idx.size == 0:
-                        continue
-                w_nom = model.mass_matrix(obs[idx][:, OBS.q])
-                r = res[idx]
-                if self.residual_space == "decoupled":
-                    r = r * np.diagonal(np.linalg.inv(w_nom), axis1=-2, axis2=-1)
-                out[idx] = (w_nom @ r[..., None])[..., 0]
-            res = out
-        if zero is not None:
-            res[zero] = 0.0
-        return res
+        out = np.zeros_like(res)
+        for idx, model in zip(self._groups, self._group_models):  # Ŵ of each group's arms
+            if zero is not None:
+                idx = idx[~zero[idx]]  # the rows set to 0 by the caller are not mapped
+                if idx.size == 0:
+                    continue
+            w_nom = model.mass_matrix(obs[idx][:, OBS.q])
+            r = res[idx]
+            if self.residual_space == "decoupled":
+                r = r * np.diagonal(np.linalg.inv(w_nom), axis1=-2, axis2=-1)
+            out[idx] = (w_nom @ r[..., None])[..., 0]
+        return out
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
@@ -272,49 +311,72 @@ class ResidualVectorEnv(VectorEnv):
         obs = self._obs.copy()
         early_ends: list[tuple[NDArray, dict[str, Any]]] = []  # arms that ended before the last substep
         info: dict[str, Any] = {}
+        # The compiled copies of the arithmetic below (agents.residual_kernels), bit for
+        # bit the same: while every arm is live, and for the base controller's input only
+        # when one controller serves every arm.
+        fast = self._compiled
+        hide_fast = fast and self.mode == "residual" and self.hide_residual and self._one_group
+        ended = np.empty(n, dtype=bool)
         for j in range(repeat):
             if self.mode == "residual":
-                res = self._residual(obs, a)
-                if self._filter_gain != 1.0:  # the low-pass of ResidualAction, from its last value
-                    res = self._last_residual + self._filter_gain * (res - self._last_residual)
-                if all_live:
-                    self._last_residual[:] = res
+                if fast:
+                    action = self._fast_action(obs, a, live, all_live)
                 else:
-                    self._last_residual[live] = res[live]
-                tau = self._base_tau + res
+                    res = self._residual(obs, a)
+                    if self._filter_gain != 1.0:  # the low-pass of ResidualAction, from its last value
+                        res = self._last_residual + self._filter_gain * (res - self._last_residual)
+                    if all_live:
+                        self._last_residual[:] = res
+                    else:
+                        self._last_residual[live] = res[live]
+                    action = (self._base_tau + res) / self.torque_limit
             else:
-                tau = self.scale * a
+                action = (self.scale * a) / self.torque_limit
             if self._direct:
                 # The vector env's own step, without the info dict of every substep: the
                 # core's info columns are read here, and the dict is built only for the
                 # substeps whose info is returned (an arm's last one).
-                new_obs, reward, term, trunc, core = self.inner.substep(tau / self.torque_limit)
+                new_obs, reward, term, trunc, core = self.inner.substep(action)
                 tracking_error, applied = core[:, _ERROR], core[:, _TORQUE]
                 info = None
             else:
-                new_obs, reward, term, trunc, info = self.venv.step(tau / self.torque_limit)
+                new_obs, reward, term, trunc, info = self.venv.step(action)
                 tracking_error, applied = info["tracking_error"], info["applied_torque"]
-            if shaping:  # as RewardShaping: reward + (−w Σa²) + (−w' Σ log10(1 + |e|/1e-7)) + end
-                log_term = -self.log_error_weight * (
-                    np.log10(1.0 + np.abs(tracking_error) / LOG_ERROR_FLOOR).sum(axis=1))
-                end = np.where(term, -self.termination_penalty, 0.0)
-                reward = reward + penalty + log_term + end
-            ended = term | trunc
-            if all_live:  # the common case: whole rows, no masks
-                total += reward
-                errors[j] = tracking_error
-                torques[j] = applied
+            hidden = None
+            if fast and all_live:
+                # as RewardShaping: reward + (−w Σa²) + (−w' Σ log10(1 + |e|/1e-7)) + end
+                logs = (np.log10(1.0 + np.abs(tracking_error) / LOG_ERROR_FLOOR) if shaping
+                        else tracking_error)  # not read unshaped
+                hidden = np.empty_like(new_obs) if hide_fast else self._no_hidden
+                any_ended = shaping_kernel(
+                    reward, logs, term, trunc, shaping, self.log_error_weight, penalty,
+                    self.termination_penalty, total, tracking_error, applied, errors[j],
+                    torques[j], new_obs, self._last_residual, hide_fast, hidden, ended)
+                if not hide_fast:
+                    hidden = None
                 if self._direct:
                     obs = new_obs  # a fresh array of the vector env's, no one else's
                 else:
                     obs[:] = new_obs
             else:
-                total[live] += reward[live]
-                errors[j, live] = tracking_error[live]
-                torques[j, live] = applied[live]
-                obs[live] = new_obs[live]
-                ended &= live
-            any_ended = ended.any()
+                if shaping:
+                    reward = self._shaped(reward, tracking_error, term, penalty)
+                ended = term | trunc
+                if all_live:  # the common case: whole rows, no masks
+                    total += reward
+                    errors[j] = tracking_error
+                    torques[j] = applied
+                    if self._direct:
+                        obs = new_obs  # a fresh array of the vector env's, no one else's
+                    else:
+                        obs[:] = new_obs
+                else:
+                    total[live] += reward[live]
+                    errors[j, live] = tracking_error[live]
+                    torques[j, live] = applied[live]
+                    obs[live] = new_obs[live]
+                    ended &= live
+                any_ended = ended.any()
             if any_ended:
                 terminated |= ended & term
                 truncated |= ended & trunc
@@ -327,7 +389,9 @@ class ResidualVectorEnv(VectorEnv):
                 break
             if any_ended:
                 early_ends.append((ended, info))
-            self._base_torque(obs, None if all_live else live)
+                ended = np.empty(n, dtype=bool)  # the one kept above is not written again
+            self._base_torque(obs, None if all_live else live,
+                              hidden if all_live and not self._start.any() else None)
         # Each arm's info of its last substep: the final substep's, patched for the arms
         # that ended before it.
         last_info = {k: v for k, v in info.items() if not k.startswith("_")}
@@ -335,12 +399,13 @@ class ResidualVectorEnv(VectorEnv):
             for key in last_info:
                 last_info[key][arms] = earlier[key][arms]
         done = terminated | truncated
-        features = agent_features_batch(obs, self._base_tau, self.scale, self.features)
         last_info["substeps"] = {"tracking_error": errors, "applied_torque": torques}
         if done.any():
+            # The episode's last agent observation, with the base torque of its last substep.
+            final = agent_features_batch(obs[done], self._base_tau[done], self.scale, self.features)
             final_obs = np.full(n, None, dtype=object)
-            for i in np.flatnonzero(done):
-                final_obs[i] = features[i].copy()
+            for row, i in enumerate(np.flatnonzero(done)):
+                final_obs[i] = final[row]
             final_info = dict(last_info)
             reset_obs, _ = self.venv.reset(options={"reset_mask": done})
             obs[done] = reset_obs[done]
@@ -350,13 +415,29 @@ class ResidualVectorEnv(VectorEnv):
                              final_info=final_info, _final_info=done.copy())
         self._obs = obs
         # The last call of this agent step for the arms still running and the first of
-        # the new episode for the arms just reset: one call per group for all.
+        # the new episode for the arms just reset: one call per group for all. Every arm
+        # is now either live or just reset: its features are those of obs and τ_base.
         self._base_torque(obs)
-        if done.any():
-            features[done] = agent_features_batch(obs[done], self._base_tau[done], self.scale, self.features)
-        if not done.all() and live.any():
-            features[live] = agent_features_batch(obs[live], self._base_tau[live], self.scale, self.features)
+        features = agent_features_batch(obs, self._base_tau, self.scale, self.features)
         return features, total, terminated, truncated, last_info
+
+    def _fast_action(self, obs: NDArray, a: NDArray, live: NDArray, all_live: bool) -> NDArray:
+        """The substep's normalised torques (n, 3) through the compiled copies (what the
+        numpy branch of ``step`` computes, bit for bit); updates the filter's memory."""
+        n = self.num_envs
+        res = np.empty((n, 3))
+        zero = np.empty(n, dtype=bool)
+        gate = self.gate_error is not None
+        count = gate_kernel(obs, a, self.scale, bool(self.active_after_s), self._t_zero,
+                            self.restoring_only, gate, self.gate_error if gate else 1.0,
+                            self.gate_floor, self._floor_on, res, zero)
+        if count < n:  # some rows to map (all zero: nothing to map, as _residual)
+            res = self._map(obs, res, zero if count else None)
+        action = np.empty((n, 3))
+        torque_kernel(res, zero, count > 0, self._filter_gain != 1.0, self._filter_gain,
+                      self._last_residual, live, all_live, self._base_tau, self.torque_limit,
+                      action)
+        return action
 
     def close_extras(self, **kwargs: Any) -> None:
         self.venv.close()

@@ -10,6 +10,7 @@ from agents.config import ResidualConfig
 from agents.vector_residual import ResidualVectorEnv, agent_features_batch
 from agents.wrappers import agent_features, wrap_agent_env
 from fara_gym.env import FaraAT2Env
+from fara_gym.kernels import HAVE_NUMBA, backend
 from fara_gym.vector_env import FaraAT2VectorEnv
 
 # Arms that end inside an agent step (truncation at 15.5 ms, a divergence), a payload, and
@@ -26,11 +27,15 @@ ONE_GROUP = [{"episode_length_s": 0.0155}, {"payload_mass": 10.0, "episode_lengt
              {"disturbance_scale": 2.0}, {"max_velocity": 0.3}]
 
 
-def _batched(mode, wrapper, steps, actions, options=OPTIONS):
+def _batched(mode, wrapper, steps, actions, options=OPTIONS, compiled=True):
     venv = ResidualVectorEnv(FaraAT2VectorEnv(num_envs=len(options), arm_options=options,
                                               autoreset_mode="Disabled"),
                              mode=mode, config=ResidualConfig(**wrapper))
     assert venv._one_group is (options is ONE_GROUP)
+    # The compiled copies of the substep arithmetic (agents.residual_kernels, the default
+    # with numba) or the numpy code they copy: both must be the per-env wrappers.
+    assert venv._compiled is (backend() == "numba")
+    venv._compiled = compiled and HAVE_NUMBA
     obs, _ = venv.reset(seed=3)
     rec = {"obs": [obs], "reward": [], "done": [], "final": []}
     for k in range(steps):
@@ -44,11 +49,12 @@ def _batched(mode, wrapper, steps, actions, options=OPTIONS):
     return rec
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("mode, space", [("residual", "decoupled"), ("residual", "torque"),
                                          ("residual", "acceleration"), ("pure", "torque")])
-def test_arm_i_is_the_single_env_wrapper_bit_for_bit(mode, space):
+def test_arm_i_is_the_single_env_wrapper_bit_for_bit(mode, space, compiled):
     wrapper = dict(DESIGN, residual_space=space) if mode == "residual" else {"scale": 300.0}
-    _compare_with_single_envs(mode, wrapper)
+    _compare_with_single_envs(mode, wrapper, compiled=compiled)
 
 
 # The options the RL study added (agents.wrappers.ResidualAction / RewardShaping /
@@ -75,23 +81,26 @@ OPTION_CASES = {
 }
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("case", list(OPTION_CASES))
 @pytest.mark.parametrize("space", ["decoupled", "torque"])
-def test_every_residual_option_is_batched_bit_for_bit(case, space):
+def test_every_residual_option_is_batched_bit_for_bit(case, space, compiled):
     from agents.vector_residual import UNBATCHED_OPTIONS, unbatched_reason
 
     wrapper = dict(DESIGN, residual_space=space, **OPTION_CASES[case])
     assert UNBATCHED_OPTIONS == {} and unbatched_reason(ResidualConfig(**wrapper), ["paper"]) is None
-    _compare_with_single_envs("residual", wrapper)
+    _compare_with_single_envs("residual", wrapper, compiled=compiled)
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("case", ["plain", "gate_floor=2e-4", "gate_floor=0.05", "all"])
 @pytest.mark.parametrize("space", ["decoupled", "acceleration", "torque"])
-def test_one_group_of_arms_is_batched_bit_for_bit(case, space):
+def test_one_group_of_arms_is_batched_bit_for_bit(case, space, compiled):
     # Arms of one nominal model: the base controller and the residual map over whole
-    # arrays, with the gate closing on some rows (the gather path) or on none.
+    # arrays, with the gate closing on some rows (the gather path) or on none; the base
+    # controller's input made by the compiled shaping step (hide_residual).
     wrapper = dict(DESIGN, residual_space=space, **OPTION_CASES.get(case, {}))
-    _compare_with_single_envs("residual", wrapper, ONE_GROUP)
+    _compare_with_single_envs("residual", wrapper, ONE_GROUP, compiled=compiled)
 
 
 def test_the_options_change_the_batched_run():
@@ -109,10 +118,10 @@ def test_the_options_change_the_batched_run():
     assert no_time["obs"][0].shape == (n, 18) and plain["obs"][0].shape == (n, 20)
 
 
-def _compare_with_single_envs(mode, wrapper, arms=OPTIONS):
+def _compare_with_single_envs(mode, wrapper, arms=OPTIONS, compiled=True):
     steps, n = 40, len(arms)
     actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, n, 3))
-    batch = _batched(mode, wrapper, steps, actions, arms)
+    batch = _batched(mode, wrapper, steps, actions, arms, compiled)
     done = np.array(batch["done"])
     assert done[:, 0].sum() >= 10 and done[:, 3].any()  # ends inside agent steps happened
     for i, options in enumerate(arms):
