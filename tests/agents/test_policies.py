@@ -1,0 +1,98 @@
+"""agents.policies.ExactAdam, the residual PPO policy's optimiser: torch.optim.Adam's
+numbers bit for bit (parameters and state, byte for byte), alone and through PPO's
+training (same seed, same weights)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from agents.policies import ExactAdam, ResidualPPOPolicy
+
+
+def _params(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    shapes = [(64, 18), (64,), (64, 64), (64,), (3, 64), (3,), (1, 64), (1,), (3,)]
+    return [torch.nn.Parameter(torch.randn(s, generator=g)) for s in shapes]
+
+
+def _same_tensors(a, b) -> bool:
+    return all(x.dtype == y.dtype and x.shape == y.shape and x.detach().numpy().tobytes() == y.detach().numpy().tobytes()
+               for x, y in zip(a, b)) and len(a) == len(b)
+
+
+def _states(opt):
+    sd = opt.state_dict()
+    return [t for i in sorted(sd["state"]) for t in sd["state"][i].values()], sd["param_groups"]
+
+
+@pytest.mark.parametrize("options", [{}, {"eps": 1e-5}, {"betas": (0.8, 0.95)}])
+def test_exact_adam_is_adam_bit_for_bit(options):
+    # 40 steps with changing learning rates (SB3 sets group["lr"] before each update),
+    # some gradients missing (that tensor is skipped, as Adam does), and a state_dict
+    # round trip halfway (a resumed run continues from Adam's saved state).
+    ours, theirs = _params(), _params()
+    opt_a, opt_b = ExactAdam(ours, lr=3e-4, **options), torch.optim.Adam(theirs, lr=3e-4, **options)
+    g = torch.Generator().manual_seed(1)
+    for k in range(40):
+        grads = [torch.randn(p.shape, generator=g) * 10.0 ** float(k % 5 - 2) for p in ours]
+        for i, (pa, pb, gr) in enumerate(zip(ours, theirs, grads)):
+            none = (k % 7 == 3 and i == 2) or (k < 2 and i == 0)  # a tensor whose state starts late
+            pa.grad, pb.grad = (None, None) if none else (gr.clone(), gr.clone())
+        for opt in (opt_a, opt_b):
+            for group in opt.param_groups:
+                group["lr"] = 3e-4 * (1.0 - k / 50)
+        opt_a.step()
+        opt_b.step()
+        if k == 20:  # a copy, as from a file (state_dict() returns the live tensors)
+            opt_a.load_state_dict(copy.deepcopy(opt_b.state_dict()))
+        assert _same_tensors(ours, theirs), k
+        sa, sb = _states(opt_a), _states(opt_b)
+        assert _same_tensors(sa[0], sb[0]) and sa[1] == sb[1], k
+
+
+def test_exact_adam_takes_adams_own_step_for_other_options():
+    # AMSGrad, weight decay, a closure: not the copied path, Adam's own (same numbers).
+    for options in ({"amsgrad": True}, {"weight_decay": 0.01}, {"maximize": True}):
+        ours, theirs = _params(), _params()
+        opt_a, opt_b = ExactAdam(ours, lr=1e-3, **options), torch.optim.Adam(theirs, lr=1e-3, **options)
+        assert not ExactAdam._plain(opt_a.param_groups[0])
+        for _ in range(5):
+            for pa, pb in zip(ours, theirs):
+                pa.grad = torch.ones_like(pa)
+                pb.grad = torch.ones_like(pb)
+            opt_a.step()
+            opt_b.step()
+        assert _same_tensors(ours, theirs)
+    assert ExactAdam._plain(ExactAdam(_params(), lr=1e-3).param_groups[0])
+
+
+@pytest.mark.slow
+def test_residual_ppo_trains_to_the_same_weights_as_with_adam():
+    # The shipped policy's optimiser against torch's Adam: the same seed gives the same
+    # weights and optimiser state after three rollouts and their updates.
+    from stable_baselines3 import PPO
+
+    from agents.envs import make_agent_env
+
+    torch.set_num_threads(1)
+    out = []
+    for optimizer in (None, torch.optim.Adam):
+        env = make_agent_env("residual", scenario="paper", action_repeat=10, scale=10.0,
+                             gate_error=1e-3, episode_length_s=0.5)
+        kwargs = {"net_arch": [64, 64], "log_std_init": -2.0}
+        if optimizer is not None:
+            kwargs["optimizer_class"] = optimizer
+        model = PPO(ResidualPPOPolicy, env, n_steps=64, batch_size=16, n_epochs=3, seed=0,
+                    device="cpu", policy_kwargs=kwargs)
+        assert type(model.policy.optimizer) is (optimizer or ExactAdam)
+        assert model.policy.optimizer.defaults["eps"] == 1e-5  # SB3's for Adam, on both
+        model.learn(3 * 64)
+        out.append(([p.detach().clone() for p in model.policy.parameters()],
+                    _states(model.policy.optimizer)[0]))
+        env.close()
+    assert _same_tensors(out[0][0], out[1][0]) and _same_tensors(out[0][1], out[1][1])
+    assert not np.array_equal(out[0][0][-2].numpy(), np.zeros_like(out[0][0][-2].numpy()))  # it learned
