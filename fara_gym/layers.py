@@ -229,6 +229,9 @@ THIRD_PARTY_INTERNALS = {
     ("agents.checkpoints", "_last_episode_starts"): "SB3 model: which envs start an episode",
     ("agents.checkpoints", "_last_original_obs"): "SB3 model: the unnormalised observation",
     ("agents.checkpoints", "_reset_seeds"): "SB3 VecEnv: forget the seeds of the first reset",
+    # torch's own optimisers advance their step counts with it; no public call increments
+    # a list of tensors in one go (agents.policies.ExactAdam, Adam's numbers bit for bit).
+    ("agents.policies", "_foreach_add_"): "torch: advance every tensor's step count in one call",
 }
 
 

@@ -362,7 +362,7 @@ def bench_residual_wrapper(n: int, repeats: int, arms: int = 16) -> dict[str, fl
             "batched_s_per_agent_step_per_arm": times["batched_s"] / arms}
 
 
-def bench_ppo_training(arms: int = 16, rollouts: int = 3) -> dict[str, float] | None:
+def bench_ppo_training(arms: int = 16, rollouts: int = 5) -> dict[str, float] | None:
     """Residual PPO agent steps per second of ``model.learn`` (rollouts and updates; the
     setup and a first rollout excluded; the median rollout of ``rollouts``, the two paths
     in turn), the shipped PPO block as ``fara-gym train`` uses it, for 1 env (SB3's
