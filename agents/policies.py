@@ -63,11 +63,12 @@ class ExactAdam(torch.optim.Adam):
 
     PPO's update runs Adam once per minibatch over 13 small tensors, and on the CPU torch
     takes its single-tensor path (``torch.optim.adam._single_tensor_adam``): for each
-    tensor the same eight tensor operations and a read of its step count, after some tens
-    of µs of per-step bookkeeping (building the tensor lists, reading each option). This
-    step does the same arithmetic in the same order on the same state (``state_dict`` is
-    Adam's), the step counts incremented and read in one call each for all tensors;
-    every other configuration, the first step of each tensor (its state is made) and a
+    tensor the same eight tensor operations and a read of its step count (some 120 calls
+    of a few µs each), after some tens of µs of per-step bookkeeping (building the tensor
+    lists, reading each option). This step does the same arithmetic on the same state
+    (``state_dict`` is Adam's), each operation as one ``torch._foreach_*`` call over all
+    tensors, which on the CPU loops over the same kernels: the same numbers, in about
+    ten calls. Every other configuration, the first step of each tensor (its state is made) and a
     closure go to Adam's own ``step``. Pinned against
     ``torch.optim.Adam`` (``tests/agents/test_policies.py``), so a torch whose Adam changes
     its arithmetic fails there, not silently.
@@ -86,20 +87,24 @@ class ExactAdam(torch.optim.Adam):
             params = [p for p in group["params"] if p.grad is not None]
             if not params:
                 continue
+            grads = [p.grad for p in params]
             states = [state[p] for p in params]
             steps = [st["step"] for st in states]
-            # Each tensor's step_t += 1 and step_t.item(), in two calls for all.
+            exp_avgs = [st["exp_avg"] for st in states]
+            exp_avg_sqs = [st["exp_avg_sq"] for st in states]
+            # Adam's per-tensor operations, each as one call over all tensors (on the CPU
+            # a loop over the same kernels, the same numbers).
             torch._foreach_add_(steps, 1)
-            for param, st, step in zip(params, states, torch.stack(steps).tolist()):
-                grad, exp_avg, exp_avg_sq = param.grad, st["exp_avg"], st["exp_avg_sq"]
-                exp_avg.lerp_(grad, 1 - beta1)
-                exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
-                bias_correction1 = 1 - beta1**step
-                bias_correction2 = 1 - beta2**step
-                step_size = lr / bias_correction1
-                bias_correction2_sqrt = bias_correction2**0.5
-                denom = (exp_avg_sq.sqrt() / bias_correction2_sqrt).add_(eps)
-                param.addcdiv_(exp_avg, denom, value=-step_size)
+            torch._foreach_lerp_(exp_avgs, grads, 1 - beta1)
+            torch._foreach_mul_(exp_avg_sqs, beta2)
+            torch._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
+            counts = torch.stack(steps).tolist()  # each step_t.item()
+            bias_correction2_sqrt = [(1 - beta2**step) ** 0.5 for step in counts]
+            neg_step_size = [-(lr / (1 - beta1**step)) for step in counts]
+            denom = torch._foreach_sqrt(exp_avg_sqs)
+            torch._foreach_div_(denom, bias_correction2_sqrt)
+            torch._foreach_add_(denom, eps)
+            torch._foreach_addcdiv_(params, exp_avgs, denom, neg_step_size)
         return None
 
     @staticmethod

@@ -229,9 +229,16 @@ THIRD_PARTY_INTERNALS = {
     ("agents.checkpoints", "_last_episode_starts"): "SB3 model: which envs start an episode",
     ("agents.checkpoints", "_last_original_obs"): "SB3 model: the unnormalised observation",
     ("agents.checkpoints", "_reset_seeds"): "SB3 VecEnv: forget the seeds of the first reset",
-    # torch's own optimisers advance their step counts with it; no public call increments
-    # a list of tensors in one go (agents.policies.ExactAdam, Adam's numbers bit for bit).
-    ("agents.policies", "_foreach_add_"): "torch: advance every tensor's step count in one call",
+    # torch's own optimisers run their multi-tensor steps with these; no public call
+    # applies an operation to a list of tensors in one go (agents.policies.ExactAdam,
+    # Adam's numbers bit for bit).
+    ("agents.policies", "_foreach_add_"): "torch: one in-place add over a list of tensors",
+    ("agents.policies", "_foreach_lerp_"): "torch: one in-place lerp over a list of tensors",
+    ("agents.policies", "_foreach_mul_"): "torch: one in-place multiply over a list of tensors",
+    ("agents.policies", "_foreach_addcmul_"): "torch: one in-place addcmul over a list of tensors",
+    ("agents.policies", "_foreach_sqrt"): "torch: one square root over a list of tensors",
+    ("agents.policies", "_foreach_div_"): "torch: one in-place divide over a list of tensors",
+    ("agents.policies", "_foreach_addcdiv_"): "torch: one in-place addcdiv over a list of tensors",
 }
 
 
