@@ -1,0 +1,152 @@
+#!/usr/bin/env python
+"""How much of the harm table is AFxTSMC's own sensitivity: A4 against A4 plus a residual
+too small to matter.
+
+    python scripts/rl_harm_floor.py [--suite design] [--torques 1e-6,1e-3] [--joint 3]
+                                    [--out runs/harm_floor] [--duration 13]
+
+Every candidate is the shipped residual block (``agents/hyperparams/sac.yml``: its wrapper
+stack on A4, the per-joint gate floors, the decoupled map, the 0.2 s filter, the residual
+hidden from the observer) driven by a *constant* agent whose action is a residual torque
+of ``torque`` N·m on one joint and 0 on the others — a residual no learning is involved
+in, 10⁻⁷ … 10⁻⁴ of the block's authority (10 N·m per unit action). Two ways:
+
+- ``gated``: the block as shipped, so the residual acts only where A4 itself leaves the
+  gate floor after 1.5 s (everywhere else the run is A4's bit for bit): the least any agent
+  of this design can do where it acts at all.
+- ``ungated``: the same without the gate (from 1.5 s on): the closed loop's sensitivity to
+  a constant input of that size on every episode.
+
+Each is scored by the harm rule of the RL study (``agents.suite_eval.harm``: worse than A4
+alone by more than 5 % on some joint's steady-state RMSE or max |e| after 1.5 s). A
+fraction above 0 here is harm no agent caused: the bar's 5 % lies inside the variation a
+negligible input produces. Writes harm_floor.json (every episode's metrics and the harm
+tables) and harm_floor.md to OUT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+import numpy as np
+
+from agents.config import split_env_kwargs
+from agents.suite_eval import BASELINE, HARM_METRICS, HARM_TOLERANCE, harm, relative, run_suite
+from agents.suites import SUITES, suite
+from agents.train import load_hyperparams
+from agents.wrappers import wrap_agent_env
+from fara_gym.experiments.io import write_json, write_text
+from fara_gym.cli import OneLineParser
+from fara_gym.validation import ValidationError, check_choice, check_int, check_number
+
+
+class ConstantAgent:
+    """An agent that always outputs ``action`` (3,) — the SB3 ``predict`` interface."""
+
+    def __init__(self, action: np.ndarray) -> None:
+        self.action = np.asarray(action, dtype=np.float32)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return np.broadcast_to(self.action, (len(obs), 3)).copy(), None
+
+
+def shipped_block():
+    """The shipped residual block's wrapper config (``sac.yml``, residual)."""
+    cfg = load_hyperparams("sac", "residual")
+    _, config, _ = split_env_kwargs({k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}, "residual")
+    return config
+
+
+def candidates(torques: list[float], joint: int, config=None):
+    """(label, build) pairs for ``run_suite``: A4, then per torque the gated and the ungated
+    constant residual of ``torque`` N·m on ``joint`` (1-based)."""
+    from controllers import AFxTSMC
+
+    config = config or shipped_block()
+    ungated = dataclasses.replace(config, gate_error=None, gate_floor=0.0)
+    out = [(BASELINE, lambda env: (env, AFxTSMC.from_env(env)))]
+    for torque in torques:
+        a = np.zeros(3)
+        a[joint - 1] = torque / config.scale_vector[joint - 1]
+        for name, c in (("gated", config), ("ungated", ungated)):
+            out.append((f"{name} {torque:g} N·m on J{joint}",
+                        lambda env, c=c, a=a: (wrap_agent_env(env, "residual", c), ConstantAgent(a))))
+    return out
+
+
+def report(results: dict, episodes) -> dict:
+    """Per candidate: the harm table against A4, and the episodes where some harm metric
+    differs from A4's at all (the residual acted there)."""
+    base = results[BASELINE]
+    out = {}
+    for label, per_ep in results.items():
+        if label == BASELINE:
+            continue
+        h = harm(per_ep, base)
+        changed = [e.name for e in episodes
+                   if any(per_ep[e.name][m] != base[e.name][m] for m in HARM_METRICS)]
+        # The mirror image of harm: better than A4 by more than the tolerance somewhere. A
+        # residual too small to help or hurt that moves episodes both ways shows variation,
+        # not an effect.
+        rel = np.stack([relative(per_ep, base, m) for m in HARM_METRICS])  # (metrics, episodes, 3)
+        better = [n for n, b in zip(base, rel.min(axis=(0, 2)) < -HARM_TOLERANCE) if b]
+        out[label] = {"harm": h, "changed": changed, "better": better,
+                      "harm_among_changed": (len(h["harmed"]) / len(changed)) if changed else 0.0}
+    return out
+
+
+def markdown(suite_name: str, summary: dict, n_episodes: int) -> str:
+    lines = [f"# Harm of a negligible residual ({suite_name} suite, {n_episodes} episodes)", "",
+             f"Harm rule: worse than A4 alone by more than {HARM_TOLERANCE:.0%} on some joint's "
+             "steady-state RMSE or max |e| after 1.5 s.", "",
+             "| candidate | episodes changed | harmed | better by > 5 % somewhere | harm fraction | "
+             "harmed / changed | worst excess (where) |",
+             "|---|---|---|---|---|---|---|"]
+    for label, row in summary.items():
+        h = row["harm"]
+        lines.append(f"| {label} | {len(row['changed'])} | {len(h['harmed'])} | {len(row['better'])} | {h['fraction']:.0%} | "
+                     f"{row['harm_among_changed']:.0%} | {h['worst']:+.1%} ({h['worst_at']}) |")
+    return "\n".join(lines) + "\n"
+
+
+def parse_torques(text: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise ValidationError(f"--torques must be comma-separated numbers, got {text!r}") from None
+    return [check_number("--torques", v, 0.0, low_open=True, high=10.0) for v in values]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--suite", default="design", help=f"one of {', '.join(SUITES)}")
+    p.add_argument("--torques", default="1e-6,1e-3", help="residual torques [N·m], in (0, 10]")
+    p.add_argument("--joint", type=int, default=3, help="the joint the residual acts on (1-3)")
+    p.add_argument("--out", default="runs/harm_floor")
+    p.add_argument("--duration", type=float, default=13.0, help="episode length [s] (> 1.5)")
+    args = p.parse_args(argv)
+    try:
+        check_choice("--suite", args.suite, tuple(SUITES))
+        torques = parse_torques(args.torques)
+        joint = check_int("--joint", args.joint, 1, 3)
+        duration = check_number("--duration", args.duration, 1.5, low_open=True)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    episodes = suite(args.suite)
+    results = run_suite(episodes, candidates(torques, joint), duration)
+    summary = report(results, episodes)
+    write_json(f"{args.out}/harm_floor.json", {
+        "suite": args.suite, "duration_s": duration, "joint": joint, "torques": torques,
+        "episodes": [{"name": e.name, "seed": e.seed, "options": e.options, "hard": e.hard} for e in episodes],
+        "results": results, "summary": summary})
+    text = markdown(args.suite, summary, len(episodes))
+    write_text(f"{args.out}/harm_floor.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,106 @@
+"""scripts/rl_harm_floor.py: A4 against A4 plus a constant negligible residual."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+pytest.importorskip("yaml")  # the shipped block is read from agents/hyperparams/sac.yml
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("rl_harm_floor", ROOT / "scripts" / "rl_harm_floor.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_constant_agent_answers_every_row():
+    mod = _load()
+    agent = mod.ConstantAgent(np.array([0.0, 0.0, 1e-7]))
+    action, state = agent.predict(np.zeros((4, 18), dtype=np.float32), episode_start=np.ones(4, bool))
+    assert action.shape == (4, 3) and state is None
+    assert np.all(action[:, 2] == np.float32(1e-7)) and not action[:, :2].any()
+
+
+def test_candidates_are_the_shipped_block_with_and_without_its_gate():
+    mod = _load()
+    config = mod.shipped_block()
+    cands = mod.candidates([1e-3], joint=3, config=config)
+    assert [label for label, _ in cands] == ["A4", "gated 0.001 N·m on J3", "ungated 0.001 N·m on J3"]
+    # The action is the torque in units of the block's scale on that joint only.
+    from fara_gym.env import FaraAT2Env
+
+    env = FaraAT2Env(episode_length_s=2.0)
+    try:
+        wrapped, agent = cands[1][1](env)
+        assert np.allclose(agent.action, [0.0, 0.0, 1e-3 / config.scale_vector[2]], rtol=1e-6)  # float32 of the ratio
+        inner = wrapped.get_wrapper_attr("gate_floor")
+        assert np.array_equal(inner, np.asarray(config.gate_floor, float) * np.ones(3))
+    finally:
+        env.close()
+
+
+@pytest.mark.slow  # four 2.5 s episodes through the wrapper stack: ~5 s on the shared machine
+def test_gated_residual_is_a4_bit_for_bit_where_a4_stays_inside_the_floors():
+    from agents.suite_eval import run_suite
+    from agents.suites import Episode
+
+    mod = _load()
+    # The paper's setup: A4 holds every joint within 3e-6 rad after 1.5 s, under the floors
+    # (1.2e-5, 4.6e-5, 5.9e-5 rad), so the gated residual is 0 at every step; ungated, the
+    # same torque from 1.5 s on changes the run.
+    paper = Episode("paper", seed=0)
+    res = run_suite([paper], mod.candidates([1e-3], joint=3), duration_s=2.5, progress=False)
+    a4, gated, ungated = (res[k]["paper"] for k in res)
+    for m in ("rmse_steady", "max_abs_error_steady", "rmse_transient", "chattering"):
+        assert gated[m] == a4[m]
+    assert ungated["rmse_steady"] != a4["rmse_steady"]
+    assert ungated["rmse_transient"] == a4["rmse_transient"]  # nothing acts before 1.5 s
+    summary = mod.report(res, [paper])
+    assert summary["gated 0.001 N·m on J3"]["changed"] == []
+    assert summary["ungated 0.001 N·m on J3"]["changed"] == ["paper"]
+
+
+def test_report_counts_harm_among_the_episodes_a_residual_changed():
+    from agents.suites import Episode
+
+    mod = _load()
+    eps = [Episode(n, seed=i) for i, n in enumerate("abc")]
+
+    def m(steady, peak):
+        return {"rmse_steady": [steady, 1.0, 1.0], "max_abs_error_steady": [peak, 1.0, 1.0],
+                "terminated": False}
+
+    results = {"A4": {"a": m(1.0, 1.0), "b": m(1.0, 1.0), "c": m(1.0, 1.0)},
+               # a: unchanged; b: +4% (within the 5 % rule); c: +10 % on the peak
+               "x": {"a": m(1.0, 1.0), "b": m(1.04, 1.0), "c": m(1.0, 1.1)}}
+    row = mod.report(results, eps)["x"]
+    assert row["changed"] == ["b", "c"]  # c's steady RMSE is A4's; its peak moved
+    assert row["harm"]["harmed"] == ["c"] and row["harm"]["fraction"] == pytest.approx(1 / 3)
+    assert row["harm_among_changed"] == 0.5
+    assert row["better"] == []
+    results["x"]["a"] = m(0.9, 1.0)  # 10 % better on a's steady RMSE
+    assert mod.report(results, eps)["x"]["better"] == ["a"]
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--torques", "abc"], "--torques"),
+    (["--torques", "0"], "--torques"),
+    (["--torques", "1e-3,20"], "--torques"),
+    (["--joint", "4"], "--joint"),
+    (["--suite", "nope"], "--suite"),
+    (["--duration", "1.0"], "--duration"),
+])
+def test_bad_input_is_one_line_exit_2_and_no_files(tmp_path, capsys, argv, field):
+    mod = _load()
+    out = tmp_path / "out"
+    assert mod.main(argv + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and field in err
+    assert not out.exists()
