@@ -73,6 +73,21 @@ DESIGNS: dict[str, Design] = {
     "pure_ppo_std": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000, 400_000), 10_000,
                            overrides=("policy_kwargs.log_std_init=-2.0",),
                            curve="pure PPO, log_std_init -2 (after the study)"),
+    # Added in the next round, not in the default grid: reward normalisation
+    # (VecNormalize's norm_reward, the RL Zoo's usual setting for PPO on continuous control),
+    # the one factor of the pure block nobody had varied. Without it PPO's returns are
+    # O(10^3-10^4) (a 3 rad error costs ~10 per physics step, the termination penalty 10^4)
+    # and its value targets swamp the policy's gradient; seed 0 on to 600k (10x the earlier
+    # 60k) as for the default.
+    "pure_ppo_normrew": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000), 10_000,
+                               overrides=("normalize.norm_reward=true",),
+                               curve="pure PPO, reward normalised"),
+    "pure_ppo_normrew_long": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000, 400_000, 600_000), 10_000,
+                                    overrides=("normalize.norm_reward=true",),
+                                    curve="pure PPO, reward normalised"),
+    "pure_sac_normrew": Design("pure", "sac", (5_000, 20_000), 5_000,
+                               overrides=("normalize.norm_reward=true",),
+                               curve="pure SAC, reward normalised"),
     # Pure SAC (agents/hyperparams/sac.yml's pure block) at the residual's budgets.
     "pure_sac": Design("pure", "sac", (5_000, 20_000), 5_000, curve="pure SAC"),
     # Not in the default grid: the one variant tried after the default's first test
