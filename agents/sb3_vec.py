@@ -93,18 +93,29 @@ def make_vec_env(scenarios: Sequence[str], mode: str, config: Any, env_options: 
     scenario ``scenarios[i % len(scenarios)]`` with ``env_options`` on top (as
     ``agents.envs.make_agent_env`` builds each env of the per-env path, 30 s episodes unless
     ``episode_length_s`` says otherwise), composed by ``ResidualVectorEnv`` with
-    ``config`` (an ``agents.config.ResidualConfig``); seeded with seed + i at the first reset."""
+    ``config`` (an ``agents.config.ResidualConfig``); seeded with seed + i at the first reset.
+    ``["suite:train"]``: every arm draws a new episode of the training distribution at each
+    reset (``agents.suites.draw_training_episode``), arm i the episodes of the per-env
+    path's ``SampledEpisodeEnv`` i."""
     from agents.envs import DEFAULT_EPISODE_S
     from agents.scenarios import scenario_kwargs
+    from agents.suites import draw_training_episode, is_suite_scenario
     from agents.vector_residual import ResidualVectorEnv
     from fara_gym.vector_env import FaraAT2VectorEnv
 
+    sampled = any(is_suite_scenario(s) for s in scenarios)
+    if sampled and list(scenarios) != ["suite:train"]:
+        raise ValueError(f"only the training distribution can be trained on, got scenarios "
+                         f"{list(scenarios)!r}")
     arms = []
     for i in range(n_envs):
-        options = {**scenario_kwargs(scenarios[i % len(scenarios)]), **(env_options or {})}
+        # An episode's options go on top of these, as SampledEpisodeEnv's on the "paper" env's.
+        name = "paper" if sampled else scenarios[i % len(scenarios)]
+        options = {**scenario_kwargs(name), **(env_options or {})}
         options.setdefault("episode_length_s", DEFAULT_EPISODE_S)
         arms.append(options)
-    inner = FaraAT2VectorEnv(num_envs=n_envs, autoreset_mode="Disabled", arm_options=arms)
+    inner = FaraAT2VectorEnv(num_envs=n_envs, autoreset_mode="Disabled", arm_options=arms,
+                             episode_options=draw_training_episode if sampled else None)
     venv = SB3VecEnv(ResidualVectorEnv(inner, mode=mode, config=config))
     venv.seed(seed)
     return venv

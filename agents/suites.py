@@ -17,7 +17,9 @@ reference and the initial offset from the env's generator). Three suites:
   (``scripts/rl_gate_floor.py``): design constants come from training episodes only.
 
 Training on the distribution (``fara-gym train --scenario suite:train``) draws a new
-episode from ``TRAIN_DISTRIBUTION`` at every reset (``SampledEpisodeEnv``).
+episode from ``TRAIN_DISTRIBUTION`` at every reset (``SampledEpisodeEnv``; in the batched
+stack, every arm of one ``FaraAT2VectorEnv`` with ``episode_options=draw_training_episode``,
+bit for bit the same episodes).
 """
 
 from __future__ import annotations
@@ -62,6 +64,15 @@ def sample_training_episode(rng: np.random.Generator) -> Episode:
     seed = int(rng.integers(TEST_SEED_BASE))
     hard = options["payload_mass"] >= 5.0 or options["disturbance_scale"] >= 1.5 or options["mismatch"] >= 0.3
     return Episode(f"train_{seed}", seed, options, hard)
+
+
+def draw_training_episode(i: int, rng: np.random.Generator) -> tuple[dict[str, Any], int]:
+    """Arm ``i``'s next episode of the training distribution, drawn from its generator
+    ``rng`` as ``SampledEpisodeEnv.reset`` draws it from its own: (options, reset seed),
+    the ``episode_options`` of ``fara_gym.vector_env.FaraAT2VectorEnv`` (every arm draws
+    from the same distribution; ``i`` is not used)."""
+    episode = sample_training_episode(rng)
+    return dict(episode.options), episode.seed
 
 
 def _test_suite() -> list[Episode]:

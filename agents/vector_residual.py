@@ -66,9 +66,6 @@ def unbatched_reason(config: ResidualConfig, scenarios: Sequence[str]) -> str | 
     used = [k for k, off in UNBATCHED_OPTIONS.items() if getattr(config, k) != off]
     if used:
         return f"the batched residual stack does not implement {', '.join(used)}"
-    sampled = [s for s in scenarios if str(s).startswith("suite:")]
-    if sampled:
-        return f"sampled-episode scenarios ({', '.join(sampled)}) draw a new env per episode"
     return None
 
 
@@ -122,18 +119,16 @@ class ResidualVectorEnv(VectorEnv):
         # Exact discretisation of dr/dt = (r_raw − r)/T, as agents.wrappers.ResidualAction.
         self._filter_gain = (1.0 - np.exp(-self._dt / config.residual_filter_s)
                              if config.residual_filter_s > 0 else 1.0)
-        self.torque_limit = np.stack([a.torque_limit for a in inner.arms])  # (n, 3)
-        self._nominal = [a.nominal_model for a in inner.arms]
-        # Arms that share a nominal model share one base controller (one predict per step).
-        groups: dict[tuple, list[int]] = {}
-        for i, m in enumerate(self._nominal):
-            groups.setdefault(_model_key(m), []).append(i)
-        self._groups = [np.array(idx) for idx in groups.values()]
-        # One group holding every arm in order (the common case): no gather or scatter.
-        self._one_group = len(self._groups) == 1
-        self._group_models = [self._nominal[idx[0]] for idx in self._groups]
-        self._bases = ([base_factory(inner.arms[idx[0]]) for idx in self._groups]
-                       if mode == "residual" else [])
+        # (n, 3): fixed, as the arms' observation bounds (FaraAT2VectorEnv's episode_options).
+        self.torque_limit = np.stack([a.torque_limit for a in inner.arms])
+        self._base_factory = base_factory
+        # Arms whose nominal model can change at their resets (a new episode drawn per
+        # reset): every base controller keeps a slot for every arm, so an arm changes
+        # group at its reset without moving any controller state (_regroup).
+        self._dense = bool(getattr(inner, "redraws_arms", False))
+        self._keys: list[tuple] | None = None
+        self._by_key: dict[tuple, Any] = {}
+        self._regroup()
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n, 3), dtype=np.float32)
         dim = FEATURE_DIMS[self.features]
@@ -148,6 +143,37 @@ class ResidualVectorEnv(VectorEnv):
         # The vector env itself (no wrapper of it to honour): its physics steps are taken
         # with FaraAT2VectorEnv.substep (the same step, its info built only when returned).
         self._direct = venv is inner and hasattr(inner, "substep")
+
+    def _regroup(self) -> None:
+        """Arms that share a nominal model share one base controller (one predict per
+        step): the groups of the arms' current nominal models, built at construction and
+        rebuilt after a reset that changed an arm's model.
+
+        Fixed arms: each group's controller has a slot per arm of the group. Dense
+        (``self._dense``): each group's controller has a slot for every arm and is called
+        with every arm's observation, its torques kept for its group's arms; the other
+        slots follow arms another controller drives and are restarted (``episode_start``)
+        by the reset that moves an arm into the group, as a fresh controller of the
+        per-env stack starts. A controller whose group emptied is dropped, so the cost per
+        step is one call per nominal model in use (the training distribution has two)."""
+        arms = self.inner.arms
+        keys = [_model_key(a.nominal_model) for a in arms]
+        if keys == self._keys:
+            return
+        self._keys = keys
+        groups: dict[tuple, list[int]] = {}
+        for i, key in enumerate(keys):
+            groups.setdefault(key, []).append(i)
+        self._groups = [np.array(idx) for idx in groups.values()]
+        # One group holding every arm in order (the common case): no gather or scatter.
+        self._one_group = len(self._groups) == 1
+        self._group_models = [arms[idx[0]].nominal_model for idx in self._groups]
+        if self.mode != "residual":
+            self._bases = []
+            return
+        self._by_key = {key: self._by_key[key] if key in self._by_key
+                        else self._base_factory(arms[idx[0]]) for key, idx in groups.items()}
+        self._bases = list(self._by_key.values())
 
     def get_attr(self, name: str) -> tuple[Any, ...]:
         """``name`` of every arm (``torque_limit``, ``nominal_model``, ``dt``, …)."""
@@ -187,7 +213,10 @@ class ResidualVectorEnv(VectorEnv):
             self._start[:] = False
             return
         for idx, base in zip(self._groups, self._bases):
-            action, _ = base.predict(obs[idx], episode_start=self._start[idx])
+            if self._dense:  # a slot for every arm (_regroup)
+                action = base.predict(obs, episode_start=self._start)[0][idx]
+            else:
+                action, _ = base.predict(obs[idx], episode_start=self._start[idx])
             w = write[idx]
             self._base_tau[idx[w]] = action[w] * self.torque_limit[idx[w]]
         self._start[:] = False
@@ -247,6 +276,7 @@ class ResidualVectorEnv(VectorEnv):
         if options and "reset_mask" in options:
             raise ValueError("ResidualVectorEnv resets its arms itself (SAME_STEP autoreset)")
         obs, info = self.venv.reset(seed=seed, options=options)
+        self._regroup()
         self._obs[:] = obs
         self._start[:] = True
         self._last_residual[:] = 0.0
@@ -343,6 +373,7 @@ class ResidualVectorEnv(VectorEnv):
                 final_obs[i] = features[i].copy()
             final_info = dict(last_info)
             reset_obs, _ = self.venv.reset(options={"reset_mask": done})
+            self._regroup()
             obs[done] = reset_obs[done]
             self._start[done] = True
             self._last_residual[done] = 0.0

@@ -290,6 +290,19 @@ class ArmBatch:
         self.code[i], self.truncated[i] = OK, False
         return o
 
+    def set_arm(self, i: int, arm: ArmOptions) -> None:
+        """Make arm ``i`` the arm of options ``arm`` from its next ``reset_arm`` on (a new
+        plant, nominal model, disturbance scale or reference per episode): its rows of
+        the kernels' parameters and coefficients, its reference and, if the plant's
+        inertia differs, its PyBullet body (reloaded). The rows are written in place:
+        the kernels' bound buffers stay the same arrays."""
+        self.arms[i] = arm
+        self.params[i] = arm_parameters(arm)
+        self.coef[i] = arm_coefficients(arm)
+        self.references[i] = arm.plant.reference()
+        self._tables[i] = None
+        self.sim.replace_arm(i, arm.model.params if _custom_arm(arm) else None)
+
     def arm_state(self, i: int) -> dict[str, Any]:
         """Arm ``i``'s episode state (copies): what ``restore_arm`` puts back."""
         return {"reference": self.references[i], "k": int(self.k[i]),

@@ -164,8 +164,8 @@ class BulletWorld:
             # PyBullet's GUI calls exit() when it finds no X server; fail politely instead.
             _check_display()
         self.joints = list(range(N_JOINTS))
-        self._key = None if gui else (repr(self.dt).encode(),) + tuple(
-            b"" if p is None else _params_key(p) for p in params)
+        self._arm_keys = [b"" if p is None else _params_key(p) for p in params]
+        self._key = None if gui else (repr(self.dt).encode(), *self._arm_keys)
         idle = _IDLE.get(self._key) if self._key is not None else None
         if idle:
             self.client, self.bodies = idle.pop()
@@ -193,6 +193,28 @@ class BulletWorld:
             self.close()
             raise
         self.n_arms = len(self.bodies)
+
+    def replace_arm(self, i: int, params: ArmParameters | None) -> None:
+        """Make arm ``i`` the arm with ``params``' inertia (None: the packaged URDF), at
+        q = q̇ = 0 as after a load; nothing is done if it is that arm already.
+
+        Its body is removed and the new one loaded in its place on the grid (~2 ms, for a
+        reset that changes the plant, e.g. a payload drawn per episode). Each arm is its
+        own multibody with no contacts, so the others' numbers do not change (tested bit
+        for bit against lone arms)."""
+        key = b"" if params is None else _params_key(params)
+        if self._arm_keys[i] == key:
+            return
+        c = self.client
+        pb.removeBody(self.bodies[i], physicsClientId=c)
+        path = _urdf_file(params)
+        try:
+            self.bodies[i] = _load_arm(c, path, i)
+        finally:
+            os.unlink(path)
+        self._arm_keys[i] = key
+        if self._key is not None:  # the idle pool files the world under its arms' plants
+            self._key = (self._key[0], *self._arm_keys)
 
     def reset(self, i: int, q: NDArray, qd: NDArray) -> None:
         """Set arm ``i``'s joint positions [rad] and velocities [rad/s], each (3,)."""

@@ -8,7 +8,7 @@ trajectory of ``FaraAT2Env(**o)`` reset with seed s, through resets and divergen
 
 from __future__ import annotations
 
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -55,6 +55,18 @@ class FaraAT2VectorEnv(VectorEnv):
             ``reset(options={"reset_mask": mask})``).
         arm_options: per-arm overrides, one mapping per arm (e.g. a scenario or a payload
             per arm), on top of ``**options``.
+        episode_options: None, or a callable ``(i, rng) -> (options, seed)`` called at
+            each reset of arm ``i`` before anything of that reset is drawn, with ``rng``
+            the arm's generator (seeded by ``reset(seed=...)``): a new episode drawn per
+            reset (e.g. ``agents.suites``' training distribution), as an env that is
+            rebuilt at every reset would be. ``options`` (a mapping) are the arm's options
+            for that episode on top of ``**options`` and ``arm_options[i]``, validated as
+            they are; they may change the plant (payload: the arm's body is reloaded), the
+            nominal model, the disturbances, the reference and the start, not the
+            observation bounds (``torque_limit``, ``max_position``, ``max_velocity``: the
+            spaces are fixed when the env is built). ``seed`` (int or None): the episode
+            draws its random reference and initial offset from a new generator of that
+            seed, as a fresh env reset with it would; None: from ``rng``.
         **options: ``FaraAT2Env`` options shared by every arm (validated the same way).
 
     Spaces: actions ``Box(-1, 1, (N, 3), float64)``; observations (N, 19), per-arm bounds
@@ -71,7 +83,10 @@ class FaraAT2VectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  arm_options: Sequence[Mapping[str, Any]] | None = None,
-                 render_mode: str | None = None, **options: Any) -> None:
+                 render_mode: str | None = None,
+                 episode_options: Callable[[int, np.random.Generator],
+                                           tuple[Mapping[str, Any], int | None]] | None = None,
+                 **options: Any) -> None:
         num_envs = check_int("num_envs", num_envs, 1)
         if max_episode_steps is not None:
             max_episode_steps = check_int("max_episode_steps", max_episode_steps, 1)
@@ -95,8 +110,14 @@ class FaraAT2VectorEnv(VectorEnv):
         self.autoreset_mode = mode
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.render_mode = None
+        if episode_options is not None and not callable(episode_options):
+            raise ValueError(f"episode_options must be None or a callable (i, rng) -> "
+                             f"(options, seed), got {episode_options!r}")
         per_arm = arm_options or [{}] * self.num_envs
         self.arms = [_ArmOptions(**{**options, **dict(o)}) for o in per_arm]
+        # What an arm's episode options are put on top of (episode_options).
+        self._arm_base = [{**options, **dict(o)} for o in per_arm]
+        self._episode_options = episode_options
         self._batch = ArmBatch(self.arms, FaraAT2Env.dt)
         self.dt = FaraAT2Env.dt
 
@@ -118,6 +139,11 @@ class FaraAT2VectorEnv(VectorEnv):
         """``name`` of every arm's options, as ``SyncVectorEnv.get_attr`` returns it:
         ``get_attr("nominal_model")``, ``get_attr("torque_limit")``, ``get_attr("dt")``."""
         return tuple(getattr(arm, name) for arm in self.arms)
+
+    @property
+    def redraws_arms(self) -> bool:
+        """True if an arm's options may change at its resets (``episode_options``)."""
+        return self._episode_options is not None
 
     @property
     def time(self) -> NDArray:
@@ -279,9 +305,37 @@ class FaraAT2VectorEnv(VectorEnv):
 
     def _reset_arm(self, i: int, q0: NDArray | None = None) -> NDArray:
         # Recorded so that a resumed training run can redo this reset exactly
-        # (agents.checkpoints reads ``get_attr("reset_rng_state")``).
-        self.arms[i].reset_rng_state = self._rngs[i].bit_generator.state
-        return self._batch.reset_arm(i, self._rngs[i], q0)
+        # (agents.checkpoints reads ``get_attr("reset_rng_state")``); with episode_options
+        # it is the state the episode itself is drawn from.
+        rng = self._rngs[i]
+        state = rng.bit_generator.state
+        if self._episode_options is not None:
+            rng = self._begin_episode(i, rng, q0)
+        self.arms[i].reset_rng_state = state
+        return self._batch.reset_arm(i, rng, q0)
+
+    def _begin_episode(self, i: int, rng: np.random.Generator,
+                       q0: NDArray | None) -> np.random.Generator:
+        """Arm ``i`` made the arm of its next episode (``episode_options``); returns the
+        generator the episode's reset draws from."""
+        drawn = self._episode_options(i, rng)
+        if not (isinstance(drawn, tuple) and len(drawn) == 2 and isinstance(drawn[0], Mapping)):
+            raise ValueError(f"episode_options({i}, rng) must return (options mapping, seed or "
+                             f"None), got {drawn!r}")
+        options, seed = drawn
+        seed = check_optional_seed(f"episode_options({i}, rng) seed", seed)
+        arm = _ArmOptions(**{**self._arm_base[i], **dict(options)})
+        lo, hi = self.observation_space.low[i], self.observation_space.high[i]
+        if not (np.array_equal(arm.observation_space.low, lo)
+                and np.array_equal(arm.observation_space.high, hi)):
+            raise ValueError(f"episode_options({i}, rng) options {dict(options)!r} change the "
+                             f"arm's observation bounds (torque_limit, max_position, "
+                             f"max_velocity), which are fixed when the vector env is built")
+        if q0 is not None:
+            arm.check_start(q0, f"reset options initial_position[{i}]")
+        self.arms[i] = arm
+        self._batch.set_arm(i, arm)
+        return rng if seed is None else seeding.np_random(seed)[0]
 
     def restore_reset_rng(self, i: int, state: dict) -> None:
         """Put arm ``i``'s generator back to ``state`` (a ``bit_generator.state``): its
