@@ -7,7 +7,10 @@
 and agent observation, but one base-controller ``predict`` for all N arms per physics step
 (one per group of arms that share a nominal model), and one vector-env step. Arm i gives
 bit for bit what that stack over a single env gives with the same seed, options and agent
-actions (tested).
+actions (tested). Over a vector env whose arms draw a new episode at each reset
+(``FaraAT2VectorEnv(episode_options=...)``, e.g. ``suite:train``) the groups follow the
+arms' nominal models from reset to reset, and arm i gives what the per-env stack rebuilt
+for each episode gives (``agents.suites.SampledEpisodeEnv``; tested).
 
 An arm whose episode ends inside an agent step is not used for the rest of that step
 (its further physics substeps are discarded) and is reset at the end of it; the episode's
@@ -79,7 +82,9 @@ class ResidualVectorEnv(VectorEnv):
         hide_residual, residual_space: as ``agents.wrappers.ControllerActionWrapper``.
         base_factory: builds the base controller from an object with ``nominal_model``,
             ``dt`` and ``torque_limit`` (e.g. ``AFxTSMC.from_env``); called once per
-            group of arms that share a nominal model.
+            group of arms that share a nominal model (when arms redraw their episodes:
+            once per nominal model in use, again for one that returns after its group
+            emptied; see ``_regroup``).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
