@@ -301,12 +301,13 @@ def test_training_survives_kills_at_random_moments(tmp_path):
 _UNINTERRUPTED: dict = {}
 
 
-def _uninterrupted(steps, tmp_path, algo="sac"):
-    # One uninterrupted reference run per (steps, algo) for the whole module: training is
-    # deterministic, so every test may compare against the same one.
-    key = (steps, algo)
+def _uninterrupted(steps, tmp_path, algo="sac", **kw):
+    # One uninterrupted reference run per (steps, algo, other arguments) for the whole
+    # module: training is deterministic, so every test may compare against the same one.
+    key = (steps, algo, repr(sorted(kw.items())))
     if key not in _UNINTERRUPTED or not (_UNINTERRUPTED[key] / "model.zip").is_file():
-        _UNINTERRUPTED[key] = _train(tmp_path / f"uninterrupted_{algo}_{steps}", steps=steps, algo=algo)
+        _UNINTERRUPTED[key] = _train(tmp_path / f"uninterrupted_{algo}_{steps}_{len(_UNINTERRUPTED)}",
+                                     steps=steps, algo=algo, **kw)
     return _UNINTERRUPTED[key]
 
 
@@ -321,10 +322,17 @@ def _assert_same_model(a, b, algo="sac"):
         assert torch.equal(pa[k], pb[k]), k
 
 
-@pytest.mark.slow  # measured 3.8 s (sac), 5.5 s (td3) on the shared 2-core machine
+# The training distribution on the batched stack (2 arms, sac.yml's n_envs): the resumed
+# run redraws the checkpoint's episodes (each arm's reset generator restored); the residual
+# acts from 50 ms on, inside the 0.3 s episodes.
+SUITE = {"scenario": "suite:train", "overrides": [*FAST, "env_kwargs.active_after_s=0.05"]}
+
+
+@pytest.mark.slow  # measured 3.8 s (sac), 5.5 s (td3), 10 s (sac, suite) on the shared 2-core machine
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
-@pytest.mark.parametrize("algo", ["sac", "td3"])
-def test_a_resumed_run_ends_with_the_same_model_as_an_uninterrupted_one(algo, tmp_path, monkeypatch):
+@pytest.mark.parametrize("algo, kw", [("sac", {}), ("td3", {}), ("sac", SUITE)],
+                         ids=["sac", "td3", "sac-suite"])
+def test_a_resumed_run_ends_with_the_same_model_as_an_uninterrupted_one(algo, kw, tmp_path, monkeypatch):
     # Interrupted right after its checkpoint at 120 steps (an exception stands in for the
     # kill), then resumed to 240: the networks equal those of a run never interrupted.
     class Stop(Exception):
@@ -340,12 +348,12 @@ def test_a_resumed_run_ends_with_the_same_model_as_an_uninterrupted_one(algo, tm
 
     monkeypatch.setattr(ckpt, "save", save_then_stop)
     with pytest.raises(Stop):
-        _train(tmp_path / "run", steps=240, algo=algo)
+        _train(tmp_path / "run", steps=240, algo=algo, **kw)
     monkeypatch.setattr(ckpt, "save", save)
     assert not (tmp_path / "run" / "model.zip").exists()
-    _train(tmp_path / "run", steps=240, algo=algo, resume=True)
+    _train(tmp_path / "run", steps=240, algo=algo, resume=True, **kw)
     _assert_same_model(tmp_path / "run" / "model.zip",
-                       _uninterrupted(240, tmp_path, algo) / "model.zip", algo)
+                       _uninterrupted(240, tmp_path, algo, **kw) / "model.zip", algo)
 
 
 # A kill at a chosen point inside a checkpoint write, from inside the child process:

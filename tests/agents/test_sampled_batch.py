@@ -121,43 +121,5 @@ def test_batched_suite_train_training_gives_the_per_env_weights(tmp_path):
         assert torch.equal(value, weights[False][key]), key
 
 
-@pytest.mark.slow  # two SAC runs of 240 agent steps
-@pytest.mark.filterwarnings("ignore::DeprecationWarning")
-def test_a_resumed_batched_suite_train_run_ends_with_the_uninterrupted_model(tmp_path, monkeypatch):
-    """SAC on the shipped block's suite:train with 2 batched arms, interrupted right after
-    its checkpoint at 120 agent steps and resumed: the checkpoint's episodes are redrawn
-    (each arm's generator restored), so the networks equal an uninterrupted run's."""
-    import torch
-    from stable_baselines3 import SAC
-
-    from agents import checkpoints as ckpt
-    from agents.train import train
-
-    fast = ["env_kwargs.episode_length_s=0.3", "env_kwargs.active_after_s=0.05",
-            "learning_starts=50", "policy_kwargs.net_arch=[16, 16]"]
-
-    def run(out, resume=False):
-        train("residual", "sac", 240, seed=0, out=out, overrides=fast, eval_freq=10_000,
-              checkpoint_freq=50, progress_bar=False, n_envs=2, resume=resume)
-
-    class Stop(Exception):
-        pass
-
-    save = ckpt.save
-
-    def save_then_stop(folder, steps, *a, **k):
-        out = save(folder, steps, *a, **k)
-        if steps >= 120:
-            raise Stop
-        return out
-
-    monkeypatch.setattr(ckpt, "save", save_then_stop)
-    with pytest.raises(Stop):
-        run(tmp_path / "run")
-    monkeypatch.setattr(ckpt, "save", save)
-    run(tmp_path / "run", resume=True)
-    run(tmp_path / "whole")
-    pa = SAC.load(str(tmp_path / "run" / "model.zip")).policy.state_dict()
-    pb = SAC.load(str(tmp_path / "whole" / "model.zip")).policy.state_dict()
-    for k in pa:
-        assert torch.equal(pa[k], pb[k]), k
+# The exact resume of a batched suite:train run (SAC, 2 arms):
+# tests/agents/test_agent_reliability.py::test_a_resumed_run_ends_with_the_same_model_as_an_uninterrupted_one.
