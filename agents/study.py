@@ -85,6 +85,12 @@ DESIGNS: dict[str, Design] = {
     "pure_ppo_normrew_long": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000, 400_000, 600_000), 10_000,
                                     overrides=("normalize.norm_reward=true",),
                                     curve="pure PPO, reward normalised"),
+    # The same on 16 batched arms (suite:train runs on the one-world stack since this
+    # round): n_envs 16 makes each rollout 16 x 512 steps, so it is its own configuration;
+    # budgets to 3M (50x the earlier 60k), one seed.
+    "pure_ppo_normrew_16arms": Design("pure", "ppo", (200_000, 1_000_000, 3_000_000), 200_000,
+                                      overrides=("normalize.norm_reward=true", "n_envs=16"),
+                                      curve="pure PPO, reward normalised, 16 batched arms"),
     "pure_sac_normrew": Design("pure", "sac", (5_000, 20_000), 5_000,
                                overrides=("normalize.norm_reward=true",),
                                curve="pure SAC, reward normalised"),
