@@ -47,6 +47,10 @@ class Design:
     curve: str = ""
 
 
+# The earlier pure PPO designs ran before ppo.yml's pure block normalised its rewards; they
+# keep the setting they were run with, so a rerun repeats them.
+_RAW_REWARD = ("normalize.norm_reward=false",)
+
 DESIGNS: dict[str, Design] = {
     # The default residual (agents/hyperparams/sac.yml: per-joint gate floors from A4 on the
     # training distribution), trained on the training distribution; budgets on a log scale.
@@ -54,24 +58,25 @@ DESIGNS: dict[str, Design] = {
     # Pure PPO (agents/hyperparams/ppo.yml), seeds 1-4 to 100k; seed 0 to 600k = 10x the
     # earlier study's 60k (pure_ppo_long: the same configuration, its first budgets on the
     # same curve).
-    "pure_ppo": Design("pure", "ppo", (20_000, 100_000), 20_000, curve="pure PPO"),
-    "pure_ppo_long": Design("pure", "ppo", (20_000, 100_000, 200_000, 600_000), 20_000, curve="pure PPO"),
+    "pure_ppo": Design("pure", "ppo", (20_000, 100_000), 20_000, overrides=_RAW_REWARD, curve="pure PPO"),
+    "pure_ppo_long": Design("pure", "ppo", (20_000, 100_000, 200_000, 600_000), 20_000, overrides=_RAW_REWARD,
+                            curve="pure PPO"),
     # The pure sweep, one seed each at 100k (what the residual's tuning varied): half the
     # action scale; a 10x smaller termination penalty; the residual's log-error reward.
     "pure_ppo_halfscale": Design("pure", "ppo", (20_000, 100_000), 20_000,
-                                 overrides=("env_kwargs.scale=[50.0, 150.0, 75.0]",),
+                                 overrides=("env_kwargs.scale=[50.0, 150.0, 75.0]",) + _RAW_REWARD,
                                  curve="pure PPO, half action scale"),
     "pure_ppo_term1e3": Design("pure", "ppo", (20_000, 100_000), 20_000,
-                               overrides=("env_kwargs.termination_penalty=1000.0",),
+                               overrides=("env_kwargs.termination_penalty=1000.0",) + _RAW_REWARD,
                                curve="pure PPO, termination penalty 1e3"),
     "pure_ppo_logerr": Design("pure", "ppo", (20_000, 100_000), 20_000,
-                              overrides=("env_kwargs.log_error_weight=0.1",),
+                              overrides=("env_kwargs.log_error_weight=0.1",) + _RAW_REWARD,
                               curve="pure PPO, log-error reward"),
     # Added after the study, not in the default grid: one factor the residual's tuning had
     # and the pure sweep did not, the residual's initial action std (log_std_init -2: std
     # 0.14 x the 100/300/150 N·m scale instead of 1 x it).
     "pure_ppo_std": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000, 400_000), 10_000,
-                           overrides=("policy_kwargs.log_std_init=-2.0",),
+                           overrides=("policy_kwargs.log_std_init=-2.0",) + _RAW_REWARD,
                            curve="pure PPO, log_std_init -2 (after the study)"),
     # Added in the next round, not in the default grid: reward normalisation
     # (VecNormalize's norm_reward, the RL Zoo's usual setting for PPO on continuous control),
@@ -108,10 +113,15 @@ DESIGNS: dict[str, Design] = {
                                 curve="residual SAC, no filter"),
 }
 
-# The documented study: (design, seeds), the longest trial first.
+# The documented study: (design, seeds), the longest trial first. The reward-normalised
+# pure PPO (the pure block's default since the next round) was added in that round: seed 0
+# to 600k, seeds 1-4 to 200k on the same curve, and the 16-arm run to 3M.
 DEFAULT_GRID: tuple[tuple[str, tuple[int, ...]], ...] = (
+    ("pure_ppo_normrew_16arms", (0,)),
     ("pure_ppo_long", (0,)),
+    ("pure_ppo_normrew_long", (0,)),
     ("controllers", (0,)),
+    ("pure_ppo_normrew", (1, 2, 3, 4)),
     ("residual", (0, 1, 2, 3, 4)),
     ("pure_ppo", (1, 2, 3, 4)),
     ("pure_ppo_halfscale", (0,)),

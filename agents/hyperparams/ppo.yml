@@ -16,7 +16,10 @@ FaraAT2Pure-v0:
   n_timesteps: 60000
   policy: MlpPolicy
   n_envs: 2
-  normalize: {norm_obs: true, norm_reward: false, clip_obs: 10.0}
+  # Rewards normalised (the Zoo's usual PPO setting): unnormalised, a 3 rad error costs ~10 per
+  # physics step and leaving the workspace 1e4, and PPO never learned to hold the arm up
+  # (docs/rl_results.md, Pure RL: 2-3.5 rad at 600k; with it 0/12 test episodes lost at 200k).
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   env_kwargs: {scenario: "suite:train", action_repeat: 10, scale: [100.0, 300.0, 150.0], action_penalty: 0.0, features: no_time, termination_penalty: 10000.0, episode_length_s: 8.0}
   learning_rate: 0.0003
   n_steps: 512

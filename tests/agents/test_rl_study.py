@@ -13,6 +13,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from agents.study import DEFAULT_GRID, DESIGNS, Design, gather, grid_specs, run_trial  # noqa: E402
+from agents.train import load_hyperparams  # noqa: E402
 
 # A design small enough for a test: 2 envs × 0.5 s episodes (50 agent steps each, so the
 # envs restart together every 100 steps: where off-policy checkpoints are taken), SAC
@@ -33,17 +34,27 @@ def test_default_grid_covers_the_documented_designs():
     assert len(names) == len(set(names))
     assert {d for d, _ in DEFAULT_GRID} == {"controllers", "residual", "pure_ppo", "pure_ppo_long",
                                             "pure_ppo_halfscale", "pure_ppo_term1e3", "pure_ppo_logerr",
-                                            "pure_sac"}
+                                            "pure_sac", "pure_ppo_normrew", "pure_ppo_normrew_long",
+                                            "pure_ppo_normrew_16arms"}
     assert [s for _, s in names if _ == "residual"] == [0, 1, 2, 3, 4]
     # The pure sweep varies what the residual's tuning varied: action scale, termination
     # penalty, reward, and the algorithm.
     pure = [DESIGNS[d] for d, _ in DEFAULT_GRID if d.startswith("pure")]
     assert {d.algo for d in pure} == {"ppo", "sac"}
     assert {o.split("=")[0] for d in pure for o in d.overrides} == {
-        "env_kwargs.scale", "env_kwargs.termination_penalty", "env_kwargs.log_error_weight"}
-    # pure PPO: 5 seeds on one curve (seed 0 is the long run), the long run at 10x the old 60k.
-    assert sorted(s["seed"] for s in specs if s.get("curve") == "pure PPO") == [0, 1, 2, 3, 4]
-    assert max(DESIGNS["pure_ppo_long"].budgets) >= 10 * 60_000
+        "env_kwargs.scale", "env_kwargs.termination_penalty", "env_kwargs.log_error_weight",
+        "normalize.norm_reward", "n_envs"}
+    # The earlier pure PPO designs keep the unnormalised reward they were run with; the
+    # reward-normalised ones (ppo.yml's pure default now) say so too.
+    for name in ("pure_ppo", "pure_ppo_long", "pure_ppo_halfscale", "pure_ppo_term1e3", "pure_ppo_logerr"):
+        assert "normalize.norm_reward=false" in DESIGNS[name].overrides
+    assert load_hyperparams("ppo", "pure").normalize["norm_reward"] is True
+    # pure PPO, both rewards: 5 seeds on one curve each (seed 0 is the long run), the long
+    # runs at 10x the old 60k; the 16-arm run at 50x.
+    for curve, long in (("pure PPO", "pure_ppo_long"), ("pure PPO, reward normalised", "pure_ppo_normrew_long")):
+        assert sorted(s["seed"] for s in specs if s.get("curve") == curve) == [0, 1, 2, 3, 4]
+        assert max(DESIGNS[long].budgets) >= 10 * 60_000
+    assert max(DESIGNS["pure_ppo_normrew_16arms"].budgets) >= 50 * 60_000
     for d in DESIGNS.values():  # budgets on a log scale, ascending, within the run
         assert list(d.budgets) == sorted(set(d.budgets)) and len(d.budgets) >= 2
     with pytest.raises(ValueError, match="unknown design 'nope'"):
@@ -58,7 +69,8 @@ def test_grid_holds_the_after_study_pure_design_with_the_residuals_initial_std()
     d = DESIGNS["pure_ppo_std"]
     assert "pure_ppo_std" not in {n for n, _ in DEFAULT_GRID}
     assert (d.mode, d.algo, d.scenario) == ("pure", "ppo", DESIGNS["pure_ppo"].scenario)
-    assert d.overrides == ("policy_kwargs.log_std_init=-2.0",)
+    # ... as the pure block was when it ran: rewards not normalised (the block's default since).
+    assert d.overrides == ("policy_kwargs.log_std_init=-2.0", "normalize.norm_reward=false")
     assert list(d.budgets) == sorted(set(d.budgets)) and max(d.budgets) >= 200_000
     spec = grid_specs((("pure_ppo_std", (0, 1)),))
     assert [s["seed"] for s in spec] == [0, 1]
