@@ -377,7 +377,7 @@ def bench_ppo_training(arms: int = 16, rollouts: int = 5) -> dict[str, float] | 
         return None
     torch.set_num_threads(1)  # as agents.train does
     out: dict[str, float] = {"arms": arms}
-    models, steps, times, updates = {}, {}, {}, {}
+    models, steps, times, cpu, updates = {}, {}, {}, {}, {}
     for label, n_envs in (("single", 1), ("batched", arms)):
         cfg, _, _ = _batchable_config(n_envs)
         venv = VecNormalize(build_vec_env("paper", cfg, 0, n_envs), norm_obs=True,
@@ -385,16 +385,20 @@ def bench_ppo_training(arms: int = 16, rollouts: int = 5) -> dict[str, float] | 
         models[label] = PPO(resolve_policy(cfg.policy), venv, seed=0, device="cpu", **cfg.algo_kwargs)
         steps[label] = cfg.algo_kwargs["n_steps"] * n_envs  # one rollout and its update
         models[label].learn(steps[label])  # the first: setup and warm-up, not timed
-        times[label] = []
+        times[label], cpu[label] = [], []
         _time_updates(models[label], updates.setdefault(label, []))
     # Rollout by rollout in turn, so that both paths see the same load of a shared machine.
+    # The process's CPU time beside the wall time: other jobs on the cores inflate it far
+    # less (the bar is the wall-clock ratio; the CPU-time one tells load from code).
     for _ in range(rollouts):
         for label, model in models.items():
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             model.learn(steps[label], reset_num_timesteps=False)
             times[label].append(time.perf_counter() - t0)
+            cpu[label].append(time.process_time() - c0)
     for label, model in models.items():
         out[f"{label}_steps_per_s"] = steps[label] / statistics.median(times[label])
+        out[f"{label}_steps_per_cpu_s"] = steps[label] / statistics.median(cpu[label])
         # PPO's update (n_epochs over the rollout) costs the same per sample on both paths:
         # it bounds the ratio the batched rollouts can reach.
         out[f"{label}_update_s_per_step"] = statistics.median(updates[label]) / steps[label]
@@ -574,7 +578,10 @@ def table(r: dict) -> str:
         p = r["ppo_residual_training"]
         lines.append(f"6. residual PPO training: {p['single_steps_per_s']:.0f} agent steps/s with one env, "
                      f"{p['batched_steps_per_s']:.0f} with {p['arms']} batched arms "
-                     f"({p['batched_steps_per_s'] / p['single_steps_per_s']:.1f}×); PPO's update alone "
+                     f"({p['batched_steps_per_s'] / p['single_steps_per_s']:.2f}×"
+                     + (f"; on CPU time {p['batched_steps_per_cpu_s'] / p['single_steps_per_cpu_s']:.2f}×"
+                        if "single_steps_per_cpu_s" in p else "")
+                     + f"); PPO's update alone "
                      f"{1e3 * p['single_update_s_per_step']:.2f} / {1e3 * p['batched_update_s_per_step']:.2f} ms "
                      f"per agent step")
     e = r["example2_batch"]
