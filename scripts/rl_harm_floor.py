@@ -39,7 +39,9 @@ from agents.train import load_hyperparams
 from agents.wrappers import wrap_agent_env
 from fara_gym.experiments.io import write_json, write_text
 from fara_gym.cli import OneLineParser
-from fara_gym.validation import ValidationError, check_choice, check_int, check_number
+from fara_gym.env import MAX_TIME_S
+from fara_gym.validation import (ValidationError, check_choice, check_int, check_number,
+                                 check_output_dir)
 
 
 class ConstantAgent:
@@ -116,7 +118,15 @@ def parse_torques(text: str) -> list[float]:
         values = [float(x) for x in text.split(",")]
     except ValueError:
         raise ValidationError(f"--torques must be comma-separated numbers, got {text!r}") from None
-    return [check_number("--torques", v, 0.0, low_open=True, high=10.0) for v in values]
+    values = [check_number("--torques", v, 0.0, low_open=True, high=10.0) for v in values]
+    # Each torque is a candidate labelled by its "%g" text: two that print alike would be
+    # one label, the second run overwriting the first in the results.
+    labels = [f"{v:g}" for v in values]
+    for i, label in enumerate(labels):
+        if label in labels[:i]:
+            raise ValidationError(f"--torques lists {label} more than once (as {values[labels.index(label)]!r} "
+                                  f"and {values[i]!r}), got {text!r}")
+    return values
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,13 +135,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--torques", default="1e-6,1e-3", help="residual torques [N·m], in (0, 10]")
     p.add_argument("--joint", type=int, default=3, help="the joint the residual acts on (1-3)")
     p.add_argument("--out", default="runs/harm_floor")
-    p.add_argument("--duration", type=float, default=13.0, help="episode length [s] (> 1.5)")
+    p.add_argument("--duration", type=float, default=13.0, help="episode length [s], in (1.5, 1e5]")
     args = p.parse_args(argv)
     try:
         check_choice("--suite", args.suite, tuple(SUITES))
         torques = parse_torques(args.torques)
         joint = check_int("--joint", args.joint, 1, 3)
-        duration = check_number("--duration", args.duration, 1.5, low_open=True)
+        # The env's own bound on episode_length_s (else its ValueError after the run started).
+        duration = check_number("--duration", args.duration, 1.5, MAX_TIME_S, low_open=True)
+        check_output_dir("--out", args.out)  # the results are written after every episode ran
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

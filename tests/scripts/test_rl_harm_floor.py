@@ -96,11 +96,36 @@ def test_report_counts_harm_among_the_episodes_a_residual_changed():
     (["--joint", "4"], "--joint"),
     (["--suite", "nope"], "--suite"),
     (["--duration", "1.0"], "--duration"),
+    # Beyond the env's episode_length_s bound (1e5 s): refused here, not by a traceback
+    # from the first episode's FaraAT2Env after the progress bar started.
+    (["--duration", "1e9"], "--duration"),
+    # The same torque twice, or two that print alike ("1e-06"), would be one candidate
+    # label: the second run overwrites the first in the results.
+    (["--torques", "1e-6,1e-6"], "--torques"),
+    (["--torques", "1e-6,1.0000001e-6"], "--torques"),
 ])
-def test_bad_input_is_one_line_exit_2_and_no_files(tmp_path, capsys, argv, field):
+def test_bad_input_is_one_line_exit_2_and_no_files(tmp_path, capsys, monkeypatch, argv, field):
     mod = _load()
+    # Refused before any episode runs (an accepted input would otherwise run the suite).
+    monkeypatch.setattr(mod, "run_suite", lambda *a, **k: pytest.fail("episodes were run"))
     out = tmp_path / "out"
     assert mod.main(argv + ["--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and field in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("kind", ["file", "under_a_file"])
+def test_an_unusable_out_folder_is_refused_before_any_episode(tmp_path, capsys, monkeypatch, kind):
+    # Found by writing the results after every episode had run (minutes on the design
+    # suite): an --out that is a file, or under one, must be refused first.
+    mod = _load()
+    ran = []
+    monkeypatch.setattr(mod, "run_suite", lambda *a, **k: ran.append(1) or {})
+    blocker = tmp_path / "blocker"
+    blocker.write_text("")
+    out = blocker if kind == "file" else blocker / "out"
+    assert mod.main(["--suite", "paper", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--out" in err
+    assert ran == []
