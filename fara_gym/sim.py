@@ -11,6 +11,7 @@ from __future__ import annotations
 import atexit
 import os
 import re
+import shutil
 import tempfile
 
 import numpy as np
@@ -87,6 +88,35 @@ def _urdf_file(params: ArmParameters | None) -> str:
     fd, path = tempfile.mkstemp(suffix=".urdf")
     with os.fdopen(fd, "w") as f:
         f.write(text)
+    return path
+
+
+_KEPT_URDF: dict[bytes, str] = {}  # the files of _kept_urdf_file, per distinct arm
+_KEPT_DIR: list = []  # [pid, folder] of this process's kept files
+
+
+def _kept_urdf_file(params: ArmParameters | None) -> str:
+    """The URDF file of the arm with ``params``' inertia (None: the packaged one), one
+    path per distinct arm for the life of the process (deleted at exit), for bodies
+    reloaded again and again in one client (``BulletWorld.replace_arm``): PyBullet keeps
+    an entry per file *name* it has loaded until the client disconnects (measured 7.3 KB
+    per load from a new temporary name, nothing from one it has seen)."""
+    if params is None:
+        return str(URDF_PATH)
+    key = _params_key(params)
+    path = _KEPT_URDF.get(key)
+    if path is not None and os.path.isfile(path) and _KEPT_DIR[0] == os.getpid():
+        return path
+    if not _KEPT_DIR or _KEPT_DIR[0] != os.getpid() or not os.path.isdir(_KEPT_DIR[1]):
+        # Per process: a forked child must not share (or delete at its exit) its parent's.
+        folder = tempfile.mkdtemp(prefix="fara-gym-urdf-")
+        atexit.register(shutil.rmtree, folder, True)
+        _KEPT_DIR[:] = [os.getpid(), folder]
+        _KEPT_URDF.clear()
+    path = os.path.join(_KEPT_DIR[1], f"arm_{len(_KEPT_URDF)}.urdf")
+    tmp = _urdf_file(params)  # the text, built once per distinct parameters
+    os.replace(tmp, path)
+    _KEPT_URDF[key] = path
     return path
 
 
@@ -207,11 +237,9 @@ class BulletWorld:
             return
         c = self.client
         pb.removeBody(self.bodies[i], physicsClientId=c)
-        path = _urdf_file(params)
-        try:
-            self.bodies[i] = _load_arm(c, path, i)
-        finally:
-            os.unlink(path)
+        # The same file for the same arm every time: a fresh temporary name per reload
+        # grew the client's memory at every payload change (_kept_urdf_file).
+        self.bodies[i] = _load_arm(c, _kept_urdf_file(params), i)
         self._arm_keys[i] = key
         if self._key is not None:  # the idle pool files the world under its arms' plants
             self._key = (self._key[0], *self._arm_keys)

@@ -111,3 +111,24 @@ def test_a_bad_episode_hook_is_refused(hook, match):
 def test_episode_options_must_be_callable():
     with pytest.raises(ValueError, match="episode_options must be None or a callable"):
         FaraAT2VectorEnv(num_envs=2, episode_options={"payload_mass": 1.0})
+
+
+def test_a_plant_reloaded_at_many_resets_is_loaded_from_one_file(monkeypatch):
+    # PyBullet keeps an entry per URDF file name it has loaded for as long as the client
+    # lives (measured: 7.3 KB per load from a new temporary name, 0 from the same name),
+    # so reloading each payload from a fresh temporary file at every reset grew a
+    # training run's memory without bound (29 MB per 4 000 reloads).
+    import fara_gym.sim as sim
+
+    loads = []
+    real = sim._load_arm
+    monkeypatch.setattr(sim, "_load_arm", lambda c, path, i=0: loads.append(path) or real(c, path, i))
+    payloads = iter([4.0, 9.0] * 4)
+    venv = FaraAT2VectorEnv(num_envs=1, autoreset_mode="Disabled",
+                            episode_options=lambda i, rng: ({"payload_mass": next(payloads)}, None))
+    venv.reset(seed=0)
+    for _ in range(7):
+        venv.reset(options={"reset_mask": np.ones(1, dtype=bool)})
+    venv.close()
+    reloads = loads[-8:]  # one body reload per reset (the payload alternates)
+    assert len(reloads) == 8 and len(set(reloads)) == 2, reloads
