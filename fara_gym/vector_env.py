@@ -8,6 +8,7 @@ trajectory of ``FaraAT2Env(**o)`` reset with seed s, through resets and divergen
 
 from __future__ import annotations
 
+import inspect
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import gymnasium as gym
@@ -25,6 +26,11 @@ from fara_gym.validation import (SEED_MAX, ValidationError, check_int, check_key
 _STEP_KEYS = tuple(name for name, width in INFO.fields if width == 3) + (
     "reward_tracking", "reward_velocity", "reward_torque_rate", "action_clipped",
     "termination_reason")
+
+
+# What an episode_options hook may set: FaraAT2Env's options.
+_EPISODE_KEYS = tuple(sorted(set(inspect.signature(FaraAT2Env.__init__).parameters)
+                             - {"self", "render_mode"}))
 
 
 class _ArmOptions(FaraAT2Env):
@@ -323,8 +329,11 @@ class FaraAT2VectorEnv(VectorEnv):
             raise ValueError(f"episode_options({i}, rng) must return (options mapping, seed or "
                              f"None), got {drawn!r}")
         options, seed = drawn
+        # FaraAT2Env's options only (an unknown key would be its TypeError, a render_mode
+        # taken silently: the vector env renders nothing).
+        options = check_keys(f"episode_options({i}, rng) options", options, _EPISODE_KEYS)
         seed = check_optional_seed(f"episode_options({i}, rng) seed", seed)
-        arm = _ArmOptions(**{**self._arm_base[i], **dict(options)})
+        arm = _ArmOptions(**{**self._arm_base[i], **options})
         lo, hi = self.observation_space.low[i], self.observation_space.high[i]
         if not (np.array_equal(arm.observation_space.low, lo)
                 and np.array_equal(arm.observation_space.high, hi)):

@@ -100,6 +100,10 @@ def test_a_hook_without_a_seed_draws_the_episode_from_the_arms_generator():
     (lambda i, rng: ({"max_velocity": 10.0}, None), "observation bounds"),
     (lambda i, rng: ({}, -3), "seed"),
     (lambda i, rng: ({}, "7"), "seed"),
+    # An option the env does not have: the hook named, not FaraAT2Env's TypeError.
+    (lambda i, rng: ({"payload": 1.0}, None), r"episode_options\(0, rng\) options: unknown key\(s\) \['payload'\]"),
+    # The vector env renders nothing: an episode asking for a window was taken silently.
+    (lambda i, rng: ({"render_mode": "human"}, None), r"unknown key\(s\) \['render_mode'\]"),
 ])
 def test_a_bad_episode_hook_is_refused(hook, match):
     venv = FaraAT2VectorEnv(num_envs=2, episode_options=hook)
