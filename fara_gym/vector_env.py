@@ -337,9 +337,15 @@ class FaraAT2VectorEnv(VectorEnv):
         lo, hi = self.observation_space.low[i], self.observation_space.high[i]
         if not (np.array_equal(arm.observation_space.low, lo)
                 and np.array_equal(arm.observation_space.high, hi)):
+            # Every accepted episode has the built arm's bounds, so the current arm's
+            # values are the ones allowed.
+            now = self.arms[i]
+            changed = ", ".join(f"{k}={getattr(arm, k)} (must stay {getattr(now, k)})"
+                                for k in ("torque_limit", "max_position", "max_velocity")
+                                if not np.array_equal(getattr(arm, k), getattr(now, k)))
             raise ValueError(f"episode_options({i}, rng) options {dict(options)!r} change the "
-                             f"arm's observation bounds (torque_limit, max_position, "
-                             f"max_velocity), which are fixed when the vector env is built")
+                             f"arm's observation bounds, which are fixed when the vector env "
+                             f"is built: {changed}")
         if q0 is not None:
             arm.check_start(q0, f"reset options initial_position[{i}]")
         self.arms[i] = arm

@@ -96,8 +96,10 @@ def test_a_hook_without_a_seed_draws_the_episode_from_the_arms_generator():
 @pytest.mark.parametrize("hook, match", [
     (lambda i, rng: {"payload_mass": 1.0}, r"must return \(options mapping, seed"),
     (lambda i, rng: ({"payload_mass": -1.0}, None), "payload_mass"),
-    (lambda i, rng: ({"torque_limit": 500.0}, None), "observation bounds"),
-    (lambda i, rng: ({"max_velocity": 10.0}, None), "observation bounds"),
+    # The field, its value and the one value it may take (the rule for every refusal).
+    (lambda i, rng: ({"torque_limit": 500.0}, None),
+     r"observation bounds.*torque_limit=\[500\. 500\. 500\.\] \(must stay \[1000\. 1000\. 1000\.\]\)"),
+    (lambda i, rng: ({"max_velocity": 10.0}, None), r"observation bounds.*max_velocity=10.0 \(must stay 50.0\)"),
     (lambda i, rng: ({}, -3), "seed"),
     (lambda i, rng: ({}, "7"), "seed"),
     # An option the env does not have: the hook named, not FaraAT2Env's TypeError.
