@@ -195,11 +195,24 @@ class FaraAT2VectorEnv(VectorEnv):
                                  f"with at least one True, got {mask!r}")
             if not self._started:
                 raise RuntimeError("reset() every arm once before resetting some with reset_mask")
+        arms = np.flatnonzero(mask)
+        rngs = [seeding.np_random(seeds[i])[0] if seeds[i] is not None or self._rngs[i] is None
+                else self._rngs[i] for i in arms]
+        drawn: list = [None] * len(arms)
+        if self._episode_options is not None:
+            # Every arm's episode drawn and validated before any arm is reset: a refused
+            # one leaves every arm (episode, body, generator) as it was.
+            before = [rng.bit_generator.state for rng in rngs]
+            try:
+                drawn = [self._draw_episode(i, rng, starts[i]) for i, rng in zip(arms, rngs)]
+            except BaseException:
+                for rng, state in zip(rngs, before):
+                    rng.bit_generator.state = state
+                raise
         self._started = True
-        for i in np.flatnonzero(mask):
-            if seeds[i] is not None or self._rngs[i] is None:
-                self._rngs[i], _ = seeding.np_random(seeds[i])
-            self._reset_arm(i, starts[i])
+        for i, rng, episode in zip(arms, rngs, drawn):
+            self._rngs[i] = rng
+            self._reset_arm(i, starts[i], episode)
         self._autoreset[mask] = False
         time = np.where(mask, 0.0, self.time)
         return self._batch.obs.copy(), {"time": time, "_time": mask.copy()}
@@ -309,21 +322,28 @@ class FaraAT2VectorEnv(VectorEnv):
                                       self.observation_space.high[terminated])
         return obs
 
-    def _reset_arm(self, i: int, q0: NDArray | None = None) -> NDArray:
+    def _reset_arm(self, i: int, q0: NDArray | None = None, episode: tuple | None = None) -> NDArray:
+        # ``episode``: arm i's next episode if already drawn (``_draw_episode``), else it
+        # is drawn here (episode_options).
+        if self._episode_options is not None:
+            state, arm, rng = episode or self._draw_episode(i, self._rngs[i], q0)
+            self.arms[i] = arm
+            self._batch.set_arm(i, arm)
+        else:
+            rng = self._rngs[i]
+            state = rng.bit_generator.state
         # Recorded so that a resumed training run can redo this reset exactly
         # (agents.checkpoints reads ``get_attr("reset_rng_state")``); with episode_options
         # it is the state the episode itself is drawn from.
-        rng = self._rngs[i]
-        state = rng.bit_generator.state
-        if self._episode_options is not None:
-            rng = self._begin_episode(i, rng, q0)
         self.arms[i].reset_rng_state = state
         return self._batch.reset_arm(i, rng, q0)
 
-    def _begin_episode(self, i: int, rng: np.random.Generator,
-                       q0: NDArray | None) -> np.random.Generator:
-        """Arm ``i`` made the arm of its next episode (``episode_options``); returns the
-        generator the episode's reset draws from."""
+    def _draw_episode(self, i: int, rng: np.random.Generator,
+                      q0: NDArray | None) -> tuple[dict, _ArmOptions, np.random.Generator]:
+        """Arm ``i``'s next episode (``episode_options``) drawn from ``rng`` and validated,
+        nothing changed yet: (``rng``'s state before the draw, the episode's arm options,
+        the generator the episode's reset draws from)."""
+        state = rng.bit_generator.state
         drawn = self._episode_options(i, rng)
         if not (isinstance(drawn, tuple) and len(drawn) == 2 and isinstance(drawn[0], Mapping)):
             raise ValueError(f"episode_options({i}, rng) must return (options mapping, seed or "
@@ -348,9 +368,7 @@ class FaraAT2VectorEnv(VectorEnv):
                              f"is built: {changed}")
         if q0 is not None:
             arm.check_start(q0, f"reset options initial_position[{i}]")
-        self.arms[i] = arm
-        self._batch.set_arm(i, arm)
-        return rng if seed is None else seeding.np_random(seed)[0]
+        return state, arm, (rng if seed is None else seeding.np_random(seed)[0])
 
     def restore_reset_rng(self, i: int, state: dict) -> None:
         """Put arm ``i``'s generator back to ``state`` (a ``bit_generator.state``): its

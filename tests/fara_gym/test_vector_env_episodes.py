@@ -138,3 +138,31 @@ def test_a_plant_reloaded_at_many_resets_is_loaded_from_one_file(monkeypatch):
     venv.close()
     reloads = loads[-8:]  # one body reload per reset (the payload alternates)
     assert len(reloads) == 8 and len(set(reloads)) == 2, reloads
+
+
+def test_a_refused_episode_leaves_every_arm_as_it_was():
+    # The hook's episode for arm 1 is refused after arm 0's was drawn: no arm may have
+    # been reset (arm 0 had its new episode, body and generator draw before the refusal),
+    # so the env runs on exactly as a twin that never tried that reset.
+    fail = [False]
+
+    def hook(i, rng):
+        payload = float(rng.choice([0.0, 4.0, 9.0]))
+        return {"payload_mass": -1.0 if (fail[0] and i == 1) else payload}, None
+
+    venv, twin = (FaraAT2VectorEnv(num_envs=2, autoreset_mode="Disabled", episode_options=hook,
+                                   reference="random", episode_length_s=1.0) for _ in range(2))
+    every = np.ones(2, dtype=bool)
+    venv.reset(seed=3)
+    twin.reset(seed=3)
+    fail[0] = True
+    with pytest.raises(ValueError, match="payload_mass"):
+        venv.reset(options={"reset_mask": every})
+    fail[0] = False
+    a = np.full((2, 3), 0.01)
+    np.testing.assert_array_equal(venv.step(a)[0], twin.step(a)[0])  # still in the first episodes
+    assert [arm.payload_mass for arm in venv.arms] == [arm.payload_mass for arm in twin.arms]
+    np.testing.assert_array_equal(venv.reset(options={"reset_mask": every})[0],
+                                  twin.reset(options={"reset_mask": every})[0])  # same draws
+    venv.close()
+    twin.close()
