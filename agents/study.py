@@ -96,9 +96,6 @@ DESIGNS: dict[str, Design] = {
     "pure_ppo_normrew_16arms": Design("pure", "ppo", (200_000, 1_000_000, 3_000_000), 200_000,
                                       overrides=("normalize.norm_reward=true", "n_envs=16"),
                                       curve="pure PPO, reward normalised, 16 batched arms"),
-    "pure_sac_normrew": Design("pure", "sac", (5_000, 20_000), 5_000,
-                               overrides=("normalize.norm_reward=true",),
-                               curve="pure SAC, reward normalised"),
     # Pure SAC (agents/hyperparams/sac.yml's pure block) at the residual's budgets.
     "pure_sac": Design("pure", "sac", (5_000, 20_000), 5_000, curve="pure SAC"),
     # Not in the default grid: the one variant tried after the default's first test
