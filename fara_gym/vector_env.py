@@ -8,6 +8,7 @@ trajectory of ``FaraAT2Env(**o)`` reset with seed s, through resets and divergen
 
 from __future__ import annotations
 
+import inspect
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import gymnasium as gym
@@ -25,6 +26,11 @@ from fara_gym.validation import (SEED_MAX, ValidationError, check_int, check_key
 _STEP_KEYS = tuple(name for name, width in INFO.fields if width == 3) + (
     "reward_tracking", "reward_velocity", "reward_torque_rate", "action_clipped",
     "termination_reason")
+
+
+# What an episode_options hook may set: FaraAT2Env's options.
+_EPISODE_KEYS = tuple(sorted(set(inspect.signature(FaraAT2Env.__init__).parameters)
+                             - {"self", "render_mode"}))
 
 
 class _ArmOptions(FaraAT2Env):
@@ -189,11 +195,24 @@ class FaraAT2VectorEnv(VectorEnv):
                                  f"with at least one True, got {mask!r}")
             if not self._started:
                 raise RuntimeError("reset() every arm once before resetting some with reset_mask")
+        arms = np.flatnonzero(mask)
+        rngs = [seeding.np_random(seeds[i])[0] if seeds[i] is not None or self._rngs[i] is None
+                else self._rngs[i] for i in arms]
+        drawn: list = [None] * len(arms)
+        if self._episode_options is not None:
+            # Every arm's episode drawn and validated before any arm is reset: a refused
+            # one leaves every arm (episode, body, generator) as it was.
+            before = [rng.bit_generator.state for rng in rngs]
+            try:
+                drawn = [self._draw_episode(i, rng, starts[i]) for i, rng in zip(arms, rngs)]
+            except BaseException:
+                for rng, state in zip(rngs, before):
+                    rng.bit_generator.state = state
+                raise
         self._started = True
-        for i in np.flatnonzero(mask):
-            if seeds[i] is not None or self._rngs[i] is None:
-                self._rngs[i], _ = seeding.np_random(seeds[i])
-            self._reset_arm(i, starts[i])
+        for i, rng, episode in zip(arms, rngs, drawn):
+            self._rngs[i] = rng
+            self._reset_arm(i, starts[i], episode)
         self._autoreset[mask] = False
         time = np.where(mask, 0.0, self.time)
         return self._batch.obs.copy(), {"time": time, "_time": mask.copy()}
@@ -303,39 +322,53 @@ class FaraAT2VectorEnv(VectorEnv):
                                       self.observation_space.high[terminated])
         return obs
 
-    def _reset_arm(self, i: int, q0: NDArray | None = None) -> NDArray:
+    def _reset_arm(self, i: int, q0: NDArray | None = None, episode: tuple | None = None) -> NDArray:
+        # ``episode``: arm i's next episode if already drawn (``_draw_episode``), else it
+        # is drawn here (episode_options).
+        if self._episode_options is not None:
+            state, arm, rng = episode or self._draw_episode(i, self._rngs[i], q0)
+            self.arms[i] = arm
+            self._batch.set_arm(i, arm)
+        else:
+            rng = self._rngs[i]
+            state = rng.bit_generator.state
         # Recorded so that a resumed training run can redo this reset exactly
         # (agents.checkpoints reads ``get_attr("reset_rng_state")``); with episode_options
         # it is the state the episode itself is drawn from.
-        rng = self._rngs[i]
-        state = rng.bit_generator.state
-        if self._episode_options is not None:
-            rng = self._begin_episode(i, rng, q0)
         self.arms[i].reset_rng_state = state
         return self._batch.reset_arm(i, rng, q0)
 
-    def _begin_episode(self, i: int, rng: np.random.Generator,
-                       q0: NDArray | None) -> np.random.Generator:
-        """Arm ``i`` made the arm of its next episode (``episode_options``); returns the
-        generator the episode's reset draws from."""
+    def _draw_episode(self, i: int, rng: np.random.Generator,
+                      q0: NDArray | None) -> tuple[dict, _ArmOptions, np.random.Generator]:
+        """Arm ``i``'s next episode (``episode_options``) drawn from ``rng`` and validated,
+        nothing changed yet: (``rng``'s state before the draw, the episode's arm options,
+        the generator the episode's reset draws from)."""
+        state = rng.bit_generator.state
         drawn = self._episode_options(i, rng)
         if not (isinstance(drawn, tuple) and len(drawn) == 2 and isinstance(drawn[0], Mapping)):
             raise ValueError(f"episode_options({i}, rng) must return (options mapping, seed or "
                              f"None), got {drawn!r}")
         options, seed = drawn
+        # FaraAT2Env's options only (an unknown key would be its TypeError, a render_mode
+        # taken silently: the vector env renders nothing).
+        options = check_keys(f"episode_options({i}, rng) options", options, _EPISODE_KEYS)
         seed = check_optional_seed(f"episode_options({i}, rng) seed", seed)
-        arm = _ArmOptions(**{**self._arm_base[i], **dict(options)})
+        arm = _ArmOptions(**{**self._arm_base[i], **options})
         lo, hi = self.observation_space.low[i], self.observation_space.high[i]
         if not (np.array_equal(arm.observation_space.low, lo)
                 and np.array_equal(arm.observation_space.high, hi)):
+            # Every accepted episode has the built arm's bounds, so the current arm's
+            # values are the ones allowed.
+            now = self.arms[i]
+            changed = ", ".join(f"{k}={getattr(arm, k)} (must stay {getattr(now, k)})"
+                                for k in ("torque_limit", "max_position", "max_velocity")
+                                if not np.array_equal(getattr(arm, k), getattr(now, k)))
             raise ValueError(f"episode_options({i}, rng) options {dict(options)!r} change the "
-                             f"arm's observation bounds (torque_limit, max_position, "
-                             f"max_velocity), which are fixed when the vector env is built")
+                             f"arm's observation bounds, which are fixed when the vector env "
+                             f"is built: {changed}")
         if q0 is not None:
             arm.check_start(q0, f"reset options initial_position[{i}]")
-        self.arms[i] = arm
-        self._batch.set_arm(i, arm)
-        return rng if seed is None else seeding.np_random(seed)[0]
+        return state, arm, (rng if seed is None else seeding.np_random(seed)[0])
 
     def restore_reset_rng(self, i: int, state: dict) -> None:
         """Put arm ``i``'s generator back to ``state`` (a ``bit_generator.state``): its

@@ -96,10 +96,16 @@ def test_a_hook_without_a_seed_draws_the_episode_from_the_arms_generator():
 @pytest.mark.parametrize("hook, match", [
     (lambda i, rng: {"payload_mass": 1.0}, r"must return \(options mapping, seed"),
     (lambda i, rng: ({"payload_mass": -1.0}, None), "payload_mass"),
-    (lambda i, rng: ({"torque_limit": 500.0}, None), "observation bounds"),
-    (lambda i, rng: ({"max_velocity": 10.0}, None), "observation bounds"),
+    # The field, its value and the one value it may take (the rule for every refusal).
+    (lambda i, rng: ({"torque_limit": 500.0}, None),
+     r"observation bounds.*torque_limit=\[500\. 500\. 500\.\] \(must stay \[1000\. 1000\. 1000\.\]\)"),
+    (lambda i, rng: ({"max_velocity": 10.0}, None), r"observation bounds.*max_velocity=10.0 \(must stay 50.0\)"),
     (lambda i, rng: ({}, -3), "seed"),
     (lambda i, rng: ({}, "7"), "seed"),
+    # An option the env does not have: the hook named, not FaraAT2Env's TypeError.
+    (lambda i, rng: ({"payload": 1.0}, None), r"episode_options\(0, rng\) options: unknown key\(s\) \['payload'\]"),
+    # The vector env renders nothing: an episode asking for a window was taken silently.
+    (lambda i, rng: ({"render_mode": "human"}, None), r"unknown key\(s\) \['render_mode'\]"),
 ])
 def test_a_bad_episode_hook_is_refused(hook, match):
     venv = FaraAT2VectorEnv(num_envs=2, episode_options=hook)
@@ -111,3 +117,52 @@ def test_a_bad_episode_hook_is_refused(hook, match):
 def test_episode_options_must_be_callable():
     with pytest.raises(ValueError, match="episode_options must be None or a callable"):
         FaraAT2VectorEnv(num_envs=2, episode_options={"payload_mass": 1.0})
+
+
+def test_a_plant_reloaded_at_many_resets_is_loaded_from_one_file(monkeypatch):
+    # PyBullet keeps an entry per URDF file name it has loaded for as long as the client
+    # lives (measured: 7.3 KB per load from a new temporary name, 0 from the same name),
+    # so reloading each payload from a fresh temporary file at every reset grew a
+    # training run's memory without bound (29 MB per 4 000 reloads).
+    import fara_gym.sim as sim
+
+    loads = []
+    real = sim._load_arm
+    monkeypatch.setattr(sim, "_load_arm", lambda c, path, i=0: loads.append(path) or real(c, path, i))
+    payloads = iter([4.0, 9.0] * 4)
+    venv = FaraAT2VectorEnv(num_envs=1, autoreset_mode="Disabled",
+                            episode_options=lambda i, rng: ({"payload_mass": next(payloads)}, None))
+    venv.reset(seed=0)
+    for _ in range(7):
+        venv.reset(options={"reset_mask": np.ones(1, dtype=bool)})
+    venv.close()
+    reloads = loads[-8:]  # one body reload per reset (the payload alternates)
+    assert len(reloads) == 8 and len(set(reloads)) == 2, reloads
+
+
+def test_a_refused_episode_leaves_every_arm_as_it_was():
+    # The hook's episode for arm 1 is refused after arm 0's was drawn: no arm may have
+    # been reset (arm 0 had its new episode, body and generator draw before the refusal),
+    # so the env runs on exactly as a twin that never tried that reset.
+    fail = [False]
+
+    def hook(i, rng):
+        payload = float(rng.choice([0.0, 4.0, 9.0]))
+        return {"payload_mass": -1.0 if (fail[0] and i == 1) else payload}, None
+
+    venv, twin = (FaraAT2VectorEnv(num_envs=2, autoreset_mode="Disabled", episode_options=hook,
+                                   reference="random", episode_length_s=1.0) for _ in range(2))
+    every = np.ones(2, dtype=bool)
+    venv.reset(seed=3)
+    twin.reset(seed=3)
+    fail[0] = True
+    with pytest.raises(ValueError, match="payload_mass"):
+        venv.reset(options={"reset_mask": every})
+    fail[0] = False
+    a = np.full((2, 3), 0.01)
+    np.testing.assert_array_equal(venv.step(a)[0], twin.step(a)[0])  # still in the first episodes
+    assert [arm.payload_mass for arm in venv.arms] == [arm.payload_mass for arm in twin.arms]
+    np.testing.assert_array_equal(venv.reset(options={"reset_mask": every})[0],
+                                  twin.reset(options={"reset_mask": every})[0])  # same draws
+    venv.close()
+    twin.close()
