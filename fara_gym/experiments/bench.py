@@ -362,11 +362,13 @@ def bench_residual_wrapper(n: int, repeats: int, arms: int = 16) -> dict[str, fl
             "batched_s_per_agent_step_per_arm": times["batched_s"] / arms}
 
 
-def bench_ppo_training(arms: int = 16, rollouts: int = 5) -> dict[str, float] | None:
+def bench_ppo_training(arms: int = 16, rollouts: int = 5, scenario: str = "paper") -> dict[str, float] | None:
     """Residual PPO agent steps per second of ``model.learn`` (rollouts and updates; the
     setup and a first rollout excluded; the median rollout of ``rollouts``, the two paths
     in turn), the shipped PPO block as ``fara-gym train`` uses it, for 1 env (SB3's
-    DummyVecEnv of one wrapped env) against ``arms`` arms of one world."""
+    DummyVecEnv of one wrapped env) against ``arms`` arms of one world, on ``scenario``
+    (``"paper"``, the bar's; ``"suite:train"``, the block's own training distribution:
+    a new episode per reset, two nominal models among the arms)."""
     try:
         import torch
         from stable_baselines3 import PPO
@@ -376,11 +378,11 @@ def bench_ppo_training(arms: int = 16, rollouts: int = 5) -> dict[str, float] | 
     except ImportError:
         return None
     torch.set_num_threads(1)  # as agents.train does
-    out: dict[str, float] = {"arms": arms}
+    out: dict[str, Any] = {"arms": arms, "scenario": scenario}
     models, steps, times, cpu, updates = {}, {}, {}, {}, {}
     for label, n_envs in (("single", 1), ("batched", arms)):
         cfg, _, _ = _batchable_config(n_envs)
-        venv = VecNormalize(build_vec_env("paper", cfg, 0, n_envs), norm_obs=True,
+        venv = VecNormalize(build_vec_env(scenario, cfg, 0, n_envs), norm_obs=True,
                             norm_reward=False, clip_obs=10.0)
         models[label] = PPO(resolve_policy(cfg.policy), venv, seed=0, device="cpu", **cfg.algo_kwargs)
         steps[label] = cfg.algo_kwargs["n_steps"] * n_envs  # one rollout and its update
@@ -507,6 +509,7 @@ def run(out: str | Path = "bench", quick: bool = False, reproduce: bool = True) 
     results["residual_sac_s_per_agent_step"] = bench_residual_sac(max(n // 20, 50), repeats)
     results["residual_wrapper"] = bench_residual_wrapper(n, repeats)
     results["ppo_residual_training"] = None if quick else bench_ppo_training()
+    results["ppo_residual_training_suite"] = None if quick else bench_ppo_training(scenario="suite:train")
     results["example2_batch"] = bench_example2_batch(1.0 if quick else 3.0)
     results["reproduce"] = bench_reproduce() if reproduce else None
     # The machine is shared: the load it carried, for reading the absolute numbers.
@@ -574,16 +577,19 @@ def table(r: dict) -> str:
         lines.append(row(f"6. ... {w['arms']} arms of one world, per agent step and arm",
                          w["batched_s_per_agent_step_per_arm"],
                          w["single_s_per_agent_step"] / w["batched_s_per_agent_step_per_arm"]))
-    if r.get("ppo_residual_training"):
-        p = r["ppo_residual_training"]
-        lines.append(f"6. residual PPO training: {p['single_steps_per_s']:.0f} agent steps/s with one env, "
-                     f"{p['batched_steps_per_s']:.0f} with {p['arms']} batched arms "
-                     f"({p['batched_steps_per_s'] / p['single_steps_per_s']:.2f}×"
-                     + (f"; on CPU time {p['batched_steps_per_cpu_s'] / p['single_steps_per_cpu_s']:.2f}×"
-                        if "single_steps_per_cpu_s" in p else "")
-                     + f"); PPO's update alone "
-                     f"{1e3 * p['single_update_s_per_step']:.2f} / {1e3 * p['batched_update_s_per_step']:.2f} ms "
-                     f"per agent step")
+    for key in ("ppo_residual_training", "ppo_residual_training_suite"):
+        if not r.get(key):
+            continue
+        p = r[key]
+        lines.append(f"6. residual PPO training on {p.get('scenario', 'paper')}: "
+                     f"{p['single_steps_per_s']:.0f} agent steps/s with one env, "
+                         f"{p['batched_steps_per_s']:.0f} with {p['arms']} batched arms "
+                         f"({p['batched_steps_per_s'] / p['single_steps_per_s']:.2f}×"
+                         + (f"; on CPU time {p['batched_steps_per_cpu_s'] / p['single_steps_per_cpu_s']:.2f}×"
+                            if "single_steps_per_cpu_s" in p else "")
+                         + f"); PPO's update alone "
+                         f"{1e3 * p['single_update_s_per_step']:.2f} / {1e3 * p['batched_update_s_per_step']:.2f} ms "
+                         f"per agent step")
     e = r["example2_batch"]
     lines.append(f"7. Example 2 ({e['duration_s']:g} s, A1–A4): four single-env runs in turn "
                  f"{e['singles_sequential_s']:.2f} s, one 4-arm batch {e['batch_s']:.2f} s")

@@ -33,6 +33,10 @@ def _results(peer: bool) -> dict:
                                   "single_update_s_per_step": 2e-4, "batched_update_s_per_step": 2e-4,
                                   "single_steps_per_cpu_s": 400.0, "batched_steps_per_cpu_s": 1800.0}
         if peer else None,
+        "ppo_residual_training_suite": {"arms": 16, "scenario": "suite:train", "single_steps_per_s": 250.0,
+                                        "batched_steps_per_s": 1000.0, "single_update_s_per_step": 2e-4,
+                                        "batched_update_s_per_step": 2e-4}
+        if peer else None,
         "example2_batch": {"duration_s": 3.0, "singles_sequential_s": 2.0, "batch_s": 2.1},
         "reproduce": {"wall_s": 9.5, "cpu_s": 14.25} if peer else None,
     }
@@ -43,6 +47,7 @@ def test_the_table_reports_ratios_with_and_without_the_peer(tmp_path):
     assert "Reacher-v5" in with_peer and "= 0.50" in with_peer
     assert "N=64 arms in one world" in with_peer and "1.25" in with_peer  # 80/64 µs
     assert "(5.00×; on CPU time 4.50×)" in with_peer and "0.20 / 0.20 ms" in with_peer  # PPO: 1500/300, 1800/400
+    assert "on suite:train: 250 agent steps/s" in with_peer and "(4.00×)" in with_peer  # 1000/250
     assert "real-time factor on CPU time 40.0" in with_peer
     assert "9.5 s wall, 14.2 s CPU" in with_peer and "3.2 / 4.5" in with_peer  # reproduce, load
     without = bench.table(_results(False))
@@ -59,6 +64,8 @@ def test_the_rl_measurements_run_on_the_shipped_configuration():
     wrapper = bench.bench_residual_wrapper(60, 1, arms=2)
     assert wrapper["arms"] == 2 and wrapper["single_s_per_agent_step"] > 0
     assert wrapper["batched_s_per_agent_step_per_arm"] > 0
-    ppo = bench.bench_ppo_training(arms=2, rollouts=1)
-    assert ppo["single_steps_per_s"] > 0 and ppo["batched_steps_per_s"] > 0
-    assert ppo["single_steps_per_cpu_s"] > 0 and ppo["batched_steps_per_cpu_s"] > 0
+    for scenario in ("paper", "suite:train"):  # the bar's scenario and the block's own
+        ppo = bench.bench_ppo_training(arms=2, rollouts=1, scenario=scenario)
+        assert ppo["scenario"] == scenario
+        assert ppo["single_steps_per_s"] > 0 and ppo["batched_steps_per_s"] > 0
+        assert ppo["single_steps_per_cpu_s"] > 0 and ppo["batched_steps_per_cpu_s"] > 0
