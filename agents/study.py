@@ -90,6 +90,18 @@ DESIGNS: dict[str, Design] = {
     "pure_ppo_normrew_long": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000, 400_000, 600_000), 10_000,
                                     overrides=("normalize.norm_reward=true",),
                                     curve="pure PPO, reward normalised"),
+    # The pure sweep again, with normalised rewards (next round, one seed each to 200k):
+    # half the action scale, the residual's log-error reward, the residual's initial std.
+    "pure_ppo_normrew_halfscale": Design("pure", "ppo", (50_000, 100_000, 200_000), 10_000,
+                                         overrides=("normalize.norm_reward=true",
+                                                    "env_kwargs.scale=[50.0, 150.0, 75.0]"),
+                                         curve="pure PPO, reward normalised, half action scale"),
+    "pure_ppo_normrew_logerr": Design("pure", "ppo", (50_000, 100_000, 200_000), 10_000,
+                                      overrides=("normalize.norm_reward=true", "env_kwargs.log_error_weight=0.1"),
+                                      curve="pure PPO, reward normalised, log-error reward"),
+    "pure_ppo_normrew_std": Design("pure", "ppo", (50_000, 100_000, 200_000), 10_000,
+                                   overrides=("normalize.norm_reward=true", "policy_kwargs.log_std_init=-2.0"),
+                                   curve="pure PPO, reward normalised, log_std_init -2"),
     # The same on 16 batched arms (suite:train runs on the one-world stack since this
     # round): n_envs 16 makes each rollout 16 x 512 steps, so it is its own configuration;
     # budgets to 3M (50x the earlier 60k), one seed.
@@ -119,6 +131,9 @@ DEFAULT_GRID: tuple[tuple[str, tuple[int, ...]], ...] = (
     ("pure_ppo_normrew_long", (0,)),
     ("controllers", (0,)),
     ("pure_ppo_normrew", (1, 2, 3, 4)),
+    ("pure_ppo_normrew_halfscale", (0,)),
+    ("pure_ppo_normrew_logerr", (0,)),
+    ("pure_ppo_normrew_std", (0,)),
     ("residual", (0, 1, 2, 3, 4)),
     ("pure_ppo", (1, 2, 3, 4)),
     ("pure_ppo_halfscale", (0,)),

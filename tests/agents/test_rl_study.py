@@ -35,7 +35,8 @@ def test_default_grid_covers_the_documented_designs():
     assert {d for d, _ in DEFAULT_GRID} == {"controllers", "residual", "pure_ppo", "pure_ppo_long",
                                             "pure_ppo_halfscale", "pure_ppo_term1e3", "pure_ppo_logerr",
                                             "pure_sac", "pure_ppo_normrew", "pure_ppo_normrew_long",
-                                            "pure_ppo_normrew_16arms"}
+                                            "pure_ppo_normrew_16arms", "pure_ppo_normrew_halfscale",
+                                            "pure_ppo_normrew_logerr", "pure_ppo_normrew_std"}
     assert [s for _, s in names if _ == "residual"] == [0, 1, 2, 3, 4]
     # The pure sweep varies what the residual's tuning varied: action scale, termination
     # penalty, reward, and the algorithm.
@@ -43,7 +44,7 @@ def test_default_grid_covers_the_documented_designs():
     assert {d.algo for d in pure} == {"ppo", "sac"}
     assert {o.split("=")[0] for d in pure for o in d.overrides} == {
         "env_kwargs.scale", "env_kwargs.termination_penalty", "env_kwargs.log_error_weight",
-        "normalize.norm_reward", "n_envs"}
+        "normalize.norm_reward", "n_envs", "policy_kwargs.log_std_init"}
     # The earlier pure PPO designs keep the unnormalised reward they were run with; the
     # reward-normalised ones (ppo.yml's pure default now) say so too.
     for name in ("pure_ppo", "pure_ppo_long", "pure_ppo_halfscale", "pure_ppo_term1e3", "pure_ppo_logerr"):
