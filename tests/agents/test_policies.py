@@ -8,9 +8,11 @@ import copy
 
 import numpy as np
 import pytest
-import torch
 
-from agents.policies import ExactAdam, ResidualPPOPolicy
+torch = pytest.importorskip("torch")  # the rl extra: a core install skips this file
+pytest.importorskip("stable_baselines3")
+
+from agents.policies import ExactAdam, ResidualPPOPolicy  # noqa: E402
 
 
 def _params(seed=0):

@@ -29,6 +29,7 @@ def test_constant_agent_answers_every_row():
 
 
 def test_candidates_are_the_shipped_block_with_and_without_its_gate():
+    pytest.importorskip("stable_baselines3")  # the block is read through agents.train (the rl extra)
     mod = _load()
     config = mod.shipped_block()
     cands = mod.candidates([1e-3], joint=3, config=config)
@@ -48,6 +49,7 @@ def test_candidates_are_the_shipped_block_with_and_without_its_gate():
 
 @pytest.mark.slow  # four 2.5 s episodes through the wrapper stack: ~5 s on the shared machine
 def test_gated_residual_is_a4_bit_for_bit_where_a4_stays_inside_the_floors():
+    pytest.importorskip("stable_baselines3")
     from agents.suite_eval import run_suite
     from agents.suites import Episode
 
