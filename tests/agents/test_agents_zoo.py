@@ -12,8 +12,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-import yaml
 
+yaml = pytest.importorskip("yaml")  # pyyaml comes with the rl extra, not the core
 pytest.importorskip("stable_baselines3")
 
 import fara_gym  # noqa: E402,F401  (registers the ids)
