@@ -131,7 +131,7 @@ DEFAULT_GRID: tuple[tuple[str, tuple[int, ...]], ...] = (
     ("pure_ppo_normrew_long", (0,)),
     ("controllers", (0,)),
     ("pure_ppo_normrew", (1, 2, 3, 4)),
-    ("pure_ppo_normrew_halfscale", (0,)),
+    ("pure_ppo_normrew_halfscale", (0, 1, 2, 3, 4)),  # seeds 1-4 after seed 0's test numbers (post hoc)
     ("pure_ppo_normrew_logerr", (0,)),
     ("pure_ppo_normrew_std", (0,)),
     ("residual", (0, 1, 2, 3, 4)),
