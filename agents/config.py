@@ -270,8 +270,13 @@ class TrainConfig:
         if self.noise_type is not None:
             check_choice("noise_type", self.noise_type, NOISE_TYPES)
         check_number("noise_std", self.noise_std, 0.0)
-        split_env_kwargs(self.env_kwargs, self.mode)  # validates the wrapper and env keys
+        self.split_env_kwargs()  # validates the wrapper and env keys
         self._check_algo_kwargs()
+
+    def split_env_kwargs(self) -> tuple[str | None, ResidualConfig, dict[str, Any]]:
+        """``env_kwargs`` as (scenario, wrapper config, ``FaraAT2-v0`` options):
+        ``split_env_kwargs`` of this block's mode."""
+        return split_env_kwargs(self.env_kwargs, self.mode)
 
     def _check_algo_kwargs(self) -> None:
         for key, value in self.algo_kwargs.items():  # ranges first: no SB3 needed for them

@@ -97,11 +97,10 @@ def build_vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int, batch
     kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
     if n_envs > 1 and batched and not cfg.env_wrapper:
         # N arms in one PyBullet world, the base controller batched over them.
-        from agents.config import split_env_kwargs
         from agents.sb3_vec import make_vec_env
         from agents.vector_residual import unbatched_reason
 
-        _, config, env_options = split_env_kwargs(kwargs, cfg.mode)
+        _, config, env_options = cfg.split_env_kwargs()
         reason = unbatched_reason(config, names)
         if reason is None:
             return make_vec_env(names, cfg.mode, config, env_options, seed, n_envs)

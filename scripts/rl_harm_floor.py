@@ -32,7 +32,6 @@ import sys
 
 import numpy as np
 
-from agents.config import split_env_kwargs
 from agents.suite_eval import BASELINE, HARM_METRICS, HARM_TOLERANCE, harm, relative, run_suite
 from agents.suites import SUITES, suite
 from agents.train import load_hyperparams
@@ -56,9 +55,7 @@ class ConstantAgent:
 
 def shipped_block():
     """The shipped residual block's wrapper config (``sac.yml``, residual)."""
-    cfg = load_hyperparams("sac", "residual")
-    _, config, _ = split_env_kwargs({k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}, "residual")
-    return config
+    return load_hyperparams("sac", "residual").split_env_kwargs()[1]
 
 
 def candidates(torques: list[float], joint: int, config=None):

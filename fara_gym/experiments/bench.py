@@ -323,12 +323,10 @@ def _batchable_config(n_envs: int = 1):
     """The shipped PPO residual block as ``fara-gym train`` reads it, with ``n_envs``: the
     single-env and the batched paths run the same design (every option of the block is
     batched, ``agents.vector_residual.UNBATCHED_OPTIONS`` is empty) and are timed like for like."""
-    from agents.config import split_env_kwargs
     from agents.train import load_hyperparams
 
     cfg = load_hyperparams("ppo", "residual", overrides=[f"n_envs={n_envs}"])
-    kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
-    _, config, env_options = split_env_kwargs(kwargs, "residual")
+    _, config, env_options = cfg.split_env_kwargs()
     return cfg, config, env_options
 
 

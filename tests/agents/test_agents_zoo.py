@@ -233,3 +233,16 @@ def test_config_json_rebuilds_the_agent_with_its_base_controller(tmp_path, base)
         layer = layer.env
     assert type(layer.base) is METHODS[base]
     env.close()
+
+
+@pytest.mark.parametrize("algo, mode", [("sac", "residual"), ("ppo", "residual"), ("ppo", "pure")])
+def test_a_blocks_env_kwargs_split_as_the_module_function_splits_them(algo, mode):
+    # TrainConfig.split_env_kwargs is the one place train, bench and the scripts read a
+    # block's wrapper config and env options from; it must be split_env_kwargs itself.
+    from agents.config import split_env_kwargs
+
+    cfg = load_hyperparams(algo, mode)
+    assert cfg.split_env_kwargs() == split_env_kwargs(cfg.env_kwargs, mode)
+    scenario, config, env_options = cfg.split_env_kwargs()
+    assert scenario == cfg.env_kwargs["scenario"] and "scenario" not in env_options
+    assert isinstance(config, ResidualConfig)
