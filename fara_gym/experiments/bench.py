@@ -63,18 +63,21 @@ def _interleaved(fns: dict[str, Callable[[], Any]], n: int, repeats: int,
 
 def _floor_step(world) -> Callable[[], None]:
     """Bare PyBullet for every arm of ``world``: setJointMotorControlArray per arm, one
-    stepSimulation, getJointStates per arm."""
+    stepSimulation, getJointStates per arm, in the call form ``BulletWorld.step`` uses
+    (positional arguments, the per-arm calls through map), without its array conversion."""
+    from collections import deque
+    from itertools import repeat
+
     import pybullet as pb
 
-    c, bodies, joints, zeros = world.client, world.bodies, world.joints, [0.0, 0.0, 0.0]
+    c, bodies, joints, zeros = world.client, world.bodies, world.joints, (0.0, 0.0, 0.0)
     control, get, torque = pb.setJointMotorControlArray, pb.getJointStates, pb.TORQUE_CONTROL
 
     def step():
-        for body in bodies:
-            control(body, joints, torque, forces=zeros, physicsClientId=c)
-        pb.stepSimulation(physicsClientId=c)
-        for body in bodies:
-            get(body, joints, physicsClientId=c)
+        deque(map(control, bodies, repeat(joints), repeat(torque), repeat(zeros), repeat(zeros),
+                  repeat(zeros), repeat(zeros), repeat(zeros), repeat(c)), 0)
+        pb.stepSimulation(c)
+        deque(map(get, bodies, repeat(joints), repeat(c)), 0)
 
     return step
 

@@ -376,6 +376,38 @@ def test_a_reused_world_gives_the_numbers_of_a_fresh_one():
     np.testing.assert_array_equal(again, fresh)
 
 
+@pytest.mark.parametrize("n_arms", [1, 5])
+def test_world_step_call_form_gives_the_keyword_loops_numbers(n_arms):
+    """BulletWorld.step passes PyBullet's arguments positionally (with placeholder target
+    and gain slots, which torque control ignores) and loops over the arms through map:
+    the same states, bit for bit, as the plain keyword-argument loop per arm, over
+    random torques large enough to swing the arms through their whole range."""
+    import pybullet as pb
+
+    from fara_gym.sim import BulletWorld
+
+    fast, plain = BulletWorld(0.001, [None] * n_arms), BulletWorld(0.001, [None] * n_arms)
+    rng = np.random.default_rng(n_arms)
+    out, ref = np.empty((n_arms, 6)), np.empty((n_arms, 6))
+    c = plain.client
+    try:
+        for _ in range(500):
+            tau = rng.normal(0.0, 20.0, (n_arms, 3))
+            fast.step(tau, out)
+            for body, forces in zip(plain.bodies, tau.tolist()):
+                pb.setJointMotorControlArray(body, plain.joints, pb.TORQUE_CONTROL,
+                                             forces=forces, physicsClientId=c)
+            pb.stepSimulation(physicsClientId=c)
+            for i, body in enumerate(plain.bodies):
+                states = pb.getJointStates(body, plain.joints, physicsClientId=c)
+                ref[i] = [s[0] for s in states] + [s[1] for s in states]
+            assert out.tobytes() == ref.tobytes()
+        assert np.ptp(out[:, :3]) > 1.0  # the arms moved (the comparison is not of rest states)
+    finally:
+        fast.close()
+        plain.close()
+
+
 def test_vector_reset_options_follow_the_single_env():
     venv = FaraAT2VectorEnv(num_envs=2)
     single = FaraAT2Env()
