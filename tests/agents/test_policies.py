@@ -1,6 +1,7 @@
 """agents.policies.ExactAdam, the residual PPO policy's optimiser: torch.optim.Adam's
 numbers bit for bit (parameters and state, byte for byte), alone and through PPO's
-training (same seed, same weights)."""
+training (same seed, same weights); ResidualPPOPolicy.evaluate_actions: SB3's values,
+log-likelihoods, entropies and gradients bit for bit."""
 
 from __future__ import annotations
 
@@ -72,13 +73,102 @@ def test_exact_adam_takes_adams_own_step_for_other_options():
     assert ExactAdam._plain(ExactAdam(_params(), lr=1e-3).param_groups[0])
 
 
+def test_exact_adam_runs_step_hooks_and_the_profiler_as_adam_does():
+    # Its step skips Optimizer's profiling wrapper only while nothing would see it: a
+    # registered hook runs once per step (as on Adam), and the numbers stay Adam's.
+    ours, theirs = _params(), _params()
+    opt_a, opt_b = ExactAdam(ours, lr=1e-3), torch.optim.Adam(theirs, lr=1e-3)
+    calls = {"pre": 0, "post": 0, "global": 0}
+    opt_a.register_step_pre_hook(lambda *_: calls.__setitem__("pre", calls["pre"] + 1))
+    opt_a.register_step_post_hook(lambda *_: calls.__setitem__("post", calls["post"] + 1))
+    from torch.optim.optimizer import register_optimizer_step_pre_hook
+
+    handle = register_optimizer_step_pre_hook(
+        lambda opt, *_: calls.__setitem__("global", calls["global"] + (opt is opt_a)))
+    try:
+        for k in range(4):
+            for pa, pb in zip(ours, theirs):
+                pa.grad = torch.full_like(pa, 0.1 * (k + 1))
+                pb.grad = torch.full_like(pb, 0.1 * (k + 1))
+            opt_a.step()
+            opt_b.step()
+            opt_a.zero_grad()
+            assert all(p.grad is None for p in ours)
+    finally:
+        handle.remove()
+    assert calls == {"pre": 4, "post": 4, "global": 4}
+    assert _same_tensors(ours, theirs)
+    with torch.profiler.profile() as prof:  # the step is recorded under Optimizer's name
+        for pa in ours:
+            pa.grad = torch.ones_like(pa)
+        opt_a.step()
+        opt_a.zero_grad()
+    names = {e.name for e in prof.events()}
+    assert "Optimizer.step#ExactAdam.step" in names and "Optimizer.zero_grad#ExactAdam.zero_grad" in names
+
+
+def _policy(seed=0):
+    import gymnasium as gym
+
+    torch.manual_seed(seed)
+    obs_space = gym.spaces.Box(-np.inf, np.inf, shape=(18,), dtype=np.float32)
+    act_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+    policy = ResidualPPOPolicy(obs_space, act_space, lambda _: 3e-4, net_arch=[64, 64],
+                               log_std_init=-2.0)
+    with torch.no_grad():  # a non-zero action head, so every gradient is non-trivial
+        policy.action_net.weight.normal_(0.0, 0.1)
+    return policy
+
+
+def _evaluated(policy, evaluate, obs, actions):
+    policy.optimizer.zero_grad()
+    values, log_prob, entropy = evaluate(obs, actions)
+    (0.5 * values.square().mean() - log_prob.mean() - 0.01 * entropy.mean()).backward()
+    return [values, log_prob, entropy] + [p.grad for p in policy.parameters()]
+
+
+def test_lean_evaluate_actions_is_sb3s_bit_for_bit():
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    policy = _policy()
+    g = torch.Generator().manual_seed(3)
+    obs, actions = torch.randn(128, 18, generator=g) * 3.0, torch.randn(128, 3, generator=g)
+    sb3 = lambda o, a: ActorCriticPolicy.evaluate_actions(policy, o, a)  # noqa: E731
+    assert policy._lean_nets() is not None  # the lean path is the one compared
+    ours, theirs = (_evaluated(policy, policy.evaluate_actions, obs, actions),
+                    _evaluated(policy, sb3, obs, actions))
+    assert len(ours) == 3 + 13 and _same_tensors(ours, theirs)  # 13 parameter tensors
+    assert all(bool(t.abs().sum() > 0) for t in ours)  # every gradient is non-trivial
+    # A hook on any module it skips: SB3's path, and the hook runs.
+    seen = []
+    handle = policy.mlp_extractor.policy_net[0].register_forward_hook(lambda *_: seen.append(1))
+    assert policy._lean_nets() is None
+    assert _same_tensors(_evaluated(policy, policy.evaluate_actions, obs, actions), theirs)
+    assert seen == [1]
+    handle.remove()
+    # What Normal's checks refuse is refused as SB3 refuses it.
+    bad = actions.clone()
+    bad[5, 1] = float("nan")
+    with pytest.raises(ValueError, match="value"):
+        policy.evaluate_actions(obs, bad)
+    with torch.no_grad():
+        policy.log_std.fill_(-torch.inf)  # scale 0: not a positive scale
+    with pytest.raises(ValueError, match="scale"):
+        policy.evaluate_actions(obs, actions)
+
+
 @pytest.mark.slow
 def test_residual_ppo_trains_to_the_same_weights_as_with_adam():
-    # The shipped policy's optimiser against torch's Adam: the same seed gives the same
-    # weights and optimiser state after three rollouts and their updates.
+    # The shipped policy (ExactAdam, the lean evaluate_actions) against SB3's
+    # evaluate_actions with torch's Adam: the same seed gives the same weights and
+    # optimiser state after three rollouts and their updates.
     from stable_baselines3 import PPO
+    from stable_baselines3.common.policies import ActorCriticPolicy
 
     from agents.envs import make_agent_env
+
+    class SB3Evaluation(ResidualPPOPolicy):
+        evaluate_actions = ActorCriticPolicy.evaluate_actions
 
     torch.set_num_threads(1)
     out = []
@@ -88,7 +178,8 @@ def test_residual_ppo_trains_to_the_same_weights_as_with_adam():
         kwargs = {"net_arch": [64, 64], "log_std_init": -2.0}
         if optimizer is not None:
             kwargs["optimizer_class"] = optimizer
-        model = PPO(ResidualPPOPolicy, env, n_steps=64, batch_size=16, n_epochs=3, seed=0,
+        model = PPO(SB3Evaluation if optimizer else ResidualPPOPolicy, env, n_steps=64,
+                    batch_size=16, n_epochs=3, seed=0,
                     device="cpu", policy_kwargs=kwargs)
         assert type(model.policy.optimizer) is (optimizer or ExactAdam)
         assert model.policy.optimizer.defaults["eps"] == 1e-5  # SB3's for Adam, on both
