@@ -94,6 +94,10 @@ class ExactAdam(torch.optim.Adam):
     its arithmetic fails there, not silently.
     """
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._flat: dict[tuple, tuple] = {}  # _flat_state's buffers
+
     def step(self, closure=None):
         """Adam's step. Optimizer wraps every optimiser class's ``step`` in a profiler
         record and its step hooks (``Optimizer.profile_hook_step``), which cost ~16 µs of
@@ -136,13 +140,35 @@ class ExactAdam(torch.optim.Adam):
             steps = [st["step"] for st in states]
             exp_avgs = [st["exp_avg"] for st in states]
             exp_avg_sqs = [st["exp_avg_sq"] for st in states]
+            flat = self._flat_state(params, grads, states)
+            if flat is not None:
+                # Every tensor at the same step (PPO's case): Adam's operations once each
+                # on one buffer of each kind (the moments and step counts: each tensor's
+                # state a view of theirs; the gradients and parameters: gathered into
+                # theirs, the parameters copied back). Elementwise with the same scalars:
+                # the same numbers as per tensor (tested byte for byte against Adam; torch's
+                # vectorised and scalar loops agree on these operations).
+                step_buf, m, v, g, w, g_views, w_views = flat
+                step_buf.add_(1)
+                count = step_buf[0].item()
+                torch._foreach_copy_(g_views, grads)
+                torch._foreach_copy_(w_views, params)
+                m.lerp_(g, 1 - beta1)
+                v.mul_(beta2)
+                v.addcmul_(g, g, value=1 - beta2)
+                denom = v.sqrt()
+                denom.div_((1 - beta2**count) ** 0.5)
+                denom.add_(eps)
+                w.addcdiv_(m, denom, value=-(lr / (1 - beta1**count)))
+                torch._foreach_copy_(params, w_views)
+                continue
+            torch._foreach_add_(steps, 1)
+            counts = torch.stack(steps).tolist()  # each step_t.item()
             # Adam's per-tensor operations, each as one call over all tensors (on the CPU
             # a loop over the same kernels, the same numbers).
-            torch._foreach_add_(steps, 1)
             torch._foreach_lerp_(exp_avgs, grads, 1 - beta1)
             torch._foreach_mul_(exp_avg_sqs, beta2)
             torch._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
-            counts = torch.stack(steps).tolist()  # each step_t.item()
             bias_correction2_sqrt = [(1 - beta2**step) ** 0.5 for step in counts]
             neg_step_size = [-(lr / (1 - beta1**step)) for step in counts]
             denom = torch._foreach_sqrt(exp_avg_sqs)
@@ -152,6 +178,44 @@ class ExactAdam(torch.optim.Adam):
         return None
 
     _observed_step = torch.optim.Optimizer.profile_hook_step(_exact_step)
+
+    def _flat_state(self, params: list, grads: list, states: list):
+        """Buffers for ``params``' one-buffer step: (step counts (n,), exp_avg,
+        exp_avg_sq, gradients, parameters, views of the gradient and parameter buffers
+        shaped as each tensor), the first three holding the state (each tensor's state
+        views of them; made as exact copies of the states whenever the states are not
+        those views, e.g. after ``load_state_dict``). None when one buffer cannot serve:
+        step counts that differ, mixed dtypes, non-contiguous tensors."""
+        key = tuple(map(id, params))
+        flat = self._flat.get(key)
+        if flat is not None and all(st["step"] is s and st["exp_avg"] is a and st["exp_avg_sq"] is b
+                                    for st, s, a, b in zip(states, *flat[1])):
+            return flat[0]
+        dtype = params[0].dtype
+        if not all(t.dtype == dtype and t.is_contiguous() and t.layout == torch.strided
+                   for group in (params, grads) for t in group):
+            return None
+        if not all(st[k].dtype == dtype and st[k].is_contiguous() for st in states
+                   for k in ("exp_avg", "exp_avg_sq")):
+            return None
+        steps = [st["step"] for st in states]
+        if len({t.dtype for t in steps}) != 1 or len(set(torch.stack(steps).tolist())) != 1:
+            return None
+        sizes = [p.numel() for p in params]
+        step_buf = torch.stack(steps)
+        views = [list(step_buf.unbind())]  # 0-dim views, as Adam's step tensors
+        bufs = [step_buf]
+        for k in ("exp_avg", "exp_avg_sq"):
+            buf = torch.cat([st[k].view(-1) for st in states])
+            views.append([x.view_as(p) for x, p in zip(buf.split(sizes), params)])
+            bufs.append(buf)
+        for k, vs in zip(("step", "exp_avg", "exp_avg_sq"), views):
+            for st, x in zip(states, vs):
+                st[k] = x
+        g, w = torch.empty(sum(sizes), dtype=dtype), torch.empty(sum(sizes), dtype=dtype)
+        out = (*bufs, g, w, *([x.view_as(p) for x, p in zip(b.split(sizes), params)] for b in (g, w)))
+        self._flat = {key: (out, views)}  # the latest parameter set only
+        return out
 
     @staticmethod
     def _plain(group: dict) -> bool:

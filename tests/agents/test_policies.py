@@ -57,6 +57,34 @@ def test_exact_adam_is_adam_bit_for_bit(options):
         assert _same_tensors(sa[0], sb[0]) and sa[1] == sb[1], k
 
 
+def test_exact_adams_one_buffer_step_is_adam_bit_for_bit():
+    # PPO's case: every tensor has a gradient at every step, so all share one step count
+    # and the step runs on one buffer per kind. 30 steps with changing learning rates and
+    # gradients over eight orders of magnitude, a state_dict round trip (the buffers are
+    # rebuilt from the loaded state), a step with one gradient missing (that tensor's
+    # count falls behind: the per-tensor path from then on), all against Adam.
+    ours, theirs = _params(), _params()
+    opt_a, opt_b = ExactAdam(ours, lr=3e-4, eps=1e-5), torch.optim.Adam(theirs, lr=3e-4, eps=1e-5)
+    g = torch.Generator().manual_seed(2)
+    used = []
+    for k in range(30):
+        for i, (pa, pb) in enumerate(zip(ours, theirs)):
+            gr = torch.randn(pa.shape, generator=g) * 10.0 ** float(k % 9 - 6)
+            none = k == 25 and i == 4
+            pa.grad, pb.grad = (None, None) if none else (gr.clone(), gr.clone())
+        for opt in (opt_a, opt_b):
+            opt.param_groups[0]["lr"] = 3e-4 * (1.0 - k / 40)
+        opt_a.step()
+        opt_b.step()
+        used.append(bool(opt_a._flat) and opt_a.state[ours[0]]["exp_avg"]._base is not None)
+        if k == 12:
+            opt_a.load_state_dict(copy.deepcopy(opt_b.state_dict()))
+        assert _same_tensors(ours, theirs), k
+        sa, sb = _states(opt_a), _states(opt_b)
+        assert _same_tensors(sa[0], sb[0]) and sa[1] == sb[1], k
+    assert all(used[1:25]) and used[0] is False  # the first step makes the state (Adam's own)
+
+
 def test_exact_adam_takes_adams_own_step_for_other_options():
     # AMSGrad, weight decay, a closure: not the copied path, Adam's own (same numbers).
     for options in ({"amsgrad": True}, {"weight_decay": 0.01}, {"maximize": True}):
