@@ -403,3 +403,25 @@ def post_step_kernel(new, state, k, ref, ref_start, p, prev_tau, obs, info, code
         info[b, _I_R] = rt + rv + rr
         info[b, _I_T] = time
         truncated[b] = time >= p[b, _P_ELS] - 0.5 * dt
+
+
+@njit
+def outcome_kernel(code, core_truncated, k, max_steps, info, core_obs, terminated, truncated,
+                   reward, obs):  # pragma: no cover - compiled
+    """The vector env's per-step outcome of the core's latest step, in one call:
+    ``FaraAT2VectorEnv._outcome`` and the copy of ``_observation`` (the numpy reference).
+
+    code (n,), core_truncated (n,), k (n,), info (n, INFO.size), core_obs (n, 19): the
+    core's buffers; max_steps: the vector env's step limit (-1: none). Writes terminated
+    (code ≠ 0), truncated (by episode length or the step limit), reward (INFO.reward) (n,)
+    and obs (n, 19) (a copy, not yet clipped); returns whether any arm terminated."""
+    any_terminated = False
+    for b in range(code.shape[0]):
+        t = code[b] != 0
+        terminated[b] = t
+        any_terminated |= t
+        truncated[b] = core_truncated[b] or (max_steps >= 0 and k[b] >= max_steps)
+        reward[b] = info[b, _I_R]
+        for j in range(core_obs.shape[1]):
+            obs[b, j] = core_obs[b, j]
+    return any_terminated

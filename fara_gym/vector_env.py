@@ -19,7 +19,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from fara_gym.batch import ArmBatch
 from fara_gym.env import FaraAT2Env
-from fara_gym.kernels import INFO
+from fara_gym.kernels import INFO, outcome_kernel
+from fara_gym.spaces import OBS_DIM
 from fara_gym.validation import (SEED_MAX, ValidationError, check_int, check_keys, check_length,
                                  check_optional_seed, check_seed, check_vector3)
 
@@ -280,8 +281,18 @@ class FaraAT2VectorEnv(VectorEnv):
         bad = self._batch.step(a)
         if bad >= 0:
             raise ValueError(f"actions[{bad}] must be finite (no NaN or inf), got {a[bad]}")
+        batch = self._batch
+        if batch.numba:  # the compiled copy of _outcome and _observation's copy, one call
+            n = self.num_envs
+            terminated, truncated = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+            reward, obs = np.empty(n), np.empty((n, OBS_DIM))
+            limit = -1 if self.max_episode_steps is None else self.max_episode_steps
+            if outcome_kernel(batch.code, batch.truncated, batch.k, limit, batch.info, batch.obs,
+                              terminated, truncated, reward, obs):
+                self._clip_terminated(obs, terminated)
+            return obs, reward, terminated, truncated, batch.info
         terminated, truncated, reward = self._outcome()
-        return self._observation(terminated), reward, terminated, truncated, self._batch.info
+        return self._observation(terminated), reward, terminated, truncated, batch.info
 
     def substep_info(self, terminated: NDArray) -> dict[str, Any]:
         """The ``info`` that ``step`` returns for the latest ``substep`` (whose
@@ -317,10 +328,14 @@ class FaraAT2VectorEnv(VectorEnv):
     def _observation(self, terminated: NDArray) -> NDArray:
         """Every arm's observation (N, 19) after the core's latest step (a fresh array)."""
         obs = self._batch.obs.copy()
-        if terminated.any():  # as the single env: a run-away arm's last observation clipped
-            obs[terminated] = np.clip(obs[terminated], self.observation_space.low[terminated],
-                                      self.observation_space.high[terminated])
+        if terminated.any():
+            self._clip_terminated(obs, terminated)
         return obs
+
+    def _clip_terminated(self, obs: NDArray, terminated: NDArray) -> None:
+        """As the single env: a run-away arm's last observation clipped (in ``obs``)."""
+        obs[terminated] = np.clip(obs[terminated], self.observation_space.low[terminated],
+                                  self.observation_space.high[terminated])
 
     def _reset_arm(self, i: int, q0: NDArray | None = None, episode: tuple | None = None) -> NDArray:
         # ``episode``: arm i's next episode if already drawn (``_draw_episode``), else it

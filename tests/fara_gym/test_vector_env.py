@@ -160,6 +160,44 @@ def test_step_kernels_match_the_numpy_reference_on_every_branch():
 
 
 @pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.parametrize("max_episode_steps", [None, 5])
+def test_outcome_kernel_matches_the_numpy_reference_on_every_branch(max_episode_steps):
+    # substep()'s compiled outcome against _outcome and _observation (the numpy path):
+    # arms that terminated (one NaN state among them: its clipped observation), hit the
+    # episode length, the step limit, both, or none; byte for byte.
+    venv = FaraAT2VectorEnv(num_envs=6, autoreset_mode="Disabled",
+                            max_episode_steps=max_episode_steps)
+    venv.reset(seed=0)
+    batch = venv._batch
+    batch.code[:] = [0, kernels.NON_FINITE, kernels.TOO_FAST, 0, 0, kernels.TOO_FAR]
+    batch.truncated[:] = [False, False, True, True, False, False]
+    batch.k[:] = [1, 7, 2, 5, 9, 4]
+    rng = np.random.default_rng(4)
+    batch.obs[:] = rng.normal(0.0, 50.0, batch.obs.shape)  # some values past the bounds
+    batch.obs[1, 3] = np.nan
+    batch.info[:] = rng.normal(size=batch.info.shape)
+    n = venv.num_envs
+    got = [np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_), np.empty(n), np.empty((n, 19))]
+    limit = -1 if max_episode_steps is None else max_episode_steps
+    assert kernels.outcome_kernel(batch.code, batch.truncated, batch.k, limit, batch.info,
+                                  batch.obs, *got)
+    venv._clip_terminated(got[3], got[0])
+    terminated, truncated, reward = venv._outcome()
+    ref = [terminated, truncated, reward, venv._observation(terminated)]
+    for a, b in zip(got, ref):
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    limited = max_episode_steps is not None  # k >= 5 on arms 1, 3, 4
+    assert list(truncated) == [False, limited, True, True, limited, False]
+    # And through substep() itself, where no arm terminated.
+    batch.code[:] = 0
+    obs, reward, term, trunc, _ = venv.substep(np.zeros((n, 3)))
+    t2, tr2, r2 = venv._outcome()
+    assert (obs.tobytes(), reward.tobytes(), term.tobytes(), trunc.tobytes()) == (
+        venv._observation(t2).tobytes(), r2.tobytes(), t2.tobytes(), tr2.tobytes())
+    venv.close()
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
 def test_a_non_finite_action_changes_nothing():
     from fara_gym.disturbances import COULOMB, VISCOUS
     from fara_gym.kernels import pre_step_kernel
