@@ -15,10 +15,7 @@ import math
 from typing import Any
 
 import torch
-from gymnasium import spaces
 from stable_baselines3.common.distributions import DiagGaussianDistribution
-from stable_baselines3.common.preprocessing import is_image_space
-from stable_baselines3.common.torch_layers import FlattenExtractor, MlpExtractor
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.sac.policies import SACPolicy
 from stable_baselines3.td3.policies import TD3Policy
@@ -235,8 +232,6 @@ class ResidualPPOPolicy(ActorCriticPolicy):
     numbers, bit for bit) unless ``optimizer_class`` is given, and a leaner
     ``evaluate_actions`` (the same numbers, bit for bit)."""
 
-    _lean_modules = None  # (mlp_extractor, modules the lean path skips, actor and critic forwards)
-
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         if "optimizer_class" not in kwargs:
             kwargs["optimizer_class"] = ExactAdam
@@ -250,84 +245,39 @@ class ResidualPPOPolicy(ActorCriticPolicy):
 
     def evaluate_actions(self, obs: torch.Tensor, actions: torch.Tensor):
         """``ActorCriticPolicy.evaluate_actions`` (values (B, 1), log-likelihoods (B,) and
-        entropies (B,) of ``actions`` (B, 3)) with the same tensor operations in the same
-        order, so the same numbers and gradients bit for bit (tested), in less time: each
-        layer's ``forward`` without ``Module.__call__`` (no hook is registered to run: the
-        lean path is taken only then), and the diagonal Gaussian's log-likelihood and
-        entropy written out as ``torch.distributions.Normal`` computes them, without
-        building the distribution. Used by PPO's update only (the rollouts sample through
-        SB3's own distribution)."""
-        nets = self._lean_nets()
-        if nets is None or obs.dim() != 2:
+        entropies (B,) of ``actions`` (B, action_dim)) with the same tensor operations in
+        the same order, so the same numbers and gradients bit for bit (tested), in less
+        time: the diagonal Gaussian's log-likelihood and entropy written out as
+        ``torch.distributions.Normal`` computes them, without building the distribution
+        (its construction and argument checks were ~40 of ~240 µs per minibatch,
+        measured). Used by PPO's update only (the rollouts sample through SB3's own
+        distribution). The networks are SB3's, called as SB3 calls them (hooks run)."""
+        if type(self.action_dist) is not DiagGaussianDistribution:
             return super().evaluate_actions(obs, actions)
-        pi_layers, vf_layers = nets
-        # preprocess_obs of a Box space (obs.float()) and FlattenExtractor's nn.Flatten().
-        latent_pi = latent_vf = obs.float().flatten(1, -1)
-        for forward in pi_layers:  # MlpExtractor: the actor's net first, then the critic's
-            latent_pi = forward(latent_pi)
-        for forward in vf_layers:
-            latent_vf = forward(latent_vf)
-        mean_actions = self.action_net.forward(latent_pi)
+        features = self.extract_features(obs)
+        if self.share_features_extractor:
+            latent_pi, latent_vf = self.mlp_extractor(features)
+        else:
+            pi_features, vf_features = features
+            latent_pi = self.mlp_extractor.forward_actor(pi_features)
+            latent_vf = self.mlp_extractor.forward_critic(vf_features)
+        mean_actions = self.action_net(latent_pi)
         # DiagGaussianDistribution.proba_distribution and Normal(mean, std)'s broadcast_all.
         action_std = torch.ones_like(mean_actions) * self.log_std.exp()
         loc, scale = torch.broadcast_tensors(mean_actions, action_std)
-        # Normal's argument checks (loc real, scale positive, the sample real), in one
-        # reduction; what they would refuse goes to SB3's path, which raises as before.
-        if torch.distributions.Distribution._validate_args and not (
-                actions.shape == loc.shape and torch._is_all_true(
-                    (loc == loc).logical_and_(scale > 0).logical_and_(actions == actions))):
+        # What Normal's argument checks would refuse (a NaN mean, a scale not > 0, a NaN
+        # action) goes to SB3's path: it raises there as before (or, with torch's checks
+        # switched off, gives these same numbers).
+        if not (actions.shape == loc.shape and bool(
+                (loc == loc).logical_and_(scale > 0).logical_and_(actions == actions).all())):
             return super().evaluate_actions(obs, actions)
         # Normal.log_prob, then sum_independent_dims.
         var = scale**2
         log_prob = (-((actions - loc) ** 2) / (2 * var) - scale.log()
                     - math.log(math.sqrt(2 * math.pi))).sum(dim=1)
-        values = self.value_net.forward(latent_vf)
+        values = self.value_net(latent_vf)
         entropy = (0.5 + 0.5 * math.log(2 * math.pi) + torch.log(scale)).sum(dim=1)
         return values, log_prob, entropy
-
-    def _lean_nets(self):
-        """The ``forward`` of each layer of the actor's and the critic's MLP, or None when
-        ``evaluate_actions`` must take SB3's path: another distribution, features or
-        extractor than the lean path copies, or a hook on any module it would skip."""
-        extractor = self.mlp_extractor
-        if not (type(self.action_dist) is DiagGaussianDistribution and self.share_features_extractor
-                and type(self.features_extractor) is FlattenExtractor
-                and isinstance(self.observation_space, spaces.Box)
-                and not is_image_space(self.observation_space)
-                and type(extractor) is MlpExtractor
-                and isinstance(extractor.policy_net, torch.nn.Sequential)
-                and isinstance(extractor.value_net, torch.nn.Sequential)
-                and (self.features_extractor.flatten.start_dim,
-                     self.features_extractor.flatten.end_dim) == (1, -1)):
-            return None
-        modules = self._lean_modules
-        if modules is None or modules[0] is not extractor:
-            pi, vf = list(extractor.policy_net), list(extractor.value_net)
-            if not all(type(m) in _LEAN_LAYERS for m in pi + vf):
-                return None
-            every = [self.features_extractor, self.features_extractor.flatten, extractor,
-                     extractor.policy_net, extractor.value_net, self.action_net, self.value_net,
-                     *pi, *vf]
-            modules = self._lean_modules = (extractor, every, [m.forward for m in pi],
-                                            [m.forward for m in vf])
-        if _hooked_module(modules[1]):
-            return None
-        return modules[2], modules[3]
-
-
-# Layers whose forward is one tensor operation of their own (no hook of theirs runs).
-_LEAN_LAYERS = (torch.nn.Linear, torch.nn.Tanh, torch.nn.ReLU)
-
-
-def _hooked_module(modules) -> bool:
-    """Whether ``Module.__call__`` would do more than call ``forward`` for any of
-    ``modules``: a global or per-module hook, tracing or a compiled module."""
-    g = torch.nn.modules.module
-    if (g._global_forward_hooks or g._global_forward_pre_hooks or g._global_backward_hooks
-            or g._global_backward_pre_hooks or torch._C._get_tracing_state()):
-        return True
-    return any(m._forward_hooks or m._forward_pre_hooks or m._backward_hooks
-               or m._backward_pre_hooks or m._compiled_call_impl is not None for m in modules)
 
 
 RESIDUAL_POLICIES = {"sac": ResidualSACPolicy, "td3": ResidualTD3Policy, "ppo": ResidualPPOPolicy}

@@ -162,15 +162,13 @@ def test_lean_evaluate_actions_is_sb3s_bit_for_bit():
     g = torch.Generator().manual_seed(3)
     obs, actions = torch.randn(128, 18, generator=g) * 3.0, torch.randn(128, 3, generator=g)
     sb3 = lambda o, a: ActorCriticPolicy.evaluate_actions(policy, o, a)  # noqa: E731
-    assert policy._lean_nets() is not None  # the lean path is the one compared
     ours, theirs = (_evaluated(policy, policy.evaluate_actions, obs, actions),
                     _evaluated(policy, sb3, obs, actions))
     assert len(ours) == 3 + 13 and _same_tensors(ours, theirs)  # 13 parameter tensors
     assert all(bool(t.abs().sum() > 0) for t in ours)  # every gradient is non-trivial
-    # A hook on any module it skips: SB3's path, and the hook runs.
+    # The networks are called as SB3 calls them: a forward hook runs, once.
     seen = []
     handle = policy.mlp_extractor.policy_net[0].register_forward_hook(lambda *_: seen.append(1))
-    assert policy._lean_nets() is None
     assert _same_tensors(_evaluated(policy, policy.evaluate_actions, obs, actions), theirs)
     assert seen == [1]
     handle.remove()
