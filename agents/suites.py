@@ -95,6 +95,34 @@ def _test_suite() -> list[Episode]:
     ]
 
 
+FRESH_SEED_OFFSET = 100  # the ``fresh`` suite's seeds: TEST_SEED_BASE + 100 + i, beside test's + 0 … + 11
+
+
+def _fresh_suite() -> list[Episode]:
+    """A second held-out draw, made after every design of the previous rounds had been fixed
+    and evaluated on ``test`` (so no choice was made on it): ``test``'s twelve kinds of
+    episode with fresh reset seeds, random references throughout (a paper-reference episode
+    with a new seed would repeat ``test``'s), and option values neither training nor
+    ``test`` uses (payload 6 and 11 kg, mismatch 0.45, disturbance ×2.25)."""
+    s = TEST_SEED_BASE + FRESH_SEED_OFFSET
+    rnd = {"reference": "random"}
+    off = {"initial_position_noise": 0.2}
+    return [
+        Episode("random_c", s + 0, dict(rnd)),
+        Episode("random_d", s + 1, dict(rnd)),
+        Episode("random_e", s + 2, dict(rnd)),
+        Episode("offset_random_b", s + 3, {**rnd, **off}),
+        Episode("offset_random_c", s + 4, {**rnd, **off}),
+        Episode("no_disturbance_b", s + 5, {**rnd, "disturbance_scale": 0.0}),
+        Episode("payload6_random", s + 6, {**rnd, "payload_mass": 6.0}, True),
+        Episode("payload11_random", s + 7, {**rnd, "payload_mass": 11.0}, True),
+        Episode("payload11_offset", s + 8, {**rnd, **off, "payload_mass": 11.0}, True),
+        Episode("mismatch045_random", s + 9, {**rnd, "mismatch": 0.45}, True),
+        Episode("disturbance225_random", s + 10, {**rnd, "disturbance_scale": 2.25}, True),
+        Episode("mismatch045_dist225", s + 11, {**rnd, "mismatch": 0.45, "disturbance_scale": 2.25}, True),
+    ]
+
+
 def _train_suite(n: int = 8, seed: int = 7) -> list[Episode]:
     rng = np.random.default_rng(seed)
     return [sample_training_episode(rng) for _ in range(n)]
@@ -105,6 +133,7 @@ DESIGN_SAMPLE = 40  # episodes of the ``design`` suite (A4 alone: ~2 s of one co
 
 SUITES: dict[str, Callable[[], list[Episode]]] = {
     "test": _test_suite,
+    "fresh": _fresh_suite,
     "train": _train_suite,
     "design": lambda: _train_suite(DESIGN_SAMPLE, seed=11),
     "paper": lambda: [Episode("paper", 0, {})],

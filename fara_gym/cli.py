@@ -181,7 +181,7 @@ def build_parser() -> OneLineParser:
                     help="write videos/<candidate>.mp4 of each candidate's first episode, in real "
                          "time (needs the 'video' extra)")
     ev.add_argument("--suite", default=None,
-                    help="a named episode suite (test, train, paper) instead of --scenario/--episodes: "
+                    help="a named episode suite (test, fresh, train, design, paper) instead of --scenario/--episodes: "
                          "per-episode, aggregate and harm tables (agents/suite_eval.py)")
     ev.add_argument("--out", default="evaluation")
     ev.add_argument("--plant", default=None, help="plant reading, e.g. as_printed (default: the env's)")

@@ -16,8 +16,9 @@ from fara_gym.spaces import OBS
 
 
 # ------------------------------------------------------------------ suites
-def test_test_suite_is_disjoint_from_the_training_distribution():
-    test = suite("test")
+@pytest.mark.parametrize("name", ["test", "fresh"])
+def test_held_out_suites_are_disjoint_from_the_training_distribution(name):
+    test = suite(name)
     rng = np.random.default_rng(123)
     train = [sample_training_episode(rng) for _ in range(2000)]
     assert all(ep.seed >= TEST_SEED_BASE for ep in test)
@@ -33,8 +34,23 @@ def test_test_suite_is_disjoint_from_the_training_distribution():
         assert {ep.options[key] for ep in train} == set(values)
 
 
-def test_hard_half_is_exactly_payload_mismatch_or_doubled_disturbance():
-    test = suite("test")
+def test_fresh_suite_shares_nothing_with_the_test_suite():
+    fresh, test = suite("fresh"), suite("test")
+    assert not {e.seed for e in fresh} & {e.seed for e in test}
+    assert not {e.name for e in fresh} & {e.name for e in test}
+    # Every option value that differs from the env's default is one test never uses either.
+    for key in ("payload_mass", "mismatch", "disturbance_scale"):
+        used = {e.options[key] for e in test if key in e.options}
+        for e in fresh:
+            if key in e.options and e.options[key] != 0.0:  # ×0 disturbance: the one shared kind
+                assert e.options[key] not in used, (e.name, key)
+    # A paper-reference episode depends on its seed only through q(0)'s offset: all random here.
+    assert all(e.options.get("reference") == "random" for e in fresh)
+
+
+@pytest.mark.parametrize("name", ["test", "fresh"])
+def test_hard_half_is_exactly_payload_mismatch_or_doubled_disturbance(name):
+    test = suite(name)
     for ep in test:
         o = ep.options
         expected = (o.get("payload_mass", 0.0) >= 5.0 or o.get("mismatch", 0.15) >= 0.4
@@ -394,3 +410,15 @@ def test_cli_evaluate_suite_refuses_bad_suite_before_work(tmp_path, capsys):
     assert main(["evaluate", "--suite", "test", "--duration", "1.0", "--out", str(out)]) == 2
     assert "--duration" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_evaluate_help_names_every_suite():
+    # The CLI's parser is built without importing agents, so its help lists the suites by
+    # hand: this keeps the list in step with SUITES.
+    from agents.suites import SUITES
+    from fara_gym.cli import build_parser
+
+    evaluate = next(a for a in build_parser()._actions if a.dest == "command").choices["evaluate"]
+    text = next(a for a in evaluate._actions if a.dest == "suite").help
+    listed = text[text.index("(") + 1:text.index(")")].split(", ")
+    assert sorted(listed) == sorted(SUITES)
