@@ -110,6 +110,12 @@ DESIGNS: dict[str, Design] = {
                                       curve="pure PPO, reward normalised, 16 batched arms"),
     # Pure SAC (agents/hyperparams/sac.yml's pure block) at the residual's budgets.
     "pure_sac": Design("pure", "sac", (5_000, 20_000), 5_000, curve="pure SAC"),
+    # Added in the round after (not in the default grid): pure SAC with the reward
+    # normalisation that made pure PPO hold the arm, two seeds to 50k (2.5x the earlier
+    # 20k, at which pure SAC with raw rewards left the workspace on every test episode).
+    "pure_sac_normrew": Design("pure", "sac", (5_000, 20_000, 50_000), 5_000,
+                               overrides=("normalize.norm_reward=true",),
+                               curve="pure SAC, reward normalised"),
     # Not in the default grid: the one variant tried after the default's first test
     # numbers (docs/rl_results.md), chosen on training episodes (scripts/rl_gate_replay.py
     # on the train suite): the residual only where it pushes a joint toward its reference.
