@@ -1,0 +1,88 @@
+"""The `fresh` suite's numbers quoted in docs/rl_results.md, recomputed from the stored
+harm metrics of every run (docs/rl_fresh_suite.json) with the study's own harm rule."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.suite_eval import BASELINE, harm
+from agents.suites import suite
+
+ROOT = Path(__file__).resolve().parents[2]
+STORED = json.loads((ROOT / "docs" / "rl_fresh_suite.json").read_text())
+DOC = (ROOT / "docs" / "rl_results.md").read_text()
+README = (ROOT / "README.md").read_text()
+RESULTS = STORED["results"]
+FAMILIES = {"default": "residual_", "restoring only": "residual_restoring_"}
+
+
+def _label(prefix: str, seed: int) -> str:
+    (label,) = [k for k in RESULTS if k.startswith(f"{prefix}{seed}/")]
+    return label
+
+
+def _hard_changes(per: dict) -> dict[str, float]:
+    """Per hard episode: the change of the steady-state RMSE on the joint A4 holds worst."""
+    base = RESULTS[BASELINE]
+    out = {}
+    for ep in suite("fresh"):
+        if ep.hard:
+            j = int(np.argmax(base[ep.name]["rmse_steady"]))
+            out[ep.name] = per[ep.name]["rmse_steady"][j] / base[ep.name]["rmse_steady"][j] - 1.0
+    return out
+
+
+def _pct(x: float) -> str:
+    return f"{x:+.0%}".replace("-", "−") if round(abs(x) * 100) else "0%"
+
+
+def test_the_stored_runs_are_the_fresh_suite():
+    assert [e["name"] for e in STORED["episodes"]] == [e.name for e in suite("fresh")]
+    assert [e["seed"] for e in STORED["episodes"]] == [e.seed for e in suite("fresh")]
+    assert STORED["duration_s"] == 13.0
+    assert len(RESULTS) == 11  # A4 and 5 seeds of each design
+
+
+@pytest.mark.parametrize("design", list(FAMILIES))
+@pytest.mark.parametrize("seed", range(5))
+def test_each_table_row_is_the_stored_run(design, seed):
+    per = RESULTS[_label(FAMILIES[design], seed)]
+    h = harm(per, RESULTS[BASELINE])
+    changes = _hard_changes(per)
+    median = float(np.median(list(changes.values())))
+    prefix = f"| {design} | {seed} | {h['fraction']:.0%} | "
+    (row,) = [line for line in DOC.splitlines() if line.startswith(prefix)]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    worst = h["worst_per_episode"]
+    harmed = ", ".join(f"{n} {worst[n]:+.0%}" for n in h["harmed"]) or "—"
+    assert cells[3] == harmed
+    assert cells[4] == f"{median:+.1%}".replace("-", "−")
+    assert cells[5:] == [_pct(changes[ep.name]) for ep in suite("fresh") if ep.hard]
+
+
+def test_the_aggregates_in_the_prose():
+    for design, text in (("default", "harm 23% [17%, 33%]"), ("restoring only", "harm 8% [0%, 17%]")):
+        fractions = [harm(RESULTS[_label(FAMILIES[design], s)], RESULTS[BASELINE])["fraction"] for s in range(5)]
+        assert f"harm {np.mean(fractions):.0%} [{min(fractions):.0%}, {max(fractions):.0%}]" == text
+        assert text in DOC
+        low, high = text[text.index("[") + 1:-1].split(", ")
+        assert f"{text.split()[1]} [{low[:-1]}–{high}]" in README  # "23% [17–33%]"
+    means = []
+    for design, text in (("default", "+5.6% [−24.5%, +78.4%]"), ("restoring only", "−5.0% [−22.2%, 0%]")):
+        medians = [float(np.median(list(_hard_changes(RESULTS[_label(FAMILIES[design], s)]).values())))
+                   for s in range(5)]
+        lo = f"{min(medians):+.1%}".replace("-", "−")
+        hi = "0%" if max(medians) == 0.0 else f"{max(medians):+.1%}".replace("-", "−")
+        assert f"{np.mean(medians):+.1%}".replace("-", "−") + f" [{lo}, {hi}]" == text
+        assert text in DOC
+        means.append(f"{np.mean(medians):+.1%}".replace("-", "−"))
+    assert f"hard half {means[0]} and {means[1]} (mean by seed)" in README
+    # "one easy episode ... moves joint 1's steady-state RMSE by −3.7% … +4.1%"
+    base = RESULTS[BASELINE]["offset_random_b"]["rmse_steady"][0]
+    moves = [RESULTS[k]["offset_random_b"]["rmse_steady"][0] / base - 1 for k in RESULTS if k != BASELINE]
+    assert (f"{min(moves):+.1%}", f"{max(moves):+.1%}") == ("-3.7%", "+4.1%")
+    assert "−3.7% … +4.1%" in DOC
