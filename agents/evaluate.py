@@ -89,9 +89,11 @@ def parse_env_kwargs(items: list[str]) -> dict[str, Any]:
     """``["payload_mass=5", "reference=random"]`` → a dict (YAML values: numbers, booleans,
     lists such as ``[0.1, 0, 0]``); ``ValueError`` on a malformed item. Keys and values are
     validated by the env itself (``evaluate``)."""
+    out: dict[str, Any] = {}
+    if not items:  # the usual call: no YAML needed (a core install has none)
+        return out
     import yaml
 
-    out: dict[str, Any] = {}
     for item in items:
         key, sep, text = str(item).partition("=")
         if not sep or not key.strip():

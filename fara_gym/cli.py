@@ -196,7 +196,10 @@ EXTRA_OF_MODULE = {
 # What each command needs before it starts (checked without importing anything heavy).
 NEEDS = {"train": ("rl", ("stable_baselines3", "torch", "yaml")),
          "evaluate_agent": ("rl", ("stable_baselines3", "torch", "yaml")),
-         "evaluate_video": ("video", ("moviepy",))}
+         "evaluate_video": ("video", ("moviepy",)),
+         # --env-kwargs values are read as YAML (numbers, booleans, lists), as the
+         # hyperparameter files' env_kwargs are.
+         "evaluate_env_kwargs": ("rl", ("yaml",))}
 
 
 class UsageError(ValueError):
@@ -258,6 +261,8 @@ def _preflight(args: argparse.Namespace) -> None:
             missing_extra(*NEEDS["evaluate_agent"])
         if args.video:
             missing_extra(*NEEDS["evaluate_video"])
+        if args.env_kwargs:
+            missing_extra(*NEEDS["evaluate_env_kwargs"])
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -91,6 +91,26 @@ def test_missing_rl_extra_names_the_extra(module, capsys, tmp_path, monkeypatch)
         _refused(argv, capsys, tmp_path, "pip install 'fara-gym[rl]'")
 
 
+def test_env_kwargs_without_yaml_are_refused_before_work(capsys, tmp_path, monkeypatch):
+    # --env-kwargs values are YAML: on an install without it the check names the extra
+    # before anything runs, for controllers alone as for agents.
+    monkeypatch.setitem(sys.modules, "yaml", None)
+    monkeypatch.setattr(cli, "_run", lambda args: pytest.fail("work started before the check"))
+    monkeypatch.chdir(tmp_path)
+    _refused(["evaluate", "--controllers", "A4", "--env-kwargs", "payload_mass=5", "--out", "ev"],
+             capsys, tmp_path, "pip install 'fara-gym[rl]'")
+
+
+def test_evaluate_of_controllers_needs_no_extra(capsys, tmp_path, monkeypatch):
+    # A core install evaluates the controllers: no YAML, SB3 or torch on the way (the
+    # --env-kwargs parser once imported yaml even with no --env-kwargs given).
+    for module in ("yaml", "stable_baselines3", "torch"):
+        monkeypatch.setitem(sys.modules, module, None)
+    out = tmp_path / "ev"
+    assert main(["evaluate", "--controllers", "A4", "--duration", "0.05", "--out", str(out)]) == 0
+    assert (out / "evaluation.json").is_file()
+
+
 def test_missing_extra_found_during_work_is_one_line_too(capsys, tmp_path, monkeypatch):
     def run(args):
         raise ModuleNotFoundError("No module named 'matplotlib'", name="matplotlib")

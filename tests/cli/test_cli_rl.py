@@ -42,6 +42,7 @@ def _evaluate(tmp_path, *extra):
     ("paper", ["initial_position=[0.1, 0.0, 0.0]"], "initial_position", [0.1, 0.0, 0.0]),
 ])
 def test_evaluate_env_kwargs_reach_the_env_in_any_scenario(tmp_path, monkeypatch, scenario, kwargs, attr, value):
+    pytest.importorskip("yaml")  # --env-kwargs values are YAML (the 'rl' extra)
     import agents.evaluate as ev
     from fara_gym.env import FaraAT2Env
 
@@ -74,6 +75,7 @@ def test_evaluate_env_kwargs_reach_the_env_in_any_scenario(tmp_path, monkeypatch
     (["reference=moon"], "reference"),
 ])
 def test_evaluate_bad_env_kwargs_exit_2_and_write_nothing(tmp_path, capsys, kwargs, match):
+    pytest.importorskip("yaml")  # --env-kwargs values are YAML (the 'rl' extra)
     rc, out = _evaluate(tmp_path, "--env-kwargs", *kwargs)
     assert rc == 2 and not out.exists()
     assert match in capsys.readouterr().err

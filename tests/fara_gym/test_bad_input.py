@@ -174,6 +174,9 @@ def test_cli_rejects(case, argv, match, tmp_path, capsys, monkeypatch):
     if argv[0] == "train" and not _argparse_level(argv):
         # Without the rl extra, train refuses for that reason first (tests/cli/test_cli.py).
         pytest.importorskip("stable_baselines3")
+    if "--env-kwargs" in argv:
+        # Without yaml, --env-kwargs refuses for that reason first (tests/cli/test_cli.py).
+        pytest.importorskip("yaml")
     monkeypatch.chdir(tmp_path)
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
     # Whether argparse (its types, choices) or a later check refuses, the CLI's contract

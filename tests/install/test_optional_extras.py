@@ -17,21 +17,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
-# The optional extras' packages (pyproject.toml: repro, fast, rl, video, study, and the
-# MuJoCo peer of the benchmark); none is a core dependency.
-EXTRAS = ("torch", "stable_baselines3", "numba", "matplotlib", "rl_zoo3", "moviepy", "ray",
-          "yaml", "tqdm", "tensorboard", "rich", "mujoco")
-
-_BLOCKER = (
-    "import sys\n"
-    "for name in {names!r}:\n"
-    "    sys.modules[name] = None  # 'import name' now raises ImportError\n"
-)
+HERE = Path(__file__).resolve().parent  # holds the block_extras plugin
 
 
 def _collect(tmp_path: Path, tests: Path) -> subprocess.CompletedProcess:
-    (tmp_path / "block_extras.py").write_text(_BLOCKER.format(names=EXTRAS))
-    env = {"PYTHONPATH": f"{tmp_path}{':' + str(ROOT)}", "PATH": "/usr/bin:/bin",
+    env = {"PYTHONPATH": f"{HERE}:{ROOT}", "PATH": "/usr/bin:/bin",
            "HOME": str(tmp_path), "FARA_GYM_CACHE_DIR": str(tmp_path / "cache")}
     return subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "block_extras",
                            "-p", "no:cacheprovider", str(tests)],

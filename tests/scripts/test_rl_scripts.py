@@ -70,8 +70,13 @@ def test_gate_floor_and_replay_scripts_refuse_bad_input_before_any_work(tmp_path
     # Exit 2 with one line naming the value, and nothing written.
     assert _load("rl_gate_floor").main(["--duration", "1.0", "--out", str(tmp_path / "g")]) == 2
     assert "--duration must be > 1.5 s" in capsys.readouterr().err
+    assert not (tmp_path / "g").exists()
+
+
+def test_replay_script_refuses_bad_input_before_any_work(tmp_path, capsys):
+    pytest.importorskip("yaml")  # the replay loads an agent's stack (agents.train: the 'rl' extra)
     replay = _load("rl_gate_replay")
     assert replay.main(["some_agent", "--variant", "x={not json", "--out", str(tmp_path / "r")]) == 2
     assert replay.main(["some_agent", "--suite", "nope", "--out", str(tmp_path / "r")]) == 2
     assert "unknown suite 'nope'" in capsys.readouterr().err
-    assert not (tmp_path / "g").exists() and not (tmp_path / "r").exists()
+    assert not (tmp_path / "r").exists()

@@ -1,0 +1,21 @@
+"""A pytest plugin that makes every optional extra's package unimportable, as on a core
+install (``pip install fara-gym`` with no extra): ``PYTHONPATH=tests/install python -m
+pytest -p block_extras``. ``.ci/run`` runs the default suite so, and
+``test_optional_extras.py`` collects with it; every test of an optional package must skip
+(``pytest.importorskip``) instead of failing.
+
+Only this process is blocked: a test's own subprocesses (the CLI as a process, the
+reproduction's worker pool) import what is installed.
+"""
+
+from __future__ import annotations
+
+import sys
+
+# The optional extras' packages (pyproject.toml: repro, fast, rl, video, study, test, and
+# the MuJoCo peer of the benchmark); none is a core dependency.
+EXTRAS = ("torch", "stable_baselines3", "numba", "matplotlib", "rl_zoo3", "moviepy", "ray",
+          "yaml", "tqdm", "tensorboard", "rich", "mujoco")
+
+for _name in EXTRAS:
+    sys.modules[_name] = None  # 'import name' (and of any submodule) now raises ImportError
