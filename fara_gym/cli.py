@@ -181,7 +181,7 @@ def build_parser() -> OneLineParser:
                     help="write videos/<candidate>.mp4 of each candidate's first episode, in real "
                          "time (needs the 'video' extra)")
     ev.add_argument("--suite", default=None,
-                    help="a named episode suite (test, train, paper) instead of --scenario/--episodes: "
+                    help="a named episode suite (test, fresh, train, design, paper) instead of --scenario/--episodes: "
                          "per-episode, aggregate and harm tables (agents/suite_eval.py)")
     ev.add_argument("--out", default="evaluation")
     ev.add_argument("--plant", default=None, help="plant reading, e.g. as_printed (default: the env's)")
@@ -196,7 +196,10 @@ EXTRA_OF_MODULE = {
 # What each command needs before it starts (checked without importing anything heavy).
 NEEDS = {"train": ("rl", ("stable_baselines3", "torch", "yaml")),
          "evaluate_agent": ("rl", ("stable_baselines3", "torch", "yaml")),
-         "evaluate_video": ("video", ("moviepy",))}
+         "evaluate_video": ("video", ("moviepy",)),
+         # --env-kwargs values are read as YAML (numbers, booleans, lists), as the
+         # hyperparameter files' env_kwargs are.
+         "evaluate_env_kwargs": ("rl", ("yaml",))}
 
 
 class UsageError(ValueError):
@@ -258,6 +261,8 @@ def _preflight(args: argparse.Namespace) -> None:
             missing_extra(*NEEDS["evaluate_agent"])
         if args.video:
             missing_extra(*NEEDS["evaluate_video"])
+        if args.env_kwargs:
+            missing_extra(*NEEDS["evaluate_env_kwargs"])
 
 
 def _run(args: argparse.Namespace) -> int:
