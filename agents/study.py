@@ -492,24 +492,32 @@ def _plot_curves(curves: dict[tuple[str, int], list[dict]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    names = sorted({c for c, _ in curves})
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.6 + 0.18 * len(names)))
     panels = (("harm", "harm fraction (test suite)", False),
               ("hard_rel_steady_worst_joint", "hard half: steady RMSE vs A4 − 1", True),
               ("easy_rel_steady_worst_joint", "easy half: steady RMSE vs A4 − 1", True))
-    for curve in sorted({c for c, _ in curves}):
+    # One colour and marker per curve (the default cycle has 10 colours and the study more
+    # curves than that, so two curves would share a colour).
+    colours = plt.get_cmap("tab20")(np.linspace(0.0, 1.0, 20))
+    markers = "osD^v<>pX*"
+    for i, curve in enumerate(names):
         budgets = sorted(b for c, b in curves if c == curve)
+        style = {"color": colours[(2 * i) % 20 if i < 10 else (2 * i + 1) % 20], "marker": markers[i % len(markers)]}
         for k, (key, title, symlog) in enumerate(panels):
             vals = [np.array([r.get(key, np.nan) for r in curves[(curve, b)]], float) for b in budgets]
             vals = [np.where(np.isfinite(v), v, _diverged_at(curves, key)) for v in vals]
             mean = [v.mean() for v in vals]
-            ax[k].plot(budgets, mean, marker="o", label=f"{curve} (mean)")
-            ax[k].fill_between(budgets, [v.min() for v in vals], [v.max() for v in vals], alpha=0.25)
+            ax[k].plot(budgets, mean, label=f"{curve} (mean)", **style)
+            ax[k].fill_between(budgets, [v.min() for v in vals], [v.max() for v in vals], alpha=0.2,
+                               color=style["color"])
             ax[k].set_xscale("log")
             ax[k].set_title(title)
             ax[k].set_xlabel("agent steps")
             if symlog:
                 ax[k].set_yscale("symlog", linthresh=0.1)
-    ax[0].legend(fontsize=8)
-    fig.tight_layout()
+    # Below the panels, where it covers no curve.
+    fig.legend(*ax[0].get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0.0, 0.05 + 0.035 * len(names) / 3, 1.0, 1.0))
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
     plt.close(fig)

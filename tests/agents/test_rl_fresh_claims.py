@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[2]
 STORED = json.loads((ROOT / "docs" / "rl_fresh_suite.json").read_text())
 DOC = (ROOT / "docs" / "rl_results.md").read_text()
 README = (ROOT / "README.md").read_text()
-RESULTS = STORED["results"]
+RESULTS = STORED["residual"]["results"]
+PURE = STORED["pure"]["results"]
 FAMILIES = {"default": "residual_", "restoring only": "residual_restoring_"}
 
 
@@ -45,6 +46,7 @@ def test_the_stored_runs_are_the_fresh_suite():
     assert [e["seed"] for e in STORED["episodes"]] == [e.seed for e in suite("fresh")]
     assert STORED["duration_s"] == 13.0
     assert len(RESULTS) == 11  # A4 and 5 seeds of each design
+    assert len(PURE) == 12  # 5 + 5 seeds of pure PPO, 2 of pure SAC (A4 as in RESULTS)
 
 
 @pytest.mark.parametrize("design", list(FAMILIES))
@@ -86,3 +88,32 @@ def test_the_aggregates_in_the_prose():
     moves = [RESULTS[k]["offset_random_b"]["rmse_steady"][0] / base - 1 for k in RESULTS if k != BASELINE]
     assert (f"{min(moves):+.1%}", f"{max(moves):+.1%}") == ("-3.7%", "+4.1%")
     assert "−3.7% … +4.1%" in DOC
+
+
+PURE_ROWS = {  # the doc's row label -> the runs' label prefixes
+    "pure_ppo_normrew (the default)": ["pure_ppo_normrew_long_0/"] + [f"pure_ppo_normrew_{i}/" for i in range(1, 5)],
+    "pure_ppo_normrew_halfscale": [f"pure_ppo_normrew_halfscale_{i}/" for i in range(5)],
+    "pure_sac_normrew (below)": ["pure_sac_normrew_0/", "pure_sac_normrew_1/"],
+}
+
+
+@pytest.mark.parametrize("row", list(PURE_ROWS))
+def test_the_pure_rows_are_the_stored_runs(row):
+    labels = [next(k for k in PURE if k.startswith(p)) for p in PURE_ROWS[row]]
+    lost, medians = [], []
+    for label in labels:
+        per = PURE[label]
+        lost.append(sum(r["terminated"] for r in per.values()))
+        kept = np.array([r["rmse_steady"] for r in per.values() if not r["terminated"]], float)
+        medians.append(np.median(kept, axis=0))
+    medians = np.array(medians)
+    rmse = ", ".join(f"{x:.2g}" for x in np.median(medians, axis=0))
+    cell = f"{rmse} ({medians.min():.2g}–{medians.max():.2g})"
+    lines = DOC.splitlines()
+    head = next(i for i, l in enumerate(lines) if "| left the workspace (of 12), per seed |" in l)
+    table = [l.strip() for l in lines[head + 2:head + 2 + len(PURE_ROWS)]]
+    (line,) = [l for l in table if l.startswith(f"| {row} |")]
+    cells = [c.strip() for c in line.strip().strip("|").split("|")]
+    assert cells[2] == str(len(labels))
+    assert cells[3] == ", ".join(map(str, lost))
+    assert cells[4] == cell

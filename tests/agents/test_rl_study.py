@@ -195,3 +195,23 @@ def test_a_diverged_value_is_drawn_above_every_finite_one():
     curves = {("pure", 1): [{"k": 5e6}, {"k": np.inf}], ("res", 1): [{"k": -0.2}, {}]}
     assert _diverged_at(curves, "k") == 5e7          # a decade above the largest finite ratio
     assert _diverged_at({("res", 1): [{"k": 0.3}]}, "k") == 10.0  # never below +1000%
+
+
+def test_every_learning_curve_has_its_own_colour_and_marker(tmp_path, monkeypatch):
+    # The documented figure has more curves than matplotlib's 10-colour default cycle.
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    from agents.study import _plot_curves
+
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)
+    curves = {(f"curve {i}", b): [{"harm": 0.1 * i, "hard_rel_steady_worst_joint": 0.0,
+                                   "easy_rel_steady_worst_joint": 0.0}] for i in range(20) for b in (10, 100)}
+    _plot_curves(curves, tmp_path / "c.png")
+    (fig,) = figures
+    lines = fig.axes[0].get_lines()
+    assert len(lines) == 20
+    assert len({(tuple(np.round(plt.matplotlib.colors.to_rgba(l.get_color()), 6)), l.get_marker())
+                for l in lines}) == 20
+    assert len({tuple(np.round(plt.matplotlib.colors.to_rgba(l.get_color()), 6)) for l in lines[:10]}) == 10
