@@ -87,17 +87,13 @@ ARM_SPACING = 3.0  # m between the bases of the arms of one world (reach ≈ 0.7
 def _urdf_file(params: ArmParameters | None) -> str:
     """A temporary URDF file of the arm with ``params``' inertia (the caller deletes it);
     the text is built once per distinct parameters and process."""
-    key = b"" if params is None else _params_key(params)
-    text = _URDF_CACHE.get(key)
-    if text is None:
-        text = _URDF_CACHE[key] = URDF_PATH.read_text() if params is None else _urdf_with_inertia(params)
     fd, path = tempfile.mkstemp(suffix=".urdf")
     with os.fdopen(fd, "w") as f:
-        f.write(text)
+        f.write(_arm_text(params))
     return path
 
 
-_KEPT_URDF: dict[bytes, str] = {}  # the files of _kept_urdf_file, per distinct arm
+_KEPT_URDF: dict[tuple, str] = {}  # the files of _kept_urdf_file, per distinct arm
 _KEPT_DIR: list = []  # [pid, folder] of this process's kept files
 
 
@@ -109,7 +105,11 @@ def _kept_urdf_file(params: ArmParameters | None) -> str:
     per load from a new temporary name, nothing from one it has seen)."""
     if params is None:
         return str(URDF_PATH)
-    key = _params_key(params)
+    return _kept_file(("arm", _params_key(params)), "arm", lambda: _arm_text(params))
+
+
+def _kept_file(key: tuple, stem: str, text) -> str:
+    """This process's kept file for ``key`` (written from ``text()`` the first time)."""
     path = _KEPT_URDF.get(key)
     if path is not None and os.path.isfile(path) and _KEPT_DIR[0] == os.getpid():
         return path
@@ -119,11 +119,80 @@ def _kept_urdf_file(params: ArmParameters | None) -> str:
         atexit.register(shutil.rmtree, folder, True)
         _KEPT_DIR[:] = [os.getpid(), folder]
         _KEPT_URDF.clear()
-    path = os.path.join(_KEPT_DIR[1], f"arm_{len(_KEPT_URDF)}.urdf")
-    tmp = _urdf_file(params)  # the text, built once per distinct parameters
-    os.replace(tmp, path)
+    path = os.path.join(_KEPT_DIR[1], f"{stem}_{len(_KEPT_URDF)}.urdf")
+    fd, tmp = tempfile.mkstemp(suffix=".urdf", dir=_KEPT_DIR[1])
+    with os.fdopen(fd, "w") as f:
+        f.write(text())
+    os.replace(tmp, path)  # whole or not at all: a reader never sees a torn file
     _KEPT_URDF[key] = path
     return path
+
+
+def _arm_text(params: ArmParameters | None) -> str:
+    """The URDF text of the arm with ``params``' inertia (None: the packaged one), built
+    once per distinct parameters and process."""
+    key = b"" if params is None else _params_key(params)
+    text = _URDF_CACHE.get(key)
+    if text is None:
+        text = _URDF_CACHE[key] = URDF_PATH.read_text() if params is None else _urdf_with_inertia(params)
+    return text
+
+
+_NAMED = re.compile(r'(<(?:link|joint|parent|child)\s+(?:name|link)=")(\w+)(")')
+
+
+def _combined_text(params: list[ArmParameters | None]) -> str:
+    """One URDF of every arm of a world: a massless-in-effect fixed root ``world`` and
+    arm i's links and joints (names suffixed ``_i``) mounted on it by a fixed joint at its
+    place on the grid. A fixed base's subtrees do not interact in PyBullet's dynamics, so
+    each arm's numbers are a lone arm's, bit for bit (tested)."""
+    arms, materials = [], {}
+    for i, p in enumerate(params):
+        text = _arm_text(p)
+        body = text[text.index("<robot"):]
+        inner = body[body.index(">") + 1:body.rindex("</robot>")]
+        # Materials are document-wide names: declared once, not per arm.
+        for m in re.finditer(r'<material name="(\w+)">\s*<color[^>]*/>\s*</material>', inner):
+            materials.setdefault(m.group(1), m.group(0))
+        inner = re.sub(r'<material name="\w+">\s*<color[^>]*/>\s*</material>', "", inner)
+        inner = _NAMED.sub(lambda m: f"{m.group(1)}{m.group(2)}_{i}{m.group(3)}", inner)
+        x, y = ARM_SPACING * (i % 16), ARM_SPACING * (i // 16)
+        arms.append(f'{inner}<joint name="mount_{i}" type="fixed"><parent link="world"/>'
+                    f'<child link="base_{i}"/><origin xyz="{x!r} {y!r} 0"/></joint>')
+    root = ('<link name="world"><inertial><origin xyz="0 0 0"/><mass value="1.0"/>'
+            '<inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial></link>')
+    return ('<?xml version="1.0"?><robot name="fara_at2_world">' + "".join(materials.values())
+            + root + "".join(arms) + "</robot>")
+
+
+def _kept_combined_file(params: list[ArmParameters | None]) -> str:
+    """The combined URDF (``_combined_text``) of these arms, one file per distinct list of
+    arms for the life of the process (as ``_kept_urdf_file``, for the same reason)."""
+    key = ("world", *(b"" if p is None else _params_key(p) for p in params))
+    return _kept_file(key, "world", lambda: _combined_text(params))
+
+
+def _make_torque_plant(client: int, body: int, joints: list[int]) -> None:
+    """Switch off what PyBullet adds to every link of ``body`` and the velocity motors of
+    ``joints`` (the module docstring), and its collisions."""
+    for link in range(-1, pb.getNumJoints(body, physicsClientId=client)):
+        pb.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0,
+                          jointDamping=0.0, maxJointVelocity=1e6, physicsClientId=client)
+        pb.setCollisionFilterGroupMask(body, link, 0, 0, physicsClientId=client)
+    pb.setJointMotorControlArray(body, joints, pb.VELOCITY_CONTROL,
+                                 forces=[0.0] * len(joints), physicsClientId=client)
+
+
+def _load_world(client: int, params: list[ArmParameters | None]) -> tuple[int, list[list[int]]]:
+    """Load every arm of a world as one multibody (``_combined_text``) into ``client`` as a
+    pure torque plant; returns its body id and each arm's three joint indices."""
+    body = pb.loadURDF(_kept_combined_file(params), [0.0, 0.0, 0.0], useFixedBase=True,
+                       flags=_LOAD_FLAGS, physicsClientId=client)
+    index = {pb.getJointInfo(body, j, physicsClientId=client)[1].decode(): j
+             for j in range(pb.getNumJoints(body, physicsClientId=client))}
+    arm_joints = [[index[f"joint{k + 1}_{i}"] for k in range(N_JOINTS)] for i in range(len(params))]
+    _make_torque_plant(client, body, [j for js in arm_joints for j in js])
+    return body, arm_joints
 
 
 def _load_arm(client: int, path: str, index: int = 0) -> int:
@@ -138,12 +207,7 @@ def _load_arm(client: int, path: str, index: int = 0) -> int:
     base = [ARM_SPACING * (index % 16), ARM_SPACING * (index // 16), 0.0]
     body = pb.loadURDF(path, base, useFixedBase=True, flags=_LOAD_FLAGS,
                        physicsClientId=client)
-    for link in [-1, *range(N_JOINTS)]:
-        pb.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0,
-                          jointDamping=0.0, maxJointVelocity=1e6, physicsClientId=client)
-        pb.setCollisionFilterGroupMask(body, link, 0, 0, physicsClientId=client)
-    pb.setJointMotorControlArray(body, list(range(N_JOINTS)), pb.VELOCITY_CONTROL,
-                                 forces=[0.0] * N_JOINTS, physicsClientId=client)
+    _make_torque_plant(client, body, list(range(N_JOINTS)))
     return body
 
 
@@ -151,7 +215,7 @@ def _load_arm(client: int, path: str, index: int = 0) -> int:
 # ~20 ms and a URDF load ~2 ms, which is what made gym.make("FaraAT2-v0") slow; a closed
 # env's world (its arms reset to q = q̇ = 0, as after a load) is handed to the next env
 # built with the same arms. Bounded, and disconnected at exit.
-_IDLE: dict[tuple[bytes, ...], list[tuple[int, list[int]]]] = {}
+_IDLE: dict[tuple[bytes, ...], list[tuple[int, tuple]]] = {}  # key -> [(client, layout)]
 _IDLE_PER_KEY = 2
 _IDLE_MAX_ARMS = 256
 
@@ -174,17 +238,21 @@ atexit.register(drain_idle)
 
 
 def _idle_arms() -> int:
-    return sum(len(bodies) for worlds in _IDLE.values() for _, bodies in worlds)
+    return sum(len(joints) if bodies is None else len(bodies)
+               for worlds in _IDLE.values() for _, (bodies, _, joints) in worlds)
 
 
 class BulletWorld:
     """N FARA-AT2 arms in one PyBullet client, stepped together by one ``stepSimulation``.
 
-    The arms do not touch (collision filtering off, bases ``ARM_SPACING`` apart) and each
-    is its own multibody, so PyBullet integrates each exactly as if it were alone (tested
-    bit for bit); what is paid once per world is
-    the ``stepSimulation`` call, what is paid per arm are the two per-body calls
-    (``setJointMotorControlArray``, ``getJointStates``) — the floor of this design.
+    A world of several arms holds them as **one multibody** (``_combined_text``: each arm
+    a subtree of a fixed root), so a step is three PyBullet calls whatever N: one
+    ``setJointMotorControlArray`` for every joint of every arm, ``stepSimulation``, one
+    ``getJointStates``. The subtrees of a fixed base do not interact, and the arms do not
+    touch (collision filtering off, bases ``ARM_SPACING`` apart), so PyBullet integrates
+    each exactly as if it were alone (tested bit for bit against lone arms). A world of one
+    arm, and a world whose arms changed plant (``replace_arm``), holds one multibody per
+    arm (two per-body calls per arm and step): the same numbers, bit for bit.
 
     Args:
         dt: physics step [s].
@@ -200,12 +268,14 @@ class BulletWorld:
             # PyBullet's GUI calls exit() when it finds no X server; fail politely instead.
             _check_display()
         self.joints = list(range(N_JOINTS))
+        self.n_arms = len(params)
+        self._params = list(params)
         self._arm_keys = [b"" if p is None else _params_key(p) for p in params]
         self._key = None if gui else (repr(self.dt).encode(), *self._arm_keys)
         idle = _IDLE.get(self._key) if self._key is not None else None
         if idle:
-            self.client, self.bodies = idle.pop()
-            self.n_arms = len(self.bodies)
+            self.client, layout = idle.pop()
+            self._set_layout(*layout)
             return
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.client < 0:
@@ -214,47 +284,79 @@ class BulletWorld:
         try:
             pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
             pb.setTimeStep(self.dt, physicsClientId=c)
-            files: dict[bytes, str] = {}  # one file per distinct arm of this world
-            try:
-                for p in params:
-                    key = b"" if p is None else _params_key(p)
-                    if key not in files:
-                        files[key] = _urdf_file(p)
-                self.bodies = [_load_arm(c, files[b"" if p is None else _params_key(p)], i)
-                               for i, p in enumerate(params)]
-            finally:
-                for path in files.values():
-                    os.unlink(path)
+            if self.n_arms > 1:
+                self._set_layout(None, *_load_world(c, params))
+            else:
+                self._set_layout(self._load_bodies(params), None, None)
         except BaseException:
             self.close()
             raise
-        self.n_arms = len(self.bodies)
+
+    def _load_bodies(self, params: list[ArmParameters | None]) -> list[int]:
+        """One multibody per arm, each from its own URDF file."""
+        files: dict[bytes, str] = {}  # one file per distinct arm of this world
+        try:
+            for p in params:
+                key = b"" if p is None else _params_key(p)
+                if key not in files:
+                    files[key] = _urdf_file(p)
+            return [_load_arm(self.client, files[b"" if p is None else _params_key(p)], i)
+                    for i, p in enumerate(params)]
+        finally:
+            for path in files.values():
+                os.unlink(path)
+
+    def _set_layout(self, bodies: list[int] | None, combined: int | None,
+                    arm_joints: list[list[int]] | None) -> None:
+        """Either ``bodies`` (one multibody per arm, joints 0–2 each) or ``combined`` (one
+        multibody of every arm, arm i's joints ``arm_joints[i]``)."""
+        self.bodies, self.combined, self.arm_joints = bodies, combined, arm_joints
+        if combined is not None:
+            self._all_joints = [j for js in arm_joints for j in js]
+            self._unused_all = (0.0,) * len(self._all_joints)
+
+    def _arm(self, i: int) -> tuple[int, list[int]]:
+        """Arm ``i``'s (body id, joint indices)."""
+        if self.combined is not None:
+            return self.combined, self.arm_joints[i]
+        return self.bodies[i], self.joints
 
     def replace_arm(self, i: int, params: ArmParameters | None) -> None:
         """Make arm ``i`` the arm with ``params``' inertia (None: the packaged URDF), at
         q = q̇ = 0 as after a load; nothing is done if it is that arm already.
 
         Its body is removed and the new one loaded in its place on the grid (~2 ms, for a
-        reset that changes the plant, e.g. a payload drawn per episode). Each arm is its
-        own multibody with no contacts, so the others' numbers do not change (tested bit
-        for bit against lone arms)."""
+        reset that changes the plant, e.g. a payload drawn per episode). A world held as
+        one multibody first becomes one multibody per arm, every other arm's (q, q̇)
+        carried over exactly: a multibody cannot change one subtree's inertia, and
+        reloading all N arms at every payload change would cost N loads. Each arm is then
+        its own multibody with no contacts, so the others' numbers do not change (tested
+        bit for bit against lone arms)."""
         key = b"" if params is None else _params_key(params)
         if self._arm_keys[i] == key:
             return
         c = self.client
+        if self.combined is not None:
+            states = [BulletWorld.state(self, k) for k in range(self.n_arms)]
+            pb.removeBody(self.combined, physicsClientId=c)
+            self._set_layout([_load_arm(c, _kept_urdf_file(self._params[k]), k)
+                              for k in range(self.n_arms)], None, None)
+            for k, (q, qd) in enumerate(states):
+                BulletWorld.reset(self, k, q, qd)
         pb.removeBody(self.bodies[i], physicsClientId=c)
         # The same file for the same arm every time: a fresh temporary name per reload
         # grew the client's memory at every payload change (_kept_urdf_file).
         self.bodies[i] = _load_arm(c, _kept_urdf_file(params), i)
         self._arm_keys[i] = key
+        self._params[i] = params
         if self._key is not None:  # the idle pool files the world under its arms' plants
             self._key = (self._key[0], *self._arm_keys)
 
     def reset(self, i: int, q: NDArray, qd: NDArray) -> None:
         """Set arm ``i``'s joint positions [rad] and velocities [rad/s], each (3,)."""
-        for j in self.joints:
-            pb.resetJointState(self.bodies[i], j, float(q[j]), float(qd[j]),
-                               physicsClientId=self.client)
+        body, joints = self._arm(i)
+        for k, j in enumerate(joints):
+            pb.resetJointState(body, j, float(q[k]), float(qd[k]), physicsClientId=self.client)
 
     def step(self, tau: NDArray, out: NDArray) -> None:
         """Apply joint torques ``tau`` (n_arms, 3) [N·m] for one step and write every
@@ -265,6 +367,14 @@ class BulletWorld:
         # ~1.5 µs setJointMotorControlArray call and ~0.35 µs of each getJointStates
         # (measured). Torque control reads only ``forces``; the target and gain slots
         # before ``physicsClientId`` are parsed and ignored (pybullet.c), so ``unused``.
+        if self.combined is not None:  # every arm: one call each way
+            body, every, u = self.combined, self._all_joints, self._unused_all
+            control(body, every, _TORQUE, u, u, tau.ravel().tolist(), u, u, c)
+            pb.stepSimulation(c)
+            n = self.n_arms
+            flat = np.fromiter(chain.from_iterable(map(_Q_QD, get(body, every, c))), np.float64, 6 * n)
+            out.reshape(n, 2, N_JOINTS)[:] = flat.reshape(n, N_JOINTS, 2).transpose(0, 2, 1)
+            return
         if self.n_arms == 1:  # the single env: no loops, no list building
             body = self.bodies[0]
             control(body, joints, _TORQUE, unused, unused, tau[0].tolist(), unused, unused, c)
@@ -286,7 +396,8 @@ class BulletWorld:
 
     def state(self, i: int = 0) -> tuple[NDArray, NDArray]:
         """Arm ``i``'s joint positions [rad] and velocities [rad/s], each (3,)."""
-        states = pb.getJointStates(self.bodies[i], self.joints, physicsClientId=self.client)
+        body, joints = self._arm(i)
+        states = pb.getJointStates(body, joints, physicsClientId=self.client)
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
     def render(self, width: int = 480, height: int = 360) -> NDArray:
@@ -305,30 +416,46 @@ class BulletWorld:
         to q = q̇ = 0) or disconnected; safe to call more than once."""
         if self.client < 0:
             return
-        c, self.client = self.client, -1
+        c = self.client
         if not pb.getConnectionInfo(c)["isConnected"]:
+            self.client = -1
             return
         idle = _IDLE.setdefault(self._key, []) if self._key is not None else None
         if (idle is not None and len(idle) < _IDLE_PER_KEY
-                and _idle_arms() + len(self.bodies) <= _IDLE_MAX_ARMS):
-            for body in self.bodies:
-                for j in self.joints:
-                    pb.resetJointState(body, j, 0.0, 0.0, physicsClientId=c)
-            idle.append((c, self.bodies))
+                and _idle_arms() + self.n_arms <= _IDLE_MAX_ARMS):
+            zeros = np.zeros(N_JOINTS)
+            for i in range(self.n_arms):
+                BulletWorld.reset(self, i, zeros, zeros)  # BulletArm.reset takes no index
+            idle.append((c, (self.bodies, self.combined, self.arm_joints)))
         else:
             pb.disconnect(c)
+        self.client = -1
 
+    def _dofs(self, arm: int, values: NDArray) -> tuple[int, list[float], list[int]]:
+        """(body, joint-space vector of that body with ``values`` (3,) at arm ``arm``'s
+        degrees of freedom and 0 elsewhere, those degrees of freedom's positions)."""
+        body, joints = self._arm(arm)
+        if self.combined is None:
+            return body, np.asarray(values, dtype=np.float64).tolist(), list(range(N_JOINTS))
+        order = sorted(self._all_joints)  # PyBullet numbers the degrees of freedom by link
+        at = [order.index(j) for j in joints]
+        full = np.zeros(len(order))
+        full[at] = values
+        return body, full.tolist(), at
 
     def mass_matrix(self, q: NDArray, arm: int = 0) -> NDArray:
         """PyBullet's own W(q) (3, 3) of arm ``arm``, for cross-checks."""
-        return np.array(pb.calculateMassMatrix(self.bodies[arm], np.asarray(q).tolist(),
-                                               physicsClientId=self.client))
+        body, full, at = self._dofs(arm, q)
+        w = np.array(pb.calculateMassMatrix(body, full, physicsClientId=self.client))
+        return w[np.ix_(at, at)]
 
     def inverse_dynamics(self, q: NDArray, qd: NDArray, qdd: NDArray, arm: int = 0) -> NDArray:
         """PyBullet's own τ = W q̈ + Q q̇ + g (3,) of arm ``arm``, for cross-checks."""
-        return np.array(pb.calculateInverseDynamics(
-            self.bodies[arm], np.asarray(q).tolist(), np.asarray(qd).tolist(),
-            np.asarray(qdd).tolist(), physicsClientId=self.client))
+        body, fq, at = self._dofs(arm, q)
+        _, fqd, _ = self._dofs(arm, qd)
+        _, fqdd, _ = self._dofs(arm, qdd)
+        tau = np.array(pb.calculateInverseDynamics(body, fq, fqd, fqdd, physicsClientId=self.client))
+        return tau[at]
 
 
 class BulletArm(BulletWorld):

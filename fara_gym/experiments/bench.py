@@ -62,16 +62,30 @@ def _interleaved(fns: dict[str, Callable[[], Any]], n: int, repeats: int,
 
 
 def _floor_step(world) -> Callable[[], None]:
-    """Bare PyBullet for every arm of ``world``: setJointMotorControlArray per arm, one
-    stepSimulation, getJointStates per arm, in the call form ``BulletWorld.step`` uses
-    (positional arguments, the per-arm calls through map), without its array conversion."""
+    """Bare PyBullet for every arm of ``world``, in the call form ``BulletWorld.step``
+    uses for its layout, without its array conversion: for a world held as one multibody
+    one ``setJointMotorControlArray`` for every joint, one ``stepSimulation``, one
+    ``getJointStates``; for one multibody per arm those two calls per arm (positional
+    arguments, through map)."""
     from collections import deque
     from itertools import repeat
 
     import pybullet as pb
 
-    c, bodies, joints, zeros = world.client, world.bodies, world.joints, (0.0, 0.0, 0.0)
+    c, joints, zeros = world.client, world.joints, (0.0, 0.0, 0.0)
     control, get, torque = pb.setJointMotorControlArray, pb.getJointStates, pb.TORQUE_CONTROL
+    if world.combined is not None:
+        body = world.combined
+        every = [j for js in world.arm_joints for j in js]
+        nothing = (0.0,) * len(every)
+
+        def step_all():
+            control(body, every, torque, nothing, nothing, nothing, nothing, nothing, c)
+            pb.stepSimulation(c)
+            get(body, every, c)
+
+        return step_all
+    bodies = world.bodies
 
     def step():
         deque(map(control, bodies, repeat(joints), repeat(torque), repeat(zeros), repeat(zeros),
@@ -80,6 +94,19 @@ def _floor_step(world) -> Callable[[], None]:
         deque(map(get, bodies, repeat(joints), repeat(c)), 0)
 
     return step
+
+
+def _per_body_world(size: int):
+    """A world of ``size`` arms held as one multibody per arm (the layout a world takes
+    once an arm changes plant; the only one before worlds were one multibody)."""
+    from fara_gym.model import ArmParameters
+    from fara_gym.sim import BulletWorld
+
+    world = BulletWorld(0.001, [None] * size)
+    if size > 1:
+        world.replace_arm(0, ArmParameters.from_urdf().with_payload(1.0))
+        world.replace_arm(0, None)
+    return world
 
 
 def bench_floor(n: int, repeats: int) -> float:
@@ -117,8 +144,9 @@ def bench_worlds(n: int, repeats: int, sizes: tuple[int, ...] = WORLD_SIZES) -> 
             act, _ = policy.predict(state["obs"], episode_start=going_on)
             state["obs"] = loop_env.step(act)[0]
 
+        per_body = _per_body_world(size)
         fns = {"floor_s": _floor_step(world), "vector_s": lambda: venv.step(action),
-               "vector_afxtsmc_s": closed_loop}
+               "vector_afxtsmc_s": closed_loop, "per_body_floor_s": _floor_step(per_body)}
         if size == 64:
             separate = [BulletWorld(0.001, [None]) for _ in range(size)]
             steps = [_floor_step(w) for w in separate]
@@ -132,6 +160,7 @@ def bench_worlds(n: int, repeats: int, sizes: tuple[int, ...] = WORLD_SIZES) -> 
         for env in (venv, loop_env):
             env.close()
         world.close()
+        per_body.close()
         if size == 64:
             for w in separate:
                 w.close()
@@ -541,6 +570,11 @@ def table(r: dict) -> str:
                          w["vector_s"] / w["floor_s"]))
         lines.append(row("   vector env + AFxTSMC, per arm (× that floor)", w["vector_afxtsmc_s"] / k,
                          w["vector_afxtsmc_s"] / w["floor_s"]))
+        if "per_body_floor_s" in w:
+            lines.append(row("   the floor with one multibody per arm, per arm (× one multibody)",
+                             w["per_body_floor_s"] / k, w["per_body_floor_s"] / w["floor_s"]))
+            lines.append(row("   vector env step, per arm (× the per-body floor)", w["vector_s"] / k,
+                             w["vector_s"] / w["per_body_floor_s"]))
         if "separate_worlds_floor_s" in w:
             lines.append(row(f"   {k} separate one-arm worlds: floor per arm (× one world)",
                              w["separate_worlds_floor_s"] / k, w["separate_worlds_floor_s"] / w["floor_s"]))
@@ -641,10 +675,12 @@ def plot_worlds(r: dict, path: Path) -> None:
     """Per-arm cost of one step against the number of arms N in one world."""
     sizes = np.array([int(k) for k in r["worlds"]])
     fig, ax = _axes()
-    for key, label, style in (("floor_s", "PyBullet floor (per-arm calls + stepSimulation)", "k--o"),
+    for key, label, style in (("floor_s", "PyBullet floor (the world's calls + stepSimulation)", "k--o"),
+                              ("per_body_floor_s", "PyBullet floor, one multibody per arm", "k:^"),
                               ("vector_s", "vector env step", "o-"),
                               ("vector_afxtsmc_s", "vector env + AFxTSMC", "s-")):
-        ax.loglog(sizes, [r["worlds"][str(k)][key] / k * 1e6 for k in sizes], style, label=label)
+        if all(key in r["worlds"][str(k)] for k in sizes):  # a run from before a key existed
+            ax.loglog(sizes, [r["worlds"][str(k)][key] / k * 1e6 for k in sizes], style, label=label)
     ax.axhline(r["env_step_s"] * 1e6, color="C3", ls=":", label="single env.step")
     if r.get("vs_reacher"):
         ax.axhline(r["vs_reacher"]["reacher_step_s"] * 1e6, color="C4", ls="-.", label="Reacher-v5 env.step")

@@ -414,36 +414,96 @@ def test_a_reused_world_gives_the_numbers_of_a_fresh_one():
     np.testing.assert_array_equal(again, fresh)
 
 
-@pytest.mark.parametrize("n_arms", [1, 5])
-def test_world_step_call_form_gives_the_keyword_loops_numbers(n_arms):
-    """BulletWorld.step passes PyBullet's arguments positionally (with placeholder target
-    and gain slots, which torque control ignores) and loops over the arms through map:
-    the same states, bit for bit, as the plain keyword-argument loop per arm, over
-    random torques large enough to swing the arms through their whole range."""
+def _per_body(world):
+    """``world`` turned into one multibody per arm (what ``replace_arm`` does to a world
+    of one multibody), its arms the same plants again."""
+    from fara_gym.model import ArmParameters
+
+    world.replace_arm(0, ArmParameters.from_urdf().with_payload(1.0))
+    world.replace_arm(0, None)
+    assert world.combined is None and len(world.bodies) == world.n_arms
+    return world
+
+
+@pytest.mark.parametrize("n_arms, layout", [(1, "bodies"), (5, "combined"), (5, "bodies"), (17, "combined")])
+def test_world_step_gives_lone_arms_numbers_bit_for_bit(n_arms, layout):
+    """``BulletWorld.step`` — one multibody of every arm (``combined``: one call each way
+    for all arms) or one per arm (positional calls through map) — against lone arms, each
+    in its own client, stepped by the plain keyword-argument calls: the same states, bit
+    for bit, over random torques large enough to swing the arms through their whole
+    range. 17 arms: the grid's second row."""
     import pybullet as pb
 
     from fara_gym.sim import BulletWorld
 
-    fast, plain = BulletWorld(0.001, [None] * n_arms), BulletWorld(0.001, [None] * n_arms)
+    world = BulletWorld(0.001, [None] * n_arms)
+    if layout == "bodies" and n_arms > 1:
+        _per_body(world)
+    assert (world.combined is not None) == (layout == "combined")
+    lone = [BulletWorld(0.001, [None]) for _ in range(n_arms)]
     rng = np.random.default_rng(n_arms)
     out, ref = np.empty((n_arms, 6)), np.empty((n_arms, 6))
-    c = plain.client
     try:
         for _ in range(500):
             tau = rng.normal(0.0, 20.0, (n_arms, 3))
-            fast.step(tau, out)
-            for body, forces in zip(plain.bodies, tau.tolist()):
-                pb.setJointMotorControlArray(body, plain.joints, pb.TORQUE_CONTROL,
-                                             forces=forces, physicsClientId=c)
-            pb.stepSimulation(physicsClientId=c)
-            for i, body in enumerate(plain.bodies):
-                states = pb.getJointStates(body, plain.joints, physicsClientId=c)
+            world.step(tau, out)
+            for i, (arm, forces) in enumerate(zip(lone, tau.tolist())):
+                c, body = arm.client, arm.bodies[0]
+                pb.setJointMotorControlArray(body, arm.joints, pb.TORQUE_CONTROL, forces=forces,
+                                             physicsClientId=c)
+                pb.stepSimulation(physicsClientId=c)
+                states = pb.getJointStates(body, arm.joints, physicsClientId=c)
                 ref[i] = [s[0] for s in states] + [s[1] for s in states]
             assert out.tobytes() == ref.tobytes()
         assert np.ptp(out[:, :3]) > 1.0  # the arms moved (the comparison is not of rest states)
     finally:
-        fast.close()
-        plain.close()
+        world.close()
+        for arm in lone:
+            arm.close()
+
+
+def test_a_world_changing_an_arm_carries_every_other_arm_over_exactly():
+    # replace_arm turns the one multibody into one per arm mid-run: the other arms go on
+    # bit for bit as lone arms that never changed.
+    from fara_gym.model import ArmParameters
+    from fara_gym.sim import BulletWorld
+
+    n = 4
+    world = BulletWorld(0.001, [None] * n)
+    lone = [BulletWorld(0.001, [None]) for _ in range(n)]
+    rng = np.random.default_rng(0)
+    out, ref = np.empty((n, 6)), np.empty((1, 6))
+    try:
+        for k in range(400):
+            if k == 150:
+                world.replace_arm(2, ArmParameters.from_urdf().with_payload(5.0))
+                lone[2].replace_arm(0, ArmParameters.from_urdf().with_payload(5.0))
+            tau = rng.normal(0.0, 20.0, (n, 3))
+            world.step(tau, out)
+            for i in range(n):
+                lone[i].step(tau[i:i + 1], ref)
+                assert out[i].tobytes() == ref[0].tobytes(), (k, i)
+        assert world.combined is None
+    finally:
+        world.close()
+        for arm in lone:
+            arm.close()
+
+
+def test_pybullets_own_dynamics_of_an_arm_of_a_world_are_a_lone_arms():
+    # mass_matrix / inverse_dynamics (cross-checks) read arm i's block of the multibody.
+    from fara_gym.sim import BulletWorld
+
+    world, lone = BulletWorld(0.001, [None] * 3), BulletWorld(0.001, [None])
+    q, qd, qdd = np.array([0.3, -0.7, 1.1]), np.array([0.5, -0.2, 0.9]), np.array([1.0, 2.0, -3.0])
+    try:
+        for arm in range(3):
+            np.testing.assert_array_equal(world.mass_matrix(q, arm), lone.mass_matrix(q))
+            np.testing.assert_array_equal(world.inverse_dynamics(q, qd, qdd, arm),
+                                          lone.inverse_dynamics(q, qd, qdd))
+    finally:
+        world.close()
+        lone.close()
 
 
 def test_vector_reset_options_follow_the_single_env():
