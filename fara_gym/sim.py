@@ -141,13 +141,13 @@ def _arm_text(params: ArmParameters | None) -> str:
 _NAMED = re.compile(r'(<(?:link|joint|parent|child)\s+(?:name|link)=")(\w+)(")')
 
 
-def _combined_text(params: list[ArmParameters | None]) -> str:
+def _combined_text(params: list[ArmParameters | None], first: int = 0) -> str:
     """One URDF of every arm of a world: a massless-in-effect fixed root ``world`` and
     arm i's links and joints (names suffixed ``_i``) mounted on it by a fixed joint at its
     place on the grid. A fixed base's subtrees do not interact in PyBullet's dynamics, so
     each arm's numbers are a lone arm's, bit for bit (tested)."""
     arms, materials = [], {}
-    for i, p in enumerate(params):
+    for i, p in enumerate(params, start=first):
         text = _arm_text(p)
         body = text[text.index("<robot"):]
         inner = body[body.index(">") + 1:body.rindex("</robot>")]
@@ -165,11 +165,17 @@ def _combined_text(params: list[ArmParameters | None]) -> str:
             + root + "".join(arms) + "</robot>")
 
 
-def _kept_combined_file(params: list[ArmParameters | None]) -> str:
-    """The combined URDF (``_combined_text``) of these arms, one file per distinct list of
-    arms for the life of the process (as ``_kept_urdf_file``, for the same reason)."""
-    key = ("world", *(b"" if p is None else _params_key(p) for p in params))
-    return _kept_file(key, "world", lambda: _combined_text(params))
+def _kept_combined_file(params: list[ArmParameters | None], first: int = 0) -> str:
+    """The combined URDF (``_combined_text``) of these arms, arms ``first``… of a world,
+    one file per distinct list of arms for the life of the process (as
+    ``_kept_urdf_file``, for the same reason)."""
+    key = ("world", first, *(b"" if p is None else _params_key(p) for p in params))
+    return _kept_file(key, "world", lambda: _combined_text(params, first))
+
+
+# Arms per multibody: PyBullet's getJointStates fails on a body of 128 joints or more
+# (measured: 31 arms, 124 joints with the fixed mounts, work; 32 do not).
+ARMS_PER_BODY = 31
 
 
 def _make_torque_plant(client: int, body: int, joints: list[int]) -> None:
@@ -183,16 +189,24 @@ def _make_torque_plant(client: int, body: int, joints: list[int]) -> None:
                                  forces=[0.0] * len(joints), physicsClientId=client)
 
 
-def _load_world(client: int, params: list[ArmParameters | None]) -> tuple[int, list[list[int]]]:
-    """Load every arm of a world as one multibody (``_combined_text``) into ``client`` as a
-    pure torque plant; returns its body id and each arm's three joint indices."""
-    body = pb.loadURDF(_kept_combined_file(params), [0.0, 0.0, 0.0], useFixedBase=True,
-                       flags=_LOAD_FLAGS, physicsClientId=client)
-    index = {pb.getJointInfo(body, j, physicsClientId=client)[1].decode(): j
-             for j in range(pb.getNumJoints(body, physicsClientId=client))}
-    arm_joints = [[index[f"joint{k + 1}_{i}"] for k in range(N_JOINTS)] for i in range(len(params))]
-    _make_torque_plant(client, body, [j for js in arm_joints for j in js])
-    return body, arm_joints
+def _load_world(client: int, params: list[ArmParameters | None]) -> tuple[list[int], list[int], list[list[int]]]:
+    """Load the arms of a world, ``ARMS_PER_BODY`` at a time, each lot as one multibody
+    (``_combined_text``), into ``client`` as pure torque plants; returns the body ids, the
+    body of each arm and each arm's three joint indices in its body."""
+    bodies, arm_body, arm_joints = [], [], []
+    for first in range(0, len(params), ARMS_PER_BODY):
+        lot = params[first:first + ARMS_PER_BODY]
+        body = pb.loadURDF(_kept_combined_file(lot, first), [0.0, 0.0, 0.0], useFixedBase=True,
+                           flags=_LOAD_FLAGS, physicsClientId=client)
+        index = {pb.getJointInfo(body, j, physicsClientId=client)[1].decode(): j
+                 for j in range(pb.getNumJoints(body, physicsClientId=client))}
+        joints = [[index[f"joint{k + 1}_{i}"] for k in range(N_JOINTS)]
+                  for i in range(first, first + len(lot))]
+        _make_torque_plant(client, body, [j for js in joints for j in js])
+        bodies.append(body)
+        arm_body += [body] * len(lot)
+        arm_joints += joints
+    return bodies, arm_body, arm_joints
 
 
 def _load_arm(client: int, path: str, index: int = 0) -> int:
@@ -238,17 +252,17 @@ atexit.register(drain_idle)
 
 
 def _idle_arms() -> int:
-    return sum(len(joints) if bodies is None else len(bodies)
-               for worlds in _IDLE.values() for _, (bodies, _, joints) in worlds)
+    return sum(len(arm_body) if bodies is None else len(bodies)
+               for worlds in _IDLE.values() for _, (bodies, _, arm_body, _) in worlds)
 
 
 class BulletWorld:
     """N FARA-AT2 arms in one PyBullet client, stepped together by one ``stepSimulation``.
 
-    A world of several arms holds them as **one multibody** (``_combined_text``: each arm
-    a subtree of a fixed root), so a step is three PyBullet calls whatever N: one
-    ``setJointMotorControlArray`` for every joint of every arm, ``stepSimulation``, one
-    ``getJointStates``. The subtrees of a fixed base do not interact, and the arms do not
+    A world of several arms holds them as **multibodies of up to ``ARMS_PER_BODY`` arms**
+    (``_combined_text``: each arm a subtree of a fixed root), so a step is one
+    ``setJointMotorControlArray`` and one ``getJointStates`` per lot of 31 arms and one
+    ``stepSimulation`` (three calls up to 31 arms) instead of two calls per arm. The subtrees of a fixed base do not interact, and the arms do not
     touch (collision filtering off, bases ``ARM_SPACING`` apart), so PyBullet integrates
     each exactly as if it were alone (tested bit for bit against lone arms). A world of one
     arm, and a world whose arms changed plant (``replace_arm``), holds one multibody per
@@ -287,7 +301,7 @@ class BulletWorld:
             if self.n_arms > 1:
                 self._set_layout(None, *_load_world(c, params))
             else:
-                self._set_layout(self._load_bodies(params), None, None)
+                self._set_layout(self._load_bodies(params), None)
         except BaseException:
             self.close()
             raise
@@ -306,19 +320,25 @@ class BulletWorld:
             for path in files.values():
                 os.unlink(path)
 
-    def _set_layout(self, bodies: list[int] | None, combined: int | None,
-                    arm_joints: list[list[int]] | None) -> None:
-        """Either ``bodies`` (one multibody per arm, joints 0–2 each) or ``combined`` (one
-        multibody of every arm, arm i's joints ``arm_joints[i]``)."""
-        self.bodies, self.combined, self.arm_joints = bodies, combined, arm_joints
+    def _set_layout(self, bodies: list[int] | None, combined: list[int] | None,
+                    arm_body: list[int] | None = None, arm_joints: list[list[int]] | None = None) -> None:
+        """Either ``bodies`` (one multibody per arm, joints 0–2 each) or ``combined`` (the
+        multibodies of lots of arms, arm i in ``arm_body[i]`` with joints ``arm_joints[i]``)."""
+        self.bodies, self.combined = bodies, combined
+        self.arm_body, self.arm_joints = arm_body, arm_joints
         if combined is not None:
-            self._all_joints = [j for js in arm_joints for j in js]
-            self._unused_all = (0.0,) * len(self._all_joints)
+            # Per multibody: (body, its joints in arm order, placeholder slots for
+            # setJointMotorControlArray, its arms' rows of a (n_arms, ·) array).
+            self.lots: list[tuple[int, list[int], tuple, slice]] = []
+            for body in combined:
+                rows = [i for i, b in enumerate(arm_body) if b == body]
+                every = [j for i in rows for j in arm_joints[i]]
+                self.lots.append((body, every, (0.0,) * len(every), slice(rows[0], rows[-1] + 1)))
 
     def _arm(self, i: int) -> tuple[int, list[int]]:
         """Arm ``i``'s (body id, joint indices)."""
         if self.combined is not None:
-            return self.combined, self.arm_joints[i]
+            return self.arm_body[i], self.arm_joints[i]
         return self.bodies[i], self.joints
 
     def replace_arm(self, i: int, params: ArmParameters | None) -> None:
@@ -338,9 +358,10 @@ class BulletWorld:
         c = self.client
         if self.combined is not None:
             states = [BulletWorld.state(self, k) for k in range(self.n_arms)]
-            pb.removeBody(self.combined, physicsClientId=c)
+            for body in self.combined:
+                pb.removeBody(body, physicsClientId=c)
             self._set_layout([_load_arm(c, _kept_urdf_file(self._params[k]), k)
-                              for k in range(self.n_arms)], None, None)
+                              for k in range(self.n_arms)], None)
             for k, (q, qd) in enumerate(states):
                 BulletWorld.reset(self, k, q, qd)
         pb.removeBody(self.bodies[i], physicsClientId=c)
@@ -367,12 +388,13 @@ class BulletWorld:
         # ~1.5 µs setJointMotorControlArray call and ~0.35 µs of each getJointStates
         # (measured). Torque control reads only ``forces``; the target and gain slots
         # before ``physicsClientId`` are parsed and ignored (pybullet.c), so ``unused``.
-        if self.combined is not None:  # every arm: one call each way
-            body, every, u = self.combined, self._all_joints, self._unused_all
-            control(body, every, _TORQUE, u, u, tau.ravel().tolist(), u, u, c)
+        if self.combined is not None:  # one call each way per lot of arms
+            for body, every, u, rows in self.lots:
+                control(body, every, _TORQUE, u, u, tau[rows].ravel().tolist(), u, u, c)
             pb.stepSimulation(c)
             n = self.n_arms
-            flat = np.fromiter(chain.from_iterable(map(_Q_QD, get(body, every, c))), np.float64, 6 * n)
+            states = chain.from_iterable(get(body, every, c) for body, every, _, _ in self.lots)
+            flat = np.fromiter(chain.from_iterable(map(_Q_QD, states)), np.float64, 6 * n)
             out.reshape(n, 2, N_JOINTS)[:] = flat.reshape(n, N_JOINTS, 2).transpose(0, 2, 1)
             return
         if self.n_arms == 1:  # the single env: no loops, no list building
@@ -426,7 +448,7 @@ class BulletWorld:
             zeros = np.zeros(N_JOINTS)
             for i in range(self.n_arms):
                 BulletWorld.reset(self, i, zeros, zeros)  # BulletArm.reset takes no index
-            idle.append((c, (self.bodies, self.combined, self.arm_joints)))
+            idle.append((c, (self.bodies, self.combined, self.arm_body, self.arm_joints)))
         else:
             pb.disconnect(c)
         self.client = -1
@@ -437,7 +459,8 @@ class BulletWorld:
         body, joints = self._arm(arm)
         if self.combined is None:
             return body, np.asarray(values, dtype=np.float64).tolist(), list(range(N_JOINTS))
-        order = sorted(self._all_joints)  # PyBullet numbers the degrees of freedom by link
+        # PyBullet numbers a body's degrees of freedom by link.
+        order = sorted(j for k, b in enumerate(self.arm_body) if b == body for j in self.arm_joints[k])
         at = [order.index(j) for j in joints]
         full = np.zeros(len(order))
         full[at] = values

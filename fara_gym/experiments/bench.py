@@ -64,8 +64,8 @@ def _interleaved(fns: dict[str, Callable[[], Any]], n: int, repeats: int,
 def _floor_step(world) -> Callable[[], None]:
     """Bare PyBullet for every arm of ``world``, in the call form ``BulletWorld.step``
     uses for its layout, without its array conversion: for a world held as one multibody
-    one ``setJointMotorControlArray`` for every joint, one ``stepSimulation``, one
-    ``getJointStates``; for one multibody per arm those two calls per arm (positional
+    one ``setJointMotorControlArray`` and one ``getJointStates`` per multibody of up to 31
+    arms and one ``stepSimulation``; for one multibody per arm those two calls per arm (positional
     arguments, through map)."""
     from collections import deque
     from itertools import repeat
@@ -75,14 +75,14 @@ def _floor_step(world) -> Callable[[], None]:
     c, joints, zeros = world.client, world.joints, (0.0, 0.0, 0.0)
     control, get, torque = pb.setJointMotorControlArray, pb.getJointStates, pb.TORQUE_CONTROL
     if world.combined is not None:
-        body = world.combined
-        every = [j for js in world.arm_joints for j in js]
-        nothing = (0.0,) * len(every)
+        lots = [(body, every, nothing) for body, every, nothing, _ in world.lots]
 
         def step_all():
-            control(body, every, torque, nothing, nothing, nothing, nothing, nothing, c)
+            for body, every, nothing in lots:
+                control(body, every, torque, nothing, nothing, nothing, nothing, nothing, c)
             pb.stepSimulation(c)
-            get(body, every, c)
+            for body, every, _ in lots:
+                get(body, every, c)
 
         return step_all
     bodies = world.bodies

@@ -425,13 +425,14 @@ def _per_body(world):
     return world
 
 
-@pytest.mark.parametrize("n_arms, layout", [(1, "bodies"), (5, "combined"), (5, "bodies"), (17, "combined")])
+@pytest.mark.parametrize("n_arms, layout", [(1, "bodies"), (5, "combined"), (5, "bodies"), (17, "combined"),
+                                            (40, "combined")])
 def test_world_step_gives_lone_arms_numbers_bit_for_bit(n_arms, layout):
     """``BulletWorld.step`` — one multibody of every arm (``combined``: one call each way
     for all arms) or one per arm (positional calls through map) — against lone arms, each
     in its own client, stepped by the plain keyword-argument calls: the same states, bit
     for bit, over random torques large enough to swing the arms through their whole
-    range. 17 arms: the grid's second row."""
+    range. 17 arms: the grid's second row; 40: two multibodies (31 arms per body at most)."""
     import pybullet as pb
 
     from fara_gym.sim import BulletWorld
@@ -440,6 +441,8 @@ def test_world_step_gives_lone_arms_numbers_bit_for_bit(n_arms, layout):
     if layout == "bodies" and n_arms > 1:
         _per_body(world)
     assert (world.combined is not None) == (layout == "combined")
+    if layout == "combined":
+        assert len(world.combined) == -(-n_arms // 31)
     lone = [BulletWorld(0.001, [None]) for _ in range(n_arms)]
     rng = np.random.default_rng(n_arms)
     out, ref = np.empty((n_arms, 6)), np.empty((n_arms, 6))
