@@ -465,6 +465,60 @@ def test_world_step_gives_lone_arms_numbers_bit_for_bit(n_arms, layout):
             arm.close()
 
 
+def test_a_world_of_different_arms_gives_each_lone_arms_numbers():
+    # Arms built with different plants (a payload on some) share one multibody: each
+    # subtree carries its own inertia, and each arm is the lone arm of its plant.
+    from fara_gym.model import ArmParameters
+    from fara_gym.sim import BulletWorld
+
+    base = ArmParameters.from_urdf()
+    params = [None, base.with_payload(5.0), None, base.with_payload(12.5)]
+    world = BulletWorld(0.001, params)
+    assert world.combined is not None and len(world.combined) == 1
+    lone = [BulletWorld(0.001, [p]) for p in params]
+    rng = np.random.default_rng(1)
+    out, ref = np.empty((len(params), 6)), np.empty((1, 6))
+    try:
+        for _ in range(300):
+            tau = rng.normal(0.0, 20.0, (len(params), 3))
+            world.step(tau, out)
+            for i, arm in enumerate(lone):
+                arm.step(tau[i:i + 1], ref)
+                assert out[i].tobytes() == ref[0].tobytes(), i
+        assert not np.array_equal(out[0], out[1])  # the payload changed the arm it rides on
+    finally:
+        world.close()
+        for arm in lone:
+            arm.close()
+
+
+def test_a_reused_idle_world_of_one_multibody_starts_as_a_fresh_one():
+    # A closed world is kept idle and handed to the next world with the same arms (arms
+    # back at q = q̇ = 0): one multibody of every arm must come back as one.
+    from fara_gym.sim import BulletWorld, drain_idle
+
+    drain_idle()
+    first = BulletWorld(0.001, [None] * 3)
+    client = first.client
+    first.step(np.full((3, 3), 5.0), np.empty((3, 6)))
+    first.close()
+    again, fresh = BulletWorld(0.001, [None] * 3), None
+    try:
+        assert again.client == client and again.combined is not None
+        drain_idle()
+        fresh = BulletWorld(0.001, [None] * 3)
+        a, b = np.empty((3, 6)), np.empty((3, 6))
+        for k in range(50):
+            tau = np.full((3, 3), float(k % 7))
+            again.step(tau, a)
+            fresh.step(tau, b)
+            assert a.tobytes() == b.tobytes()
+    finally:
+        again.close()
+        if fresh is not None:
+            fresh.close()
+
+
 def test_a_world_changing_an_arm_carries_every_other_arm_over_exactly():
     # replace_arm turns the one multibody into one per arm mid-run: the other arms go on
     # bit for bit as lone arms that never changed.
