@@ -84,15 +84,6 @@ _Q_QD = itemgetter(0, 1)  # (q, q̇) of one joint's getJointStates entry
 ARM_SPACING = 3.0  # m between the bases of the arms of one world (reach ≈ 0.7 m)
 
 
-def _urdf_file(params: ArmParameters | None) -> str:
-    """A temporary URDF file of the arm with ``params``' inertia (the caller deletes it);
-    the text is built once per distinct parameters and process."""
-    fd, path = tempfile.mkstemp(suffix=".urdf")
-    with os.fdopen(fd, "w") as f:
-        f.write(_arm_text(params))
-    return path
-
-
 _KEPT_URDF: dict[tuple, str] = {}  # the files of _kept_urdf_file, per distinct arm
 _KEPT_DIR: list = []  # [pid, folder] of this process's kept files
 
@@ -256,6 +247,15 @@ def _idle_arms() -> int:
                for worlds in _IDLE.values() for _, (bodies, _, arm_body, _) in worlds)
 
 
+def _write_states(states, out: NDArray) -> None:
+    """Every joint's (q, q̇) from ``states`` (getJointStates entries (q, q̇, reactions,
+    torque), the joints of every arm in arm order) into ``out`` (n_arms, 6) as
+    (q1, q2, q3, q̇1, q̇2, q̇3) per arm, through one flat array (n, 3, 2)."""
+    n = out.shape[0]
+    flat = np.fromiter(chain.from_iterable(map(_Q_QD, states)), np.float64, 6 * n)
+    out.reshape(n, 2, N_JOINTS)[:] = flat.reshape(n, N_JOINTS, 2).transpose(0, 2, 1)
+
+
 class BulletWorld:
     """N FARA-AT2 arms in one PyBullet client, stepped together by one ``stepSimulation``.
 
@@ -273,9 +273,12 @@ class BulletWorld:
         params: one entry per arm: link inertia to load instead of the file's (e.g. with a
             payload), or None for the packaged URDF.
         gui: open a window (``pybullet.GUI``) instead of ``pybullet.DIRECT``.
+        one_body_per_arm: hold every arm as its own multibody from the start, the layout
+            ``replace_arm`` turns a world into (for measuring and testing that layout).
     """
 
-    def __init__(self, dt: float, params: list[ArmParameters | None], gui: bool = False) -> None:
+    def __init__(self, dt: float, params: list[ArmParameters | None], gui: bool = False,
+                 one_body_per_arm: bool = False) -> None:
         self.dt = float(dt)
         self.client = -1
         if gui:
@@ -285,7 +288,9 @@ class BulletWorld:
         self.n_arms = len(params)
         self._params = list(params)
         self._arm_keys = [b"" if p is None else _params_key(p) for p in params]
-        self._key = None if gui else (repr(self.dt).encode(), *self._arm_keys)
+        # Worlds forced to one body per arm (measurements of that layout) are not pooled:
+        # the pool hands out a world of the usual layout for the same key.
+        self._key = None if gui or one_body_per_arm else (repr(self.dt).encode(), *self._arm_keys)
         idle = _IDLE.get(self._key) if self._key is not None else None
         if idle:
             self.client, layout = idle.pop()
@@ -298,27 +303,18 @@ class BulletWorld:
         try:
             pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
             pb.setTimeStep(self.dt, physicsClientId=c)
-            if self.n_arms > 1:
+            if self.n_arms > 1 and not one_body_per_arm:
                 self._set_layout(None, *_load_world(c, params))
             else:
-                self._set_layout(self._load_bodies(params), None)
+                self._set_layout(self._load_bodies(), None)
         except BaseException:
             self.close()
             raise
 
-    def _load_bodies(self, params: list[ArmParameters | None]) -> list[int]:
-        """One multibody per arm, each from its own URDF file."""
-        files: dict[bytes, str] = {}  # one file per distinct arm of this world
-        try:
-            for p in params:
-                key = b"" if p is None else _params_key(p)
-                if key not in files:
-                    files[key] = _urdf_file(p)
-            return [_load_arm(self.client, files[b"" if p is None else _params_key(p)], i)
-                    for i, p in enumerate(params)]
-        finally:
-            for path in files.values():
-                os.unlink(path)
+    def _load_bodies(self) -> list[int]:
+        """One multibody per arm, each from its arm's kept URDF file (one per distinct arm
+        and process: the packaged file itself for the packaged arm)."""
+        return [_load_arm(self.client, _kept_urdf_file(p), i) for i, p in enumerate(self._params)]
 
     def _set_layout(self, bodies: list[int] | None, combined: list[int] | None,
                     arm_body: list[int] | None = None, arm_joints: list[list[int]] | None = None) -> None:
@@ -360,8 +356,7 @@ class BulletWorld:
             states = [BulletWorld.state(self, k) for k in range(self.n_arms)]
             for body in self.combined:
                 pb.removeBody(body, physicsClientId=c)
-            self._set_layout([_load_arm(c, _kept_urdf_file(self._params[k]), k)
-                              for k in range(self.n_arms)], None)
+            self._set_layout(self._load_bodies(), None)
             for k, (q, qd) in enumerate(states):
                 BulletWorld.reset(self, k, q, qd)
         pb.removeBody(self.bodies[i], physicsClientId=c)
@@ -392,10 +387,7 @@ class BulletWorld:
             for body, every, u, rows in self.lots:
                 control(body, every, _TORQUE, u, u, tau[rows].ravel().tolist(), u, u, c)
             pb.stepSimulation(c)
-            n = self.n_arms
-            states = chain.from_iterable(get(body, every, c) for body, every, _, _ in self.lots)
-            flat = np.fromiter(chain.from_iterable(map(_Q_QD, states)), np.float64, 6 * n)
-            out.reshape(n, 2, N_JOINTS)[:] = flat.reshape(n, N_JOINTS, 2).transpose(0, 2, 1)
+            _write_states(chain.from_iterable(get(body, every, c) for body, every, _, _ in self.lots), out)
             return
         if self.n_arms == 1:  # the single env: no loops, no list building
             body = self.bodies[0]
@@ -406,15 +398,11 @@ class BulletWorld:
             return
         # Every per-arm call through map (C-level loops, no Python bytecode per arm):
         # ~24 µs less per step of 16 arms than a for loop (measured, 73 → 49 µs).
-        n, bodies = self.n_arms, self.bodies
+        bodies = self.bodies
         deque(map(control, bodies, repeat(joints), repeat(_TORQUE), repeat(unused),
                   repeat(unused), tau.tolist(), repeat(unused), repeat(unused), repeat(c)), 0)
         pb.stepSimulation(c)
-        # Each arm's states are ((q, q̇, reactions, torque) per joint); (q, q̇) of every
-        # joint of every arm in one flat array (n, 3, 2), written to out as (n, 2, 3).
-        states = chain.from_iterable(map(get, bodies, repeat(joints), repeat(c)))
-        flat = np.fromiter(chain.from_iterable(map(_Q_QD, states)), np.float64, 6 * n)
-        out.reshape(n, 2, N_JOINTS)[:] = flat.reshape(n, N_JOINTS, 2).transpose(0, 2, 1)
+        _write_states(chain.from_iterable(map(get, bodies, repeat(joints), repeat(c))), out)
 
     def state(self, i: int = 0) -> tuple[NDArray, NDArray]:
         """Arm ``i``'s joint positions [rad] and velocities [rad/s], each (3,)."""
@@ -488,8 +476,8 @@ class BulletArm(BulletWorld):
     Args:
         dt: physics step [s].
         gui: open a window (``pybullet.GUI``) instead of ``pybullet.DIRECT``.
-        params: link inertia to load instead of the file's (e.g. with a payload); the
-            packaged URDF is rewritten to a temporary file for the load.
+        params: link inertia to load instead of the file's (e.g. with a payload), loaded
+            from the packaged URDF rewritten once per distinct arm (``_kept_urdf_file``).
     """
 
     def __init__(self, dt: float, gui: bool = False, params: ArmParameters | None = None) -> None:

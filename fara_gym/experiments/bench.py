@@ -96,19 +96,6 @@ def _floor_step(world) -> Callable[[], None]:
     return step
 
 
-def _per_body_world(size: int):
-    """A world of ``size`` arms held as one multibody per arm (the layout a world takes
-    once an arm changes plant; the only one before worlds were one multibody)."""
-    from fara_gym.model import ArmParameters
-    from fara_gym.sim import BulletWorld
-
-    world = BulletWorld(0.001, [None] * size)
-    if size > 1:
-        world.replace_arm(0, ArmParameters.from_urdf().with_payload(1.0))
-        world.replace_arm(0, None)
-    return world
-
-
 def bench_floor(n: int, repeats: int) -> float:
     """Bare PyBullet, one arm in its own world: seconds per step."""
     from fara_gym.sim import BulletWorld
@@ -144,7 +131,8 @@ def bench_worlds(n: int, repeats: int, sizes: tuple[int, ...] = WORLD_SIZES) -> 
             act, _ = policy.predict(state["obs"], episode_start=going_on)
             state["obs"] = loop_env.step(act)[0]
 
-        per_body = _per_body_world(size)
+        # The layout of every earlier round, and of a world whose arms changed plant.
+        per_body = BulletWorld(0.001, [None] * size, one_body_per_arm=True)
         fns = {"floor_s": _floor_step(world), "vector_s": lambda: venv.step(action),
                "vector_afxtsmc_s": closed_loop, "per_body_floor_s": _floor_step(per_body)}
         if size == 64:

@@ -414,17 +414,6 @@ def test_a_reused_world_gives_the_numbers_of_a_fresh_one():
     np.testing.assert_array_equal(again, fresh)
 
 
-def _per_body(world):
-    """``world`` turned into one multibody per arm (what ``replace_arm`` does to a world
-    of one multibody), its arms the same plants again."""
-    from fara_gym.model import ArmParameters
-
-    world.replace_arm(0, ArmParameters.from_urdf().with_payload(1.0))
-    world.replace_arm(0, None)
-    assert world.combined is None and len(world.bodies) == world.n_arms
-    return world
-
-
 @pytest.mark.parametrize("n_arms, layout", [(1, "bodies"), (5, "combined"), (5, "bodies"), (17, "combined"),
                                             (40, "combined")])
 def test_world_step_gives_lone_arms_numbers_bit_for_bit(n_arms, layout):
@@ -437,10 +426,10 @@ def test_world_step_gives_lone_arms_numbers_bit_for_bit(n_arms, layout):
 
     from fara_gym.sim import BulletWorld
 
-    world = BulletWorld(0.001, [None] * n_arms)
-    if layout == "bodies" and n_arms > 1:
-        _per_body(world)
+    world = BulletWorld(0.001, [None] * n_arms, one_body_per_arm=layout == "bodies")
     assert (world.combined is not None) == (layout == "combined")
+    if layout == "bodies":
+        assert len(world.bodies) == n_arms
     if layout == "combined":
         assert len(world.combined) == -(-n_arms // 31)
     lone = [BulletWorld(0.001, [None]) for _ in range(n_arms)]
