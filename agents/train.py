@@ -101,7 +101,7 @@ def build_vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int, batch
         from agents.vector_residual import unbatched_reason
 
         _, config, env_options = cfg.split_env_kwargs()
-        reason = unbatched_reason(config, names)
+        reason = unbatched_reason(config)
         if reason is None:
             return make_vec_env(names, cfg.mode, config, env_options, seed, n_envs)
         log(f"fara-gym train: {n_envs} envs on the per-env path: {reason}")

@@ -65,8 +65,9 @@ def _model_key(model: Any) -> tuple:
 UNBATCHED_OPTIONS: dict[str, Any] = {}
 
 
-def unbatched_reason(config: ResidualConfig, scenarios: Sequence[str]) -> str | None:
-    """Why ``config`` on ``scenarios`` cannot run as arms of one world, or None if it can."""
+def unbatched_reason(config: ResidualConfig) -> str | None:
+    """Why ``config`` cannot run as arms of one world, or None if it can (every scenario
+    can, ``suite:train`` too: ``agents.sb3_vec.make_vec_env``)."""
     used = [k for k, off in UNBATCHED_OPTIONS.items() if getattr(config, k) != off]
     if used:
         return f"the batched residual stack does not implement {', '.join(used)}"

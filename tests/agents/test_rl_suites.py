@@ -245,7 +245,7 @@ def test_restoring_only_keeps_just_the_residual_that_pushes_toward_the_reference
     env.close()
     # The batched stack implements it too (tests/agents/test_vector_residual.py, bit for bit).
     from agents.vector_residual import unbatched_reason
-    assert unbatched_reason(ResidualConfig(restoring_only=True), ["paper"]) is None
+    assert unbatched_reason(ResidualConfig(restoring_only=True)) is None
 
 
 def test_default_residual_is_a4_bit_for_bit_where_a4_stays_inside_the_default_floors():

@@ -88,7 +88,7 @@ def test_every_residual_option_is_batched_bit_for_bit(case, space, compiled):
     from agents.vector_residual import UNBATCHED_OPTIONS, unbatched_reason
 
     wrapper = dict(DESIGN, residual_space=space, **OPTION_CASES[case])
-    assert UNBATCHED_OPTIONS == {} and unbatched_reason(ResidualConfig(**wrapper), ["paper"]) is None
+    assert UNBATCHED_OPTIONS == {} and unbatched_reason(ResidualConfig(**wrapper)) is None
     _compare_with_single_envs("residual", wrapper, compiled=compiled)
 
 
