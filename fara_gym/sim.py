@@ -80,7 +80,7 @@ def _params_key(params: ArmParameters) -> bytes:
 _LOAD_FLAGS = pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_ENABLE_CACHED_GRAPHICS_SHAPES
 _TORQUE = pb.TORQUE_CONTROL
 _UNUSED = (0.0,) * N_JOINTS  # setJointMotorControlArray's slots torque control ignores
-_Q_QD = itemgetter(0, 1)  # (q, q̇) of one joint's getJointStates entry
+_Q, _QD = itemgetter(0), itemgetter(1)  # q, q̇ of one joint's getJointStates entry
 ARM_SPACING = 3.0  # m between the bases of the arms of one world (reach ≈ 0.7 m)
 
 
@@ -248,12 +248,17 @@ def _idle_arms() -> int:
 
 
 def _write_states(states, out: NDArray) -> None:
-    """Every joint's (q, q̇) from ``states`` (getJointStates entries (q, q̇, reactions,
-    torque), the joints of every arm in arm order) into ``out`` (n_arms, 6) as
-    (q1, q2, q3, q̇1, q̇2, q̇3) per arm, through one flat array (n, 3, 2)."""
-    n = out.shape[0]
-    flat = np.fromiter(chain.from_iterable(map(_Q_QD, states)), np.float64, 6 * n)
-    out.reshape(n, 2, N_JOINTS)[:] = flat.reshape(n, N_JOINTS, 2).transpose(0, 2, 1)
+    """Every joint's (q, q̇) from ``states`` (a list of getJointStates results, each a
+    tuple of entries (q, q̇, reactions, torque), together the joints of every arm in arm
+    order) into ``out`` (n_arms, 6) as (q1, q2, q3, q̇1, q̇2, q̇3) per arm.
+
+    Two ``np.fromiter`` over ``map(itemgetter)``, the positions then the velocities, each
+    written into its three columns: the same float64 values as one pass over (q, q̇)
+    pairs and a transpose, ~10 µs less per step of 64 arms (measured, 23 → 13 µs above
+    the getJointStates calls themselves)."""
+    n = 3 * out.shape[0]
+    out[:, :N_JOINTS] = np.fromiter(map(_Q, chain.from_iterable(states)), np.float64, n).reshape(-1, N_JOINTS)
+    out[:, N_JOINTS:] = np.fromiter(map(_QD, chain.from_iterable(states)), np.float64, n).reshape(-1, N_JOINTS)
 
 
 class BulletWorld:
@@ -324,12 +329,14 @@ class BulletWorld:
         self.arm_body, self.arm_joints = arm_body, arm_joints
         if combined is not None:
             # Per multibody: (body, its joints in arm order, placeholder slots for
-            # setJointMotorControlArray, its arms' rows of a (n_arms, ·) array).
+            # setJointMotorControlArray, its joints' entries of the flat list of an
+            # (n_arms, 3) array's values).
             self.lots: list[tuple[int, list[int], tuple, slice]] = []
             for body in combined:
                 rows = [i for i, b in enumerate(arm_body) if b == body]
                 every = [j for i in rows for j in arm_joints[i]]
-                self.lots.append((body, every, (0.0,) * len(every), slice(rows[0], rows[-1] + 1)))
+                self.lots.append((body, every, (0.0,) * len(every),
+                                  slice(N_JOINTS * rows[0], N_JOINTS * (rows[-1] + 1))))
 
     def _arm(self, i: int) -> tuple[int, list[int]]:
         """Arm ``i``'s (body id, joint indices)."""
@@ -384,10 +391,11 @@ class BulletWorld:
         # (measured). Torque control reads only ``forces``; the target and gain slots
         # before ``physicsClientId`` are parsed and ignored (pybullet.c), so ``unused``.
         if self.combined is not None:  # one call each way per lot of arms
-            for body, every, u, rows in self.lots:
-                control(body, every, _TORQUE, u, u, tau[rows].ravel().tolist(), u, u, c)
+            flat = tau.ravel().tolist()  # one conversion, a list slice per lot
+            for body, every, u, entries in self.lots:
+                control(body, every, _TORQUE, u, u, flat[entries], u, u, c)
             pb.stepSimulation(c)
-            _write_states(chain.from_iterable(get(body, every, c) for body, every, _, _ in self.lots), out)
+            _write_states([get(body, every, c) for body, every, _, _ in self.lots], out)
             return
         if self.n_arms == 1:  # the single env: no loops, no list building
             body = self.bodies[0]
@@ -402,7 +410,7 @@ class BulletWorld:
         deque(map(control, bodies, repeat(joints), repeat(_TORQUE), repeat(unused),
                   repeat(unused), tau.tolist(), repeat(unused), repeat(unused), repeat(c)), 0)
         pb.stepSimulation(c)
-        _write_states(chain.from_iterable(map(get, bodies, repeat(joints), repeat(c))), out)
+        _write_states(list(map(get, bodies, repeat(joints), repeat(c))), out)
 
     def state(self, i: int = 0) -> tuple[NDArray, NDArray]:
         """Arm ``i``'s joint positions [rad] and velocities [rad/s], each (3,)."""
