@@ -35,6 +35,8 @@ INFO_ARRAYS = tuple((name, INFO.slice(name)) for name, width in INFO.fields
                     if width == 3)
 INFO_SCALARS = tuple((name, getattr(INFO, name)) for name in
                      ("time", "reward_tracking", "reward_velocity", "reward_torque_rate"))
+# (name, index of the field's view in the (n, INFO.size) info array), in that order.
+_INFO_VIEWS = tuple((name, (slice(None), at)) for name, at in INFO_ARRAYS + INFO_SCALARS)
 
 
 class ArmOptions(Protocol):
@@ -369,8 +371,6 @@ class ArmBatch:
         """The step's info fields of every arm, named as in the env's ``info``: views of
         one fresh copy of the core's info array (so nothing the caller keeps changes)."""
         info = self.info.copy()
-        out = {name: info[:, sl] for name, sl in INFO_ARRAYS}
-        for name, col in INFO_SCALARS:
-            out[name] = info[:, col]
+        out = {name: info[at] for name, at in _INFO_VIEWS}  # the index tuples built once
         out["action_clipped"] = self.clipped.copy()
         return out

@@ -140,6 +140,10 @@ class FaraAT2VectorEnv(VectorEnv):
         self._started = False
         self._all = np.ones(self.num_envs, dtype=np.bool_)  # the masks when every arm stepped
         self._all.flags.writeable = False
+        self._masks_all: dict[str, NDArray] = {}  # _set_masks(·, self._all)'s entries, built once
+        self._set_masks(self._masks_all, self._all)
+        self._no_reasons = np.full(self.num_envs, "", dtype=object)
+        self._pending = False  # NEXT_STEP: some arm ended, so the next step resets it
 
     # ------------------------------------------------------------------ properties
     def get_attr(self, name: str) -> tuple[Any, ...]:
@@ -215,38 +219,41 @@ class FaraAT2VectorEnv(VectorEnv):
             self._rngs[i] = rng
             self._reset_arm(i, starts[i], episode)
         self._autoreset[mask] = False
+        self._pending = bool(self.autoreset_mode == AutoresetMode.NEXT_STEP and self._autoreset.any())
         time = np.where(mask, 0.0, self.time)
         return self._batch.obs.copy(), {"time": time, "_time": mask.copy()}
 
     def step(self, actions: ArrayLike):
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        n, batch = self.num_envs, self._batch
         a = self._check_actions(actions)
-        resetting = self._autoreset if self.autoreset_mode == AutoresetMode.NEXT_STEP else None
-        if resetting is not None and resetting.any():
+        resetting = self._autoreset if self._pending else None  # NEXT_STEP: the arms that ended
+        if resetting is not None:
             a = a.copy()
             a[resetting] = 0.0  # ignored: these arms are reset below, not stepped
-        bad = batch.step(a)
+        bad = self._batch.step(a)
         if bad >= 0:
             raise ValueError(f"actions[{bad}] must be finite (no NaN or inf), got {a[bad]}")
-        terminated, truncated, reward = self._outcome()
-        infos = self._step_info(terminated)
-        stepped = self._all
-        if resetting is not None and resetting.any():
-            stepped = ~resetting
+        obs, reward, terminated, truncated, any_terminated = self._outcome_observation()
+        infos = self._step_info(terminated, any_terminated)
+        if resetting is None:
+            infos.update(self._masks_all)
+        else:
             for i in np.flatnonzero(resetting):
-                self._reset_arm(i)
+                obs[i] = self._reset_arm(i)
             reward[resetting] = 0.0
             terminated[resetting] = truncated[resetting] = False
             for key in _STEP_KEYS:
                 infos[key][resetting] = "" if key == "termination_reason" else 0
             infos["time"][resetting] = 0.0
-        self._set_masks(infos, stepped)
-        obs = self._observation(terminated)
+            self._set_masks(infos, ~resetting)
+            any_terminated = any_terminated and terminated.any()
+        if any_terminated:  # as the single env: a run-away arm's last observation clipped
+            self._clip_terminated(obs, terminated)
         done = terminated | truncated
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
-            final_obs = np.full(n, None, dtype=object)
+        any_done = np.count_nonzero(done) > 0  # one C call (ndarray.any goes through Python)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and any_done:
+            final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(done):
                 final_obs[i] = obs[i].copy()
                 obs[i] = self._reset_arm(i)
@@ -255,6 +262,7 @@ class FaraAT2VectorEnv(VectorEnv):
             infos.update(final_obs=final_obs, _final_obs=done.copy(), final_info=final_info,
                          _final_info=done.copy())
         self._autoreset = done
+        self._pending = self.autoreset_mode == AutoresetMode.NEXT_STEP and any_done
         return obs, reward, terminated, truncated, infos
 
     # ------------------------------------------------------------------ one physics step
@@ -281,25 +289,34 @@ class FaraAT2VectorEnv(VectorEnv):
         bad = self._batch.step(a)
         if bad >= 0:
             raise ValueError(f"actions[{bad}] must be finite (no NaN or inf), got {a[bad]}")
-        batch = self._batch
-        if batch.numba:  # the compiled copy of _outcome and _observation's copy, one call
-            n = self.num_envs
-            terminated, truncated = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
-            reward, obs = np.empty(n), np.empty((n, OBS_DIM))
-            limit = -1 if self.max_episode_steps is None else self.max_episode_steps
-            if outcome_kernel(batch.code, batch.truncated, batch.k, limit, batch.info, batch.obs,
-                              terminated, truncated, reward, obs):
-                self._clip_terminated(obs, terminated)
-            return obs, reward, terminated, truncated, batch.info
-        terminated, truncated, reward = self._outcome()
-        return self._observation(terminated), reward, terminated, truncated, batch.info
+        obs, reward, terminated, truncated, any_terminated = self._outcome_observation()
+        if any_terminated:
+            self._clip_terminated(obs, terminated)
+        return obs, reward, terminated, truncated, self._batch.info
 
     def substep_info(self, terminated: NDArray) -> dict[str, Any]:
         """The ``info`` that ``step`` returns for the latest ``substep`` (whose
         ``terminated`` this is): fresh arrays, every arm marked as stepped."""
-        infos = self._step_info(terminated)
-        self._set_masks(infos, self._all)
+        infos = self._step_info(terminated, True)
+        infos.update(self._masks_all)
         return infos
+
+    def _outcome_observation(self) -> tuple[NDArray, NDArray, NDArray, NDArray, bool]:
+        """obs (N, 19) (a copy of the core's, not yet clipped), reward, terminated,
+        truncated (N,) of the core's latest step (fresh arrays), and whether any arm
+        terminated: on the compiled backend one call (``kernels.outcome_kernel``), else
+        the numpy reference (``_outcome`` and a copy)."""
+        batch = self._batch
+        if batch.numba:
+            n = self.num_envs
+            terminated, truncated = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+            reward, obs = np.empty(n), np.empty((n, OBS_DIM))
+            limit = -1 if self.max_episode_steps is None else self.max_episode_steps
+            any_terminated = outcome_kernel(batch.code, batch.truncated, batch.k, limit, batch.info,
+                                            batch.obs, terminated, truncated, reward, obs)
+            return obs, reward, terminated, truncated, any_terminated
+        terminated, truncated, reward = self._outcome()
+        return batch.obs.copy(), reward, terminated, truncated, bool(terminated.any())
 
     def _outcome(self) -> tuple[NDArray, NDArray, NDArray]:
         """terminated, truncated, reward (N,) of the core's latest step (fresh arrays)."""
@@ -310,13 +327,16 @@ class FaraAT2VectorEnv(VectorEnv):
             truncated |= batch.k >= self.max_episode_steps
         return terminated, truncated, batch.info[:, INFO.reward].copy()
 
-    def _step_info(self, terminated: NDArray) -> dict[str, Any]:
-        """The info fields of the core's latest step (fresh arrays), without the masks."""
+    def _step_info(self, terminated: NDArray, any_terminated: bool) -> dict[str, Any]:
+        """The info fields of the core's latest step (fresh arrays), without the masks;
+        ``any_terminated``: False only if no arm of ``terminated`` did (no reason to
+        look up)."""
         batch = self._batch
         infos: dict[str, Any] = batch.info_dict()
-        reasons = np.full(self.num_envs, "", dtype=object)
-        for i in np.flatnonzero(terminated):
-            reasons[i] = batch.reason(i)
+        reasons = self._no_reasons.copy()  # "" for every arm, the same str object
+        if any_terminated:
+            for i in np.flatnonzero(terminated):
+                reasons[i] = batch.reason(i)
         infos["termination_reason"] = reasons
         return infos
 
@@ -326,7 +346,9 @@ class FaraAT2VectorEnv(VectorEnv):
         infos["_time"] = self._all
 
     def _observation(self, terminated: NDArray) -> NDArray:
-        """Every arm's observation (N, 19) after the core's latest step (a fresh array)."""
+        """Every arm's observation (N, 19) after the core's latest step (a fresh array),
+        clipped as ``step`` clips it: the reference the compiled outcome is tested
+        against."""
         obs = self._batch.obs.copy()
         if terminated.any():
             self._clip_terminated(obs, terminated)

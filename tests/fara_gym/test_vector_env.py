@@ -357,6 +357,103 @@ def test_next_step_autoreset_ignores_the_action_of_a_resetting_arm():
     venv.close()
 
 
+def test_a_masked_reset_between_steps_cancels_the_pending_autoreset_of_its_arms():
+    # NEXT_STEP: arms 0 and 1 end in the same step; reset(reset_mask) of arm 0 alone before
+    # the next step. That step then steps arm 0 from its fresh start (time dt, its action
+    # used, masks True) and resets arm 1 (time 0, reward 0, masks False); the step after
+    # steps both.
+    venv = FaraAT2VectorEnv(num_envs=3, arm_options=[{"max_velocity": 2.0}] * 2 + [{}])
+    venv.reset(seed=0)
+    push = np.array([[0.5, 0.5, 0.5], [0.5, 0.5, 0.5], [0.0, 0.0, 0.0]])
+    for _ in range(100):
+        _, _, term, _, _ = venv.step(push)
+        if term[0]:
+            break
+    assert term.tolist() == [True, True, False]
+    obs, info = venv.reset(options={"reset_mask": np.array([True, False, False])})
+    assert obs[0, 18] == 0.0 and info["_time"].tolist() == [True, False, False]
+    obs, r, term, trunc, info = venv.step(push)
+    assert obs[0, 18] == 0.001 and obs[1, 18] == 0.0 and r[1] == 0.0 and r[0] != 0.0
+    assert info["time"].tolist() == [0.001, 0.0, obs[2, 18]]
+    assert info["_tracking_error"].tolist() == [True, False, True]
+    assert not (term | trunc).any()
+    obs, *_, info = venv.step(push)
+    assert obs[0, 18] == 0.002 and obs[1, 18] == 0.001 and info["_tracking_error"].all()
+    venv.close()
+
+
+def _outputs(result) -> list:
+    """Every value of a step's or a reset's result, flattened in order: (key, dtype, shape,
+    bytes) of each array (object arrays element by element, with None), dict keys in
+    their order."""
+    out: list = []
+
+    def walk(x, key=""):
+        if isinstance(x, dict):
+            for k, v in x.items():
+                walk(v, f"{key}/{k}")
+        elif isinstance(x, (tuple, list)):
+            for i, v in enumerate(x):
+                walk(v, f"{key}[{i}]")
+        elif isinstance(x, np.ndarray) and x.dtype == object:
+            for i, v in enumerate(x):
+                walk(v, f"{key}[{i}]")
+        elif isinstance(x, np.ndarray):
+            out.append((key, x.dtype.str, x.shape, x.tobytes()))
+        else:
+            out.append((key, type(x).__name__, repr(x)))
+
+    walk(result)
+    return out
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.parametrize("mode", list(AutoresetMode))
+def test_step_on_the_compiled_outcome_is_its_numpy_path_byte_for_byte(mode):
+    # step() on the compiled backend (outcome_kernel's outcome and copy, the termination
+    # reasons looked up only when an arm terminated, the masks built once) against its
+    # numpy path (_outcome and a copy), both on the same compiled core: every output and
+    # info entry (final_obs/final_info included), 400 steps through divergences, a NaN
+    # state, the episode length, the step limit, NEXT_STEP's and SAME_STEP's resets and
+    # masked resets between steps (one that cancels a pending autoreset).
+    options = ARM_OPTIONS + [{"max_position": 0.2}]
+    n = len(options)
+    envs = [FaraAT2VectorEnv(num_envs=n, autoreset_mode=mode, max_episode_steps=150,
+                             arm_options=options) for _ in range(2)]
+    envs[1]._batch.numba = False  # its env takes the numpy path; its core's kernels stay
+    rng = np.random.default_rng(3)
+    runs: list[list] = [[], []]
+    for env, run in zip(envs, runs):
+        run.append(_outputs(env.reset(seed=5)))
+    seen = {"terminated": 0, "truncated": 0, "non-finite": 0, "masked": 0}
+    for t in range(400):
+        a = rng.uniform(-1.5, 1.5, (n, 3))
+        nan_step = t % 97 == 50
+        for env, run in zip(envs, runs):
+            if nan_step:
+                force_parameters(env._batch, 5, **NAN_FORCE)
+                a[5] = NAN_ACTION
+            result = env.step(a)
+            if t % 97 == 51:  # arm 5 back to its own parameters (arm 0's: the same options)
+                env._batch.params[5] = env._batch.params[0]
+            run.append(_outputs(result))
+        _, _, term, trunc, info = result
+        seen["terminated"] += term.sum()
+        seen["truncated"] += trunc.sum()
+        seen["non-finite"] += sum(r == "non-finite state" for r in info["termination_reason"])
+        if (term | trunc).any() and t % 3 != 1:
+            mask = np.zeros(n, dtype=np.bool_)
+            mask[np.flatnonzero(term | trunc)[0]] = True
+            seen["masked"] += 1
+            for env, run in zip(envs, runs):
+                run.append(_outputs(env.reset(options={"reset_mask": mask})))
+    for env in envs:
+        env.close()
+    assert runs[0] == runs[1]
+    assert seen["terminated"] > 50 and seen["truncated"] > 0 and seen["non-finite"] > 0
+    assert seen["masked"] > 10
+
+
 @pytest.mark.parametrize("kwargs, match", [
     ({"num_envs": 0}, "num_envs"), ({"num_envs": 2.5}, "num_envs"),
     ({"num_envs": 2, "arm_options": [{}]}, "arm_options"),
