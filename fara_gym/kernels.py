@@ -284,6 +284,10 @@ def pre_step_kernel(action, k, p, coef, state, dt, coulomb, viscous,
     x = np.empty(3)
     tau = np.empty(3)
     rhs = np.empty(3)
+    # The disturbance's five trig terms depend on the step only: computed once for a run
+    # of arms at the same step (every arm of a batch reset together), the same values.
+    k_at = -1
+    f1 = f2 = f3 = f4 = f5 = 0.0
     for b in range(n):
         t = k[b] * dt
         for j in range(3):
@@ -291,13 +295,18 @@ def pre_step_kernel(action, k, p, coef, state, dt, coulomb, viscous,
             clipped[b, j] = abs(a) > 1.0
             tau[j] = min(max(a, -1.0), 1.0) * p[b, _P_TL + j]
         if p[b, _P_DON] != 0.0:
+            if k[b] != k_at:
+                f1 = math.sin(t)
+                f2 = math.sin(2.0 * t)
+                f3 = math.sin(t - math.pi)
+                f4 = math.cos(2.0 * t - math.pi / 2.0)
+                f5 = math.sin(1.5 * t)
+                k_at = k[b]
             s = p[b, _P_DS]
             # a + (−b)·c is a − b·c bit for bit: the printed reading's numbers are unchanged.
-            td0 = s * (p[b, _P_DA] * math.sin(t) + p[b, _P_DA + 1] * math.sin(2.0 * t))
-            td1 = s * (p[b, _P_DA + 2] * math.sin(t - math.pi)
-                       + p[b, _P_DA + 3] * math.cos(2.0 * t - math.pi / 2.0))
-            td2 = s * (p[b, _P_DA + 4] * math.sin(1.5 * t)
-                       + p[b, _P_DA + 5] * math.cos(2.0 * t - math.pi / 2.0))
+            td0 = s * (p[b, _P_DA] * f1 + p[b, _P_DA + 1] * f2)
+            td1 = s * (p[b, _P_DA + 2] * f3 + p[b, _P_DA + 3] * f4)
+            td2 = s * (p[b, _P_DA + 4] * f5 + p[b, _P_DA + 5] * f4)
         else:
             td0 = td1 = td2 = 0.0
         info[b, _I_TD] = td0

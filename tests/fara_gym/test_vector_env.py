@@ -160,6 +160,39 @@ def test_step_kernels_match_the_numpy_reference_on_every_branch():
 
 
 @pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+def test_pre_step_kernel_of_a_batch_is_each_arm_alone_when_arms_share_their_step():
+    # The pre-step computes the disturbance's trig terms once per run of arms at the same
+    # step: runs of equal k (every arm of a batch reset together), interleaved with arms
+    # whose disturbance is off (they neither use nor change the terms), give each arm what
+    # the kernel gives it alone (the terms computed for it), byte for byte; and the
+    # disturbance columns and torques are the numpy reference's.
+    from fara_gym.disturbances import COULOMB, VISCOUS
+    from fara_gym.kernels import pre_step_kernel
+
+    p, coef, action, state, _, _ = _branch_inputs(24)
+    k = np.repeat([7, 7, 3, 3, 3, 7, 1500, 1500], 3)  # runs of one step, and a step back
+    n = len(p)
+
+    def run(pre, rows):
+        tau_apply, info = np.zeros((len(rows), 3)), np.zeros((len(rows), INFO.size))
+        clipped = np.zeros((len(rows), 3), dtype=np.bool_)
+        assert pre(action[rows], k[rows], p[rows], coef[rows], state[rows], 0.001, COULOMB,
+                   VISCOUS, tau_apply, info, clipped) == -1
+        return tau_apply, info, clipped
+
+    batch = run(pre_step_kernel, np.arange(n))
+    alone = [np.concatenate(parts) for parts in
+             zip(*(run(pre_step_kernel, np.array([i])) for i in range(n)))]
+    for a, b in zip(batch, alone):
+        assert a.tobytes() == b.tobytes()
+    reference = run(pre_step_numpy, np.arange(n))
+    td = INFO.slice("disturbance_torque")
+    assert (batch[1][:, td] != 0.0).any(axis=1).sum() >= 8  # disturbance on for these arms
+    assert batch[1][:, td].tobytes() == reference[1][:, td].tobytes()
+    assert batch[0].tobytes() == reference[0].tobytes()
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
 @pytest.mark.parametrize("max_episode_steps", [None, 5])
 def test_outcome_kernel_matches_the_numpy_reference_on_every_branch(max_episode_steps):
     # substep()'s compiled outcome against _outcome and _observation (the numpy path):
