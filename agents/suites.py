@@ -123,7 +123,9 @@ def _fresh_suite() -> list[Episode]:
     ]
 
 
-def _train_suite(n: int = 8, seed: int = 7) -> list[Episode]:
+def sample_suite(n: int, seed: int) -> list[Episode]:
+    """``n`` episodes of the training distribution drawn with generator ``seed`` (the
+    ``train`` and ``design`` suites are two such samples)."""
     rng = np.random.default_rng(seed)
     return [sample_training_episode(rng) for _ in range(n)]
 
@@ -134,8 +136,8 @@ DESIGN_SAMPLE = 40  # episodes of the ``design`` suite (A4 alone: ~2 s of one co
 SUITES: dict[str, Callable[[], list[Episode]]] = {
     "test": _test_suite,
     "fresh": _fresh_suite,
-    "train": _train_suite,
-    "design": lambda: _train_suite(DESIGN_SAMPLE, seed=11),
+    "train": lambda: sample_suite(8, seed=7),
+    "design": lambda: sample_suite(DESIGN_SAMPLE, seed=11),
     "paper": lambda: [Episode("paper", 0, {})],
 }
 

@@ -131,3 +131,83 @@ def test_an_unusable_out_folder_is_refused_before_any_episode(tmp_path, capsys, 
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--out" in err
     assert ran == []
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--sample", "0"], "--sample"),
+    (["--sample", "100001"], "--sample"),
+    (["--sample", "5", "--sample-seed", "-1"], "--sample-seed"),
+    # Two sources of episodes: which one ran would be a guess.
+    (["--sample", "5", "--suite", "test"], "--sample"),
+])
+def test_bad_sample_input_is_one_line_exit_2_and_no_files(tmp_path, capsys, monkeypatch, argv, field):
+    mod = _load()
+    monkeypatch.setattr(mod, "run_suite", lambda *a, **k: pytest.fail("episodes were run"))
+    out = tmp_path / "out"
+    assert mod.main(argv + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and field in err
+    assert not out.exists()
+
+
+def test_the_named_training_samples_are_sample_suites():
+    from agents.suites import sample_suite, suite
+
+    # train and design are two draws of the same sampler; a new seed is a new draw.
+    assert [e.name for e in suite("train")] == [e.name for e in sample_suite(8, 7)]
+    assert [e.name for e in suite("design")] == [e.name for e in sample_suite(40, 11)]
+    assert [e.name for e in sample_suite(40, 23)] != [e.name for e in suite("design")]
+
+
+def test_gate_open_keeps_exactly_the_episodes_a4_leaves_the_floors_on():
+    pytest.importorskip("stable_baselines3")  # the block's floors are read through agents.train
+    from agents.suites import Episode
+
+    mod = _load()
+    floor = np.asarray(mod.shipped_block().to_dict()["gate_floor"], float) * np.ones(3)
+    eps = [Episode(n, seed=i) for i, n in enumerate("abcd")]
+    inside = floor * 0.5
+    a4 = {"a": {"max_abs_error_steady": inside.tolist()},
+          "b": {"max_abs_error_steady": (inside + [0.0, 0.0, floor[2]]).tolist()},  # J3 1.5× its floor
+          "c": {"max_abs_error_steady": floor.tolist()},  # at the floor: the gate is still shut
+          "d": {"max_abs_error_steady": (inside + [floor[0], 0.0, 0.0]).tolist()}}
+    assert [e.name for e in mod.gate_open(eps, a4)] == ["b", "d"]
+
+
+def test_wilson_interval():
+    mod = _load()
+    z = 1.959963984540054
+    # k = 0: the interval is [0, z²/(n + z²)] exactly (the score interval's closed form).
+    lo, hi = mod.wilson(0, 20)
+    assert lo == 0.0 and hi == pytest.approx(z * z / (20 + z * z), rel=1e-12)
+    # Symmetric under k -> n - k; contains k/n.
+    lo, hi = mod.wilson(14, 100)
+    lo2, hi2 = mod.wilson(86, 100)
+    assert (lo, hi) == pytest.approx((1 - hi2, 1 - lo2), rel=1e-12)
+    assert lo < 0.14 < hi
+    assert mod.wilson(0, 0) == (0.0, 1.0)  # no trial: nothing known
+
+
+@pytest.mark.slow  # eight 3 s A4 episodes and the gated candidate on the gate-open ones: ~4 s
+def test_a_gate_open_sample_runs_end_to_end(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import json
+
+    from agents.suite_eval import run_suite
+    from agents.suites import sample_suite
+
+    mod = _load()
+    out = tmp_path / "out"
+    assert mod.main(["--sample", "4", "--sample-seed", "23", "--gate-open-only", "--gated-only",
+                     "--torques", "1e-3", "--duration", "3", "--out", str(out)]) == 0
+    stored = json.loads((out / "harm_floor.json").read_text())
+    drawn = sample_suite(4, 23)
+    assert stored["drawn"] == 4 and stored["gate_open_only"] is True
+    kept = [e["name"] for e in stored["episodes"]]
+    # The kept episodes are exactly the drawn ones A4 alone leaves the floors on (A4 rerun
+    # here on all four); this draw has some of each, so the filter is tested both ways.
+    a4 = run_suite(drawn, mod.candidates([], 3), 3.0, progress=False)["A4"]
+    assert kept == [e.name for e in mod.gate_open(drawn, a4)] and 0 < len(kept) < 4
+    assert list(stored["results"]) == ["A4", "gated 0.001 N·m on J3"]  # no ungated candidate
+    assert stored["results"]["A4"] == json.loads(json.dumps({n: a4[n] for n in kept}))
+    assert (out / "harm_floor.md").exists()
