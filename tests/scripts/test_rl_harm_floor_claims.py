@@ -50,3 +50,64 @@ def test_the_prose_counts_are_the_stored_ones():
     assert len(set(big["harm"]["harmed"]) | set(big["better"])) == 28
     assert "on 2 of 9" in README and "on 7 of 40 training episodes" in README
     assert "8 of the 40 training" in DOC and "moves 28 of them" in DOC
+
+
+SAMPLE = STORED["sample"]
+SAMPLE_ROWS = {"1e-4": "gated 0.0001 N·m on J3", "1e-3": "gated 0.001 N·m on J3", "1e-2": "gated 0.01 N·m on J3"}
+
+
+def test_the_sample_table_is_the_stored_summary():
+    assert (SAMPLE["drawn"], SAMPLE["gate_open"]) == (300, 100)
+    assert "--sample 300 --sample-seed 23 --gate-open-only" in SAMPLE["command"]
+    for label, key in SAMPLE_ROWS.items():
+        row = SAMPLE["summary"][key]
+        lo, hi = row["interval"]
+        prefix = (f"| gated {label} N·m on J3 | {row['changed']} | {len(row['harmed'])} | {len(row['better'])} | "
+                  f"{row['fraction']:.0%} [{lo:.0%}, {hi:.0%}] | {row['worst']:+.1%} (`{row['worst_at'].split()[0]}` J2 max")
+        assert prefix in DOC, prefix
+        assert row["fraction"] == len(row["harmed"]) / SAMPLE["gate_open"]
+
+
+def test_the_sample_prose_is_the_stored_cells():
+    rows = [SAMPLE["summary"][k] for k in SAMPLE_ROWS.values()]
+    # Joint 3, where the input acts: the largest |change| of its steady-state RMSE per input.
+    j3 = [max(abs(x) for x in r["j3_rmse_steady_rel"]) for r in rows]
+    assert [f"{x:.2%}" if x < 0.01 else f"{x:.1%}" for x in j3] == ["0.25%", "0.35%", "3.2%"]
+    assert "by more than 0.25%,\n  0.35% and 3.2%" in DOC
+    # Every harmed cell is on joint 1 or 2, where A4 is at most 4.9e-6 rad.
+    cells = [c for r in rows for c in r["harmed_cells"]]
+    assert {c["joint"] for c in cells} == {1, 2}
+    assert f"{max(c['a4'] for c in cells):.1e}" == "4.9e-06" and "at most 4.9e-6 rad" in DOC
+    assert [(len(r["harmed"]), len(r["better"])) for r in rows] == [(14, 14), (15, 19), (20, 24)]
+    assert "(14 and 14, 15 and 19, 20 and 24)" in DOC
+
+
+def test_the_chance_of_passing_the_harm_bar_is_the_arithmetic_of_the_stored_rate():
+    row = SAMPLE["summary"][SAMPLE_ROWS["1e-4"]]
+    p, (lo, hi) = row["fraction"], row["interval"]
+    # 4 gate-open test episodes (those a gated input changes at all) × 5 seeds.
+    runs = 5 * len(_row("test", True, "0.001")["changed"])
+    assert runs == 20
+    assert f"{(1 - p) ** runs:.1%}" == "4.9%" and f"{(1 - lo) ** runs:.0%}" == "17%"
+    assert f"{(1 - hi) ** runs:.1%}" == "0.7%"
+    p20 = SAMPLE["summary"][SAMPLE_ROWS["1e-2"]]["fraction"]
+    assert f"{(1 - p20) ** runs:.1%}" == "1.2%"
+    assert f"{(1 - p) ** 25:.1%}" == "2.3%"
+    assert "4.9% at p = 14% (17% … 0.7% over the interval), 1.2% at p = 20%" in DOC
+    assert "(1 − p)²⁵ = 2.3% at 14%" in DOC
+
+
+def test_fresh_opens_the_gate_on_five_episodes():
+    yaml = pytest.importorskip("yaml")
+    block = yaml.safe_load((ROOT / "agents" / "hyperparams" / "sac.yml").read_text())["FaraAT2Residual-v0"]
+    floor = block["env_kwargs"]["gate_floor"]
+    a4 = json.loads((ROOT / "docs" / "rl_fresh_suite.json").read_text())["residual"]["results"]["A4"]
+    opened = [n for n, m in a4.items() if any(v > f for v, f in zip(m["max_abs_error_steady"], floor))]
+    assert len(opened) == 5 and "(5 on `fresh`): 20 runs (25)" in DOC
+
+
+def test_the_readme_quotes_the_sample():
+    rates = [SAMPLE["summary"][k]["fraction"] for k in SAMPLE_ROWS.values()]
+    assert f"{100 * min(rates):.0f}–{max(rates):.0%}" == "14–20%"
+    assert "count\nas harm on 14–20%" in README and "100 training episodes" in README
+    assert "with a probability of ~5%" in README  # (1 − 0.14)²⁰ = 4.9%, tested above
