@@ -111,3 +111,17 @@ def test_the_readme_quotes_the_sample():
     assert f"{100 * min(rates):.0f}–{max(rates):.0%}" == "14–20%"
     assert "count\nas harm on 14–20%" in README and "100 training episodes" in README
     assert "with a probability of ~5%" in README  # (1 − 0.14)²⁰ = 4.9%, tested above
+
+
+def test_the_second_draw_is_the_stored_one():
+    b = STORED["sample_b"]
+    (row,) = b["summary"].values()
+    lo, hi = row["interval"]
+    assert (b["drawn"], b["gate_open"], len(row["harmed"])) == (300, 117, 20)
+    assert "--sample-seed 29" in b["command"]
+    assert f"{row['fraction']:.0%} [{lo:.0%}, {hi:.0%}]" == "17% [11%, 25%]"
+    assert {c["joint"] for c in row["harmed_cells"]} == {1, 2}
+    assert f"{max(c['a4'] for c in row['harmed_cells']):.1e}" == "1.8e-05"
+    assert f"{max(abs(x) for x in row['j3_rmse_steady_rel']):.2%}" == "0.15%"
+    assert ("A4 leaves the floors on 117 of 300, and 1e-4 N·m on joint 3 counts as harm on 20\n"
+            "  of them, 17% [11%, 25%], again all on joints 1–2 (A4 there at most 1.8e-5 rad)") in DOC
