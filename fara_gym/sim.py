@@ -110,7 +110,10 @@ def _kept_file(key: tuple, stem: str, text) -> str:
         atexit.register(shutil.rmtree, folder, True)
         _KEPT_DIR[:] = [os.getpid(), folder]
         _KEPT_URDF.clear()
-    path = os.path.join(_KEPT_DIR[1], f"{stem}_{len(_KEPT_URDF)}.urdf")
+    # A vanished file is rewritten under its own name: PyBullet caches a file's contents by
+    # name for a client's life, so a name must only ever hold one arm (a new name per new
+    # key: len() counts every key of this folder, the rewritten one included).
+    path = _KEPT_URDF.get(key) or os.path.join(_KEPT_DIR[1], f"{stem}_{len(_KEPT_URDF)}.urdf")
     fd, tmp = tempfile.mkstemp(suffix=".urdf", dir=_KEPT_DIR[1])
     with os.fdopen(fd, "w") as f:
         f.write(text())

@@ -1,0 +1,40 @@
+"""BulletWorld's kept URDF files (fara_gym/sim.py: ``_kept_file``) and a world whose
+files cannot be written: the failure modes a long run or an odd machine meets."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pybullet as pb
+
+from fara_gym import sim
+from fara_gym.model import ArmParameters, RobotModel
+from fara_gym.sim import BulletWorld
+
+
+def test_a_kept_file_removed_under_the_process_is_rewritten_without_clobbering_another(monkeypatch):
+    # A long run's kept file can vanish (a /tmp cleaner removes old files one by one).
+    # Rewriting it must not hand its name to the next new arm: PyBullet caches a file's
+    # contents by name for a client's life (measured: a name rewritten with another arm
+    # loads the first arm again), so one name must only ever hold one arm.
+    monkeypatch.setattr(sim, "_KEPT_URDF", {})  # a folder of this test's own
+    monkeypatch.setattr(sim, "_KEPT_DIR", [])
+    base = ArmParameters.from_urdf()
+    a, b, c = base.with_payload(1.0), base.with_payload(2.0), base.with_payload(3.0)
+    first_a = sim._kept_urdf_file(a)
+    sim._kept_urdf_file(b)
+    os.remove(first_a)
+    paths = [sim._kept_urdf_file(p) for p in (a, c)]
+    assert paths[0] != paths[1]
+    for p in (a, b, c):
+        with open(sim._kept_urdf_file(p)) as f:
+            assert f.read() == sim._arm_text(p)
+    # And the arm loaded from A's file is A (not C): PyBullet's W(q) against the model's;
+    # they agree to ~3e-16 relative (README), while 1 and 3 kg differ by percent.
+    q = np.array([0.3, -0.7, 1.1])
+    world = BulletWorld(0.001, [a], one_body_per_arm=True)  # not pooled: a fresh client
+    try:
+        np.testing.assert_allclose(world.mass_matrix(q), RobotModel(a).mass_matrix(q), rtol=1e-12)
+    finally:
+        world.close()
