@@ -311,7 +311,9 @@ class BulletWorld:
             else:
                 self._set_layout(self._load_bodies(), None)
         except BaseException:
-            self.close()
+            # Not close(): a world that failed to load must not be filed in the idle pool.
+            pb.disconnect(c)
+            self.client = -1
             raise
 
     def _load_bodies(self) -> list[int]:

@@ -38,3 +38,26 @@ def test_a_kept_file_removed_under_the_process_is_rewritten_without_clobbering_a
         np.testing.assert_allclose(world.mass_matrix(q), RobotModel(a).mass_matrix(q), rtol=1e-12)
     finally:
         world.close()
+
+
+def test_a_world_whose_urdf_cannot_be_written_raises_that_error_and_leaks_no_client(monkeypatch, tmp_path):
+    # No usable temporary folder: the world of several arms cannot write its combined
+    # URDF. The OSError must surface as itself, not as an AttributeError of a close()
+    # that tried to file the half-built world in the idle pool, and the client it
+    # connected must be disconnected.
+    import tempfile
+
+    monkeypatch.setattr(sim, "_KEPT_URDF", {})
+    monkeypatch.setattr(sim, "_KEPT_DIR", [])
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "missing"))
+    probe = pb.connect(pb.DIRECT)  # PyBullet hands out the lowest free client id
+    pb.disconnect(probe)
+    idle_before = sim.idle_clients()
+    try:
+        BulletWorld(0.001, [None] * 3)
+    except FileNotFoundError:
+        pass
+    else:
+        raise AssertionError("the world was built without its URDF file")
+    assert not pb.getConnectionInfo(probe)["isConnected"]
+    assert sim.idle_clients() == idle_before
