@@ -226,6 +226,9 @@ def _load_arm(client: int, path: str, index: int = 0) -> int:
 _IDLE: dict[tuple[bytes, ...], list[tuple[int, tuple]]] = {}  # key -> [(client, layout)]
 _IDLE_PER_KEY = 2
 _IDLE_MAX_ARMS = 256
+# And in clients: each costs ~28 MB resident however few arms it holds (measured), so 256
+# idle one-arm worlds (closed envs of distinct payloads) held ~7 GB.
+_IDLE_MAX_CLIENTS = 8
 
 
 def idle_clients() -> set[int]:
@@ -437,7 +440,8 @@ class BulletWorld:
             return
         idle = _IDLE.setdefault(self._key, []) if self._key is not None else None
         if (idle is not None and len(idle) < _IDLE_PER_KEY
-                and _idle_arms() + self.n_arms <= _IDLE_MAX_ARMS):
+                and _idle_arms() + self.n_arms <= _IDLE_MAX_ARMS
+                and len(idle_clients()) < _IDLE_MAX_CLIENTS):
             zeros = np.zeros(N_JOINTS)
             for i in range(self.n_arms):
                 BulletWorld.reset(self, i, zeros, zeros)  # BulletArm.reset takes no index
