@@ -357,12 +357,13 @@ def bench_residual_wrapper(n: int, repeats: int, arms: int = 16) -> dict[str, fl
     try:
         from agents.envs import make_agent_env
         from agents.vector_residual import ResidualVectorEnv
+
+        cfg, config, env_options = _batchable_config()  # reads the block with PyYAML
     except ImportError:
         return None
     from controllers import AFxTSMC
     from fara_gym.vector_env import FaraAT2VectorEnv
 
-    cfg, config, env_options = _batchable_config()
     single = make_agent_env("residual", scenario="paper", **{k: v for k, v in cfg.env_kwargs.items()
                                                               if k != "scenario"})
     single.reset(seed=0)

@@ -69,3 +69,17 @@ def test_the_rl_measurements_run_on_the_shipped_configuration():
         assert ppo["scenario"] == scenario
         assert ppo["single_steps_per_s"] > 0 and ppo["batched_steps_per_s"] > 0
         assert ppo["single_steps_per_cpu_s"] > 0 and ppo["batched_steps_per_cpu_s"] > 0
+
+
+@pytest.mark.parametrize("extra", [("yaml",), ("yaml", "torch", "stable_baselines3", "tensorboard", "rich", "tqdm")])
+def test_the_rl_measurements_are_skipped_cleanly_without_the_rl_extra(monkeypatch, extra):
+    # A core install's `fara-gym bench`: the RL rows are None, as the MuJoCo peer's, not
+    # a ModuleNotFoundError after minutes of measuring that throws every result away
+    # (the residual composition read its configuration with PyYAML outside its guard).
+    for name in extra:
+        monkeypatch.setitem(sys.modules, name, None)  # import name -> ImportError
+    for name in [m for m in sys.modules if m == "agents.train" or m.startswith("agents.train.")]:
+        monkeypatch.delitem(sys.modules, name)  # imported afresh, as on that install
+    assert bench.bench_residual_wrapper(60, 1, arms=2) is None
+    assert bench.bench_ppo_training(arms=2, rollouts=1) is None
+    assert bench.bench_residual_sac(10, 1) is None
