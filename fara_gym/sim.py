@@ -99,6 +99,35 @@ def _kept_urdf_file(params: ArmParameters | None) -> str:
     return _kept_file(("arm", _params_key(params)), "arm", lambda: _arm_text(params))
 
 
+_KEPT_PREFIX = "fara-gym-urdf-"  # + the pid of the process the folder belongs to + "-"
+
+
+def _remove_dead_folders() -> None:
+    """Remove the kept folders of this user's processes that are gone: atexit removes a
+    process's own, but a multiprocessing worker (a Pool's, SubprocVecEnv's) exits without
+    running atexit, so each worker's folder stayed behind for good. POSIX only (there
+    ``os.kill(pid, 0)`` only asks whether the process exists)."""
+    if os.name != "posix":
+        return
+    root = tempfile.gettempdir()
+    try:
+        entries = list(os.scandir(root))
+    except OSError:
+        return
+    for entry in entries:
+        pid = entry.name[len(_KEPT_PREFIX):].partition("-")[0]
+        if not (entry.name.startswith(_KEPT_PREFIX) and pid.isdigit()):
+            continue
+        try:
+            if entry.stat(follow_symlinks=False).st_uid != os.getuid() or not entry.is_dir(follow_symlinks=False):
+                continue
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(entry.path, ignore_errors=True)
+        except OSError:  # alive under another user, or the entry went away meanwhile
+            continue
+
+
 def _kept_file(key: tuple, stem: str, text) -> str:
     """This process's kept file for ``key`` (written from ``text()`` the first time)."""
     path = _KEPT_URDF.get(key)
@@ -106,7 +135,8 @@ def _kept_file(key: tuple, stem: str, text) -> str:
         return path
     if not _KEPT_DIR or _KEPT_DIR[0] != os.getpid() or not os.path.isdir(_KEPT_DIR[1]):
         # Per process: a forked child must not share (or delete at its exit) its parent's.
-        folder = tempfile.mkdtemp(prefix="fara-gym-urdf-")
+        _remove_dead_folders()
+        folder = tempfile.mkdtemp(prefix=f"{_KEPT_PREFIX}{os.getpid()}-")
         atexit.register(shutil.rmtree, folder, True)
         _KEPT_DIR[:] = [os.getpid(), folder]
         _KEPT_URDF.clear()

@@ -61,3 +61,44 @@ def test_a_world_whose_urdf_cannot_be_written_raises_that_error_and_leaks_no_cli
         raise AssertionError("the world was built without its URDF file")
     assert not pb.getConnectionInfo(probe)["isConnected"]
     assert sim.idle_clients() == idle_before
+
+
+def _work_in_a_pool_worker(_):
+    # A worker of a multiprocessing pool builds a world of several arms (a combined URDF
+    # kept file) and exits as pool workers do: without running atexit.
+    world = BulletWorld(0.001, [None] * 3)
+    world.close()
+    return sim._KEPT_DIR[1]
+
+
+def test_the_kept_folders_of_finished_worker_processes_do_not_pile_up(monkeypatch, tmp_path):
+    # Each process keeps its files in a folder of its own, removed at exit by atexit; a
+    # multiprocessing worker (a Pool's, SubprocVecEnv's) exits without atexit, so every
+    # worker left its folder in the temporary folder for good. The next process to make
+    # its folder removes those of processes that are gone.
+    import multiprocessing as mp
+
+    import pytest
+
+    if os.name != "posix" or "fork" not in mp.get_all_start_methods():
+        pytest.skip("POSIX fork: the workers inherit this test's temporary folder")
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.setattr(sim, "_KEPT_URDF", {})
+    monkeypatch.setattr(sim, "_KEPT_DIR", [])
+    live = tmp_path / f"fara-gym-urdf-{os.getppid()}-x"  # a running process's: kept
+    other = tmp_path / "fara-gym-urdf-abcdefgh"  # no process named in it: kept
+    live.mkdir()
+    other.mkdir()
+    ctx = mp.get_context("fork")
+    pool = ctx.Pool(2)
+    try:
+        left = set(pool.map(_work_in_a_pool_worker, range(4)))
+    finally:
+        pool.terminate()  # as `with Pool(...)` ends: the workers get no chance to clean up
+        pool.join()
+    assert left and all(os.path.isdir(f) and os.path.dirname(f) == str(tmp_path) for f in left)
+    mine = sim._kept_urdf_file(ArmParameters.from_urdf().with_payload(1.0))  # this process's folder
+    assert not any(os.path.exists(f) for f in left)
+    assert os.path.isfile(mine) and live.is_dir() and other.is_dir()
