@@ -86,18 +86,25 @@ def test_exact_adams_one_buffer_step_is_adam_bit_for_bit():
 
 
 def test_exact_adam_takes_adams_own_step_for_other_options():
-    # AMSGrad, weight decay, a closure: not the copied path, Adam's own (same numbers).
-    for options in ({"amsgrad": True}, {"weight_decay": 0.01}, {"maximize": True}):
+    # AMSGrad, weight decay, maximisation, foreach kernels, a closure: not the copied
+    # path, Adam's own (same numbers, and the closure's loss returned).
+    for options in ({"amsgrad": True}, {"weight_decay": 0.01}, {"maximize": True}, {"foreach": True}, None):
         ours, theirs = _params(), _params()
-        opt_a, opt_b = ExactAdam(ours, lr=1e-3, **options), torch.optim.Adam(theirs, lr=1e-3, **options)
-        assert not ExactAdam._plain(opt_a.param_groups[0])
-        for _ in range(5):
+        opt_a, opt_b = ExactAdam(ours, lr=1e-3, **(options or {})), torch.optim.Adam(theirs, lr=1e-3, **(options or {}))
+        assert ExactAdam._plain(opt_a.param_groups[0]) is (options is None)
+        for k in range(5):
             for pa, pb in zip(ours, theirs):
-                pa.grad = torch.ones_like(pa)
-                pb.grad = torch.ones_like(pb)
-            opt_a.step()
-            opt_b.step()
+                pa.grad = torch.full_like(pa, 0.5 * (k + 1))
+                pb.grad = torch.full_like(pb, 0.5 * (k + 1))
+            if options is None:  # the closure case
+                assert opt_a.step(lambda: torch.tensor(float(k))) == k
+                opt_b.step(lambda: torch.tensor(float(k)))
+            else:
+                opt_a.step()
+                opt_b.step()
         assert _same_tensors(ours, theirs)
+        sa, sb = _states(opt_a), _states(opt_b)
+        assert _same_tensors(sa[0], sb[0]) and sa[1] == sb[1]
     assert ExactAdam._plain(ExactAdam(_params(), lr=1e-3).param_groups[0])
 
 
