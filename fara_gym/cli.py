@@ -255,6 +255,16 @@ def _preflight(args: argparse.Namespace) -> None:
             if args.duration <= 1.5:
                 raise UsageError(f"--duration must be > 1.5 s with --suite (the steady-state window), "
                                  f"got {args.duration:g}")
+            # A suite fixes every episode's options and seed, on the default plant: these
+            # options (at their parser defaults otherwise) would be ignored, not applied.
+            ignored = [f"{name} {value!r}" for name, value, default in (
+                ("--scenario", args.scenario, "paper"), ("--episodes", args.episodes, 1),
+                ("--seed", args.seed, 0), ("--initial-noise", args.initial_noise, 0.0),
+                ("--env-kwargs", args.env_kwargs, []), ("--video", args.video, False),
+                ("--plant", args.plant, None)) if value != default]
+            if ignored:
+                raise UsageError(f"{', '.join(ignored)}: not used with --suite (a suite fixes each "
+                                 f"episode's options and seed, on the default plant)")
         for folder in args.agent:
             check_input_path("--agent", folder, kind="folder")
         if args.agent:

@@ -1,0 +1,25 @@
+"""`fara-gym evaluate --suite`: the options a suite does not use are refused, not ignored,
+and its evaluation.json records its plant (README: every evaluation.json does)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from fara_gym.cli import main
+
+
+@pytest.mark.parametrize("option", [["--plant", "as_printed"], ["--env-kwargs", "payload_mass=5"],
+                                    ["--video"], ["--seed", "3"], ["--initial-noise", "0.1"],
+                                    ["--scenario", "payload"], ["--episodes", "4"]])
+def test_evaluate_suite_refuses_the_options_a_suite_ignores(tmp_path, capsys, option):
+    # A suite fixes every episode's options and seed: these were dropped silently (with
+    # --plant as_printed the suite ran on the identified plant, and said nothing).
+    out = tmp_path / "out"
+    code = main(["evaluate", "--suite", "paper", "--controllers", "A4", "--duration", "2",
+                 "--out", str(out), *option])
+    err = capsys.readouterr().err
+    assert code == 2 and option[0] in err and "--suite" in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert not out.exists()
