@@ -210,7 +210,9 @@ def evaluate_suite(name: str, controllers: list[str], agents: list[str], out: st
     if len(set(labels)) != len(labels):
         raise ValueError(f"candidate labels must be unique, got {labels}")
     results = run_suite(episodes, candidates, duration_s, progress)
-    report = {"suite": name, "duration_s": duration_s,
+    from fara_gym.plants import DEFAULT_PLANT
+
+    report = {"suite": name, "plant": DEFAULT_PLANT, "duration_s": duration_s,
               "episodes": [{"name": e.name, "seed": e.seed, "options": e.options, "hard": e.hard}
                            for e in episodes],
               "results": results}

@@ -23,3 +23,12 @@ def test_evaluate_suite_refuses_the_options_a_suite_ignores(tmp_path, capsys, op
     assert code == 2 and option[0] in err and "--suite" in err, err
     assert len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_evaluate_suite_records_its_plant(tmp_path):
+    from agents.suite_eval import evaluate_suite
+    from fara_gym.plants import DEFAULT_PLANT
+
+    evaluate_suite("paper", [], [], tmp_path / "ev", duration_s=2.0, progress=False)
+    report = json.loads((tmp_path / "ev" / "evaluation.json").read_text())
+    assert report["plant"] == DEFAULT_PLANT
