@@ -117,3 +117,38 @@ def test_the_pure_rows_are_the_stored_runs(row):
     assert cells[2] == str(len(labels))
     assert cells[3] == ", ".join(map(str, lost))
     assert cells[4] == cell
+
+
+def test_the_remaining_numbers_of_the_prose():
+    # The section's other numbers, each from the stored runs (a doc edited by hand could
+    # change any of them and the tests above would still pass).
+    section = DOC[DOC.index("## A second held-out draw"):DOC.index("## The bars of the issue")]
+    prose = " ".join(section.split())  # the doc wraps lines anywhere
+    base = RESULTS[BASELINE]
+    e1 = f"{base['offset_random_b']['max_abs_error_steady'][0]:.1e}".replace("e-0", "e-")
+    assert f"max |e1| {e1} rad after 1.5 s" in prose  # "7.4e-5"
+    medians = {(d, s): float(np.median(list(_hard_changes(RESULTS[_label(FAMILIES[d], s)]).values())))
+               for d in FAMILIES for s in range(5)}
+    pct1 = lambda x: f"{x:+.1%}".replace("-", "−")  # noqa: E731
+    assert (f"(seed 1: {pct1(medians['default', 1])}) or nearly (seed 2: {pct1(medians['default', 2])})"
+            in prose)
+    per = RESULTS[_label("residual_", 3)]["disturbance225_random"]["rmse_steady"][2]
+    assert f"makes joint 3 ×{per / base['disturbance225_random']['rmse_steady'][2]:.0f} worse" in prose
+    # restoring_only's harm: which joints, and its range over every harmed episode.
+    from agents.suite_eval import HARM_METRICS, HARM_TOLERANCE, relative
+
+    excess, joints = [], set()
+    for s in range(5):
+        per = RESULTS[_label(FAMILIES["restoring only"], s)]
+        rel = np.stack([relative(per, base, m) for m in HARM_METRICS])  # (metric, episode, joint)
+        joints |= {int(j) + 1 for j in np.argwhere(rel > HARM_TOLERANCE)[:, 2]}
+        excess += [w for w in harm(per, base)["worst_per_episode"].values() if w > HARM_TOLERANCE]
+    assert joints == {1, 2}
+    assert f"(joints 1–2 of the heavy episodes, {min(excess):+.0%} … {max(excess):+.0%})" in prose
+    best = min(range(5), key=lambda s: medians["restoring only", s])
+    assert medians["restoring only", best] < -0.2 and sum(medians["restoring only", s] < -0.2 for s in range(5)) == 1
+    assert f"Seed {best} is the only one that clears −20% ({pct1(medians['restoring only', best])})" in prose
+    # The `test` numbers it compares with are the doc's own, quoted from their sections.
+    for quoted in ("25% [17%, 33%]", "+15% [−17%, +87%]", "7% [0%, 8%]", "−4% [−10%, 0%]"):
+        assert f"(on `test`: {quoted})" in prose
+        assert DOC.replace(section, "").count(quoted) >= 1, quoted
