@@ -114,6 +114,8 @@ def test_the_pure_rows_are_the_stored_runs(row):
     table = [l.strip() for l in lines[head + 2:head + 2 + len(PURE_ROWS)]]
     (line,) = [l for l in table if l.startswith(f"| {row} |")]
     cells = [c.strip() for c in line.strip().strip("|").split("|")]
+    (budget,) = {label.rsplit("/budget_", 1)[1] for label in labels}  # the runs' own budget
+    assert cells[1] == budget
     assert cells[2] == str(len(labels))
     assert cells[3] == ", ".join(map(str, lost))
     assert cells[4] == cell
