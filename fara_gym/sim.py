@@ -115,9 +115,9 @@ def _remove_dead_folders() -> None:
     except OSError:
         return
     for entry in entries:
-        pid = entry.name[len(_KEPT_PREFIX):].partition("-")[0]
-        if not (entry.name.startswith(_KEPT_PREFIX) and pid.isdigit()):
-            continue
+        pid, dash, _ = entry.name[len(_KEPT_PREFIX):].partition("-")
+        if not (entry.name.startswith(_KEPT_PREFIX) and pid.isdigit() and dash):
+            continue  # not a folder of this naming (an older version's names no process)
         try:
             if entry.stat(follow_symlinks=False).st_uid != os.getuid() or not entry.is_dir(follow_symlinks=False):
                 continue

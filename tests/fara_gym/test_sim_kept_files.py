@@ -89,8 +89,9 @@ def test_the_kept_folders_of_finished_worker_processes_do_not_pile_up(monkeypatc
     monkeypatch.setattr(sim, "_KEPT_DIR", [])
     live = tmp_path / f"fara-gym-urdf-{os.getppid()}-x"  # a running process's: kept
     other = tmp_path / "fara-gym-urdf-abcdefgh"  # no process named in it: kept
-    live.mkdir()
-    other.mkdir()
+    digits = tmp_path / "fara-gym-urdf-99999999"  # an older version's random name: kept
+    for folder in (live, other, digits):
+        folder.mkdir()
     ctx = mp.get_context("fork")
     pool = ctx.Pool(2)
     try:
@@ -101,4 +102,4 @@ def test_the_kept_folders_of_finished_worker_processes_do_not_pile_up(monkeypatc
     assert left and all(os.path.isdir(f) and os.path.dirname(f) == str(tmp_path) for f in left)
     mine = sim._kept_urdf_file(ArmParameters.from_urdf().with_payload(1.0))  # this process's folder
     assert not any(os.path.exists(f) for f in left)
-    assert os.path.isfile(mine) and live.is_dir() and other.is_dir()
+    assert os.path.isfile(mine) and live.is_dir() and other.is_dir() and digits.is_dir()
