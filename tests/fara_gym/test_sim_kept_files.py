@@ -50,6 +50,7 @@ def test_a_world_whose_urdf_cannot_be_written_raises_that_error_and_leaks_no_cli
     monkeypatch.setattr(sim, "_KEPT_URDF", {})
     monkeypatch.setattr(sim, "_KEPT_DIR", [])
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "missing"))
+    sim.drain_idle()  # an idle world of three arms would be handed out, needing no file
     probe = pb.connect(pb.DIRECT)  # PyBullet hands out the lowest free client id
     pb.disconnect(probe)
     idle_before = sim.idle_clients()
@@ -92,6 +93,7 @@ def test_the_kept_folders_of_finished_worker_processes_do_not_pile_up(monkeypatc
     digits = tmp_path / "fara-gym-urdf-99999999"  # an older version's random name: kept
     for folder in (live, other, digits):
         folder.mkdir()
+    sim.drain_idle()  # a forked worker would take an inherited idle world and write no file
     ctx = mp.get_context("fork")
     pool = ctx.Pool(2)
     try:
