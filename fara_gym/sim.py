@@ -218,9 +218,12 @@ def _load_world(client: int, params: list[ArmParameters | None]) -> tuple[list[i
     (``_combined_text``), into ``client`` as pure torque plants; returns the body ids, the
     body of each arm and each arm's three joint indices in its body."""
     bodies, arm_body, arm_joints = [], [], []
-    for first in range(0, len(params), ARMS_PER_BODY):
+    firsts = range(0, len(params), ARMS_PER_BODY)
+    # Every file before any load: a write that fails (OSError) leaves the client empty.
+    paths = [_kept_combined_file(params[first:first + ARMS_PER_BODY], first) for first in firsts]
+    for first, path in zip(firsts, paths):
         lot = params[first:first + ARMS_PER_BODY]
-        body = pb.loadURDF(_kept_combined_file(lot, first), [0.0, 0.0, 0.0], useFixedBase=True,
+        body = pb.loadURDF(path, [0.0, 0.0, 0.0], useFixedBase=True,
                            flags=_LOAD_FLAGS, physicsClientId=client)
         index = {pb.getJointInfo(body, j, physicsClientId=client)[1].decode(): j
                  for j in range(pb.getNumJoints(body, physicsClientId=client))}
@@ -339,8 +342,16 @@ class BulletWorld:
         try:
             pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
             pb.setTimeStep(self.dt, physicsClientId=c)
-            if self.n_arms > 1 and not one_body_per_arm:
-                self._set_layout(None, *_load_world(c, params))
+            try:
+                world = _load_world(c, params) if self.n_arms > 1 and not one_body_per_arm else None
+            except OSError:
+                # No combined file (no usable temporary folder): packaged arms load from
+                # the packaged file itself, one multibody per arm (the same numbers).
+                if any(p is not None for p in params):
+                    raise
+                world = None
+            if world is not None:
+                self._set_layout(None, *world)
             else:
                 self._set_layout(self._load_bodies(), None)
         except BaseException:
@@ -349,10 +360,11 @@ class BulletWorld:
             self.client = -1
             raise
 
-    def _load_bodies(self) -> list[int]:
+    def _load_bodies(self, paths: list[str] | None = None) -> list[int]:
         """One multibody per arm, each from its arm's kept URDF file (one per distinct arm
-        and process: the packaged file itself for the packaged arm)."""
-        return [_load_arm(self.client, _kept_urdf_file(p), i) for i, p in enumerate(self._params)]
+        and process: the packaged file itself for the packaged arm), or from ``paths``."""
+        paths = paths or [_kept_urdf_file(p) for p in self._params]
+        return [_load_arm(self.client, path, i) for i, path in enumerate(paths)]
 
     def _set_layout(self, bodies: list[int] | None, combined: list[int] | None,
                     arm_body: list[int] | None = None, arm_joints: list[list[int]] | None = None) -> None:
@@ -390,17 +402,20 @@ class BulletWorld:
         if self._arm_keys[i] == key:
             return
         c = self.client
+        # Every file before any body is removed: a write that fails (OSError) leaves the
+        # world as it was. The same file for the same arm every time: a fresh temporary
+        # name per reload grew the client's memory at every payload change (_kept_urdf_file).
+        path = _kept_urdf_file(params)
         if self.combined is not None:
+            paths = [_kept_urdf_file(p) for p in self._params]
             states = [BulletWorld.state(self, k) for k in range(self.n_arms)]
             for body in self.combined:
                 pb.removeBody(body, physicsClientId=c)
-            self._set_layout(self._load_bodies(), None)
+            self._set_layout(self._load_bodies(paths), None)
             for k, (q, qd) in enumerate(states):
                 BulletWorld.reset(self, k, q, qd)
         pb.removeBody(self.bodies[i], physicsClientId=c)
-        # The same file for the same arm every time: a fresh temporary name per reload
-        # grew the client's memory at every payload change (_kept_urdf_file).
-        self.bodies[i] = _load_arm(c, _kept_urdf_file(params), i)
+        self.bodies[i] = _load_arm(c, path, i)
         self._arm_keys[i] = key
         self._params[i] = params
         if self._key is not None:  # the idle pool files the world under its arms' plants

@@ -41,10 +41,10 @@ def test_a_kept_file_removed_under_the_process_is_rewritten_without_clobbering_a
 
 
 def test_a_world_whose_urdf_cannot_be_written_raises_that_error_and_leaks_no_client(monkeypatch, tmp_path):
-    # No usable temporary folder: the world of several arms cannot write its combined
-    # URDF. The OSError must surface as itself, not as an AttributeError of a close()
-    # that tried to file the half-built world in the idle pool, and the client it
-    # connected must be disconnected.
+    # No usable temporary folder: a world with a payload arm cannot write its URDF. The
+    # OSError must surface as itself, not as an AttributeError of a close() that tried
+    # to file the half-built world in the idle pool, and the client it connected must be
+    # disconnected.
     import tempfile
 
     monkeypatch.setattr(sim, "_KEPT_URDF", {})
@@ -55,7 +55,7 @@ def test_a_world_whose_urdf_cannot_be_written_raises_that_error_and_leaks_no_cli
     pb.disconnect(probe)
     idle_before = sim.idle_clients()
     try:
-        BulletWorld(0.001, [None] * 3)
+        BulletWorld(0.001, [None, ArmParameters.from_urdf().with_payload(2.0), None])
     except FileNotFoundError:
         pass
     else:
@@ -105,3 +105,65 @@ def test_the_kept_folders_of_finished_worker_processes_do_not_pile_up(monkeypatc
     mine = sim._kept_urdf_file(ArmParameters.from_urdf().with_payload(1.0))  # this process's folder
     assert not any(os.path.exists(f) for f in left)
     assert os.path.isfile(mine) and live.is_dir() and other.is_dir() and digits.is_dir()
+
+
+def test_a_world_of_packaged_arms_needs_no_temporary_folder(monkeypatch, tmp_path):
+    # Packaged arms load from the packaged file itself: with no usable temporary folder
+    # for the combined URDF, a world of them is one multibody per arm (the same numbers,
+    # bit for bit), as before the combined layout, rather than no world at all.
+    import tempfile
+
+    sim.drain_idle()
+    monkeypatch.setattr(sim, "_KEPT_URDF", {})
+    monkeypatch.setattr(sim, "_KEPT_DIR", [])
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "missing"))
+    world = BulletWorld(0.001, [None] * 33)  # two lots: the second file fails as the first
+    lone = BulletWorld(0.001, [None], one_body_per_arm=True)
+    try:
+        assert world.combined is None and len(world.bodies) == 33
+        assert pb.getNumBodies(physicsClientId=world.client) == 33  # nothing half-loaded
+        rng = np.random.default_rng(5)
+        out, ref = np.empty((33, 6)), np.empty((1, 6))
+        for _ in range(100):
+            tau = rng.normal(0.0, 20.0, (33, 3))
+            world.step(tau, out)
+            lone.step(tau[7:8], ref)
+            assert out[7].tobytes() == ref[0].tobytes()
+    finally:
+        world.close()
+        lone.close()
+        sim.drain_idle()
+
+
+def test_a_plant_change_that_cannot_write_its_file_leaves_the_world_as_it_was(monkeypatch, tmp_path):
+    # replace_arm removed the multibody (and the arm) before writing the new arm's file:
+    # with that write failing, the world was left without arm 1 and every later step
+    # failed. Now the file comes first, and the world steps on as a lone arm would.
+    import tempfile
+
+    sim.drain_idle()
+    world = BulletWorld(0.001, [None] * 3)
+    lone = BulletWorld(0.001, [None], one_body_per_arm=True)
+    monkeypatch.setattr(sim, "_KEPT_URDF", {})
+    monkeypatch.setattr(sim, "_KEPT_DIR", [])
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "missing"))
+    try:
+        out, ref = np.empty((3, 6)), np.empty((1, 6))
+        tau = np.full((3, 3), 3.0)
+        for _ in range(20):
+            world.step(tau, out)
+            lone.step(tau[1:2], ref)
+        try:
+            world.replace_arm(1, ArmParameters.from_urdf().with_payload(2.0))
+        except FileNotFoundError:
+            pass
+        else:
+            raise AssertionError("the arm was replaced without its URDF file")
+        for _ in range(20):
+            world.step(tau, out)
+            lone.step(tau[1:2], ref)
+            assert out[1].tobytes() == ref[0].tobytes()
+    finally:
+        world.close()
+        lone.close()
+        sim.drain_idle()
