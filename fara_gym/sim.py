@@ -304,7 +304,8 @@ class BulletWorld:
     ``stepSimulation`` (three calls up to 31 arms) instead of two calls per arm. The subtrees of a fixed base do not interact, and the arms do not
     touch (collision filtering off, bases ``ARM_SPACING`` apart), so PyBullet integrates
     each exactly as if it were alone (tested bit for bit against lone arms). A world of one
-    arm, and a world whose arms changed plant (``replace_arm``), holds one multibody per
+    arm, a world whose arms changed plant (``replace_arm``) and a world of packaged arms with
+    no writable temporary folder for its combined file hold one multibody per
     arm (two per-body calls per arm and step): the same numbers, bit for bit.
 
     Args:
