@@ -142,14 +142,14 @@ def test_exact_adam_runs_step_hooks_and_the_profiler_as_adam_does():
     assert "Optimizer.step#ExactAdam.step" in names and "Optimizer.zero_grad#ExactAdam.zero_grad" in names
 
 
-def _policy(seed=0):
+def _policy(seed=0, **kwargs):
     import gymnasium as gym
 
     torch.manual_seed(seed)
     obs_space = gym.spaces.Box(-np.inf, np.inf, shape=(18,), dtype=np.float32)
     act_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
     policy = ResidualPPOPolicy(obs_space, act_space, lambda _: 3e-4, net_arch=[64, 64],
-                               log_std_init=-2.0)
+                               log_std_init=-2.0, **kwargs)
     with torch.no_grad():  # a non-zero action head, so every gradient is non-trivial
         policy.action_net.weight.normal_(0.0, 0.1)
     return policy
@@ -160,6 +160,21 @@ def _evaluated(policy, evaluate, obs, actions):
     values, log_prob, entropy = evaluate(obs, actions)
     (0.5 * values.square().mean() - log_prob.mean() - 0.01 * entropy.mean()).backward()
     return [values, log_prob, entropy] + [p.grad for p in policy.parameters()]
+
+
+def test_lean_evaluate_actions_with_separate_feature_extractors_is_sb3s_bit_for_bit():
+    # Its other branch (share_features_extractor=False: the actor's and the critic's
+    # features apart), which the shipped policy does not take. Both extractors flatten,
+    # so their features are equal: what this pins is the actor's and the critic's nets.
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    policy = _policy(share_features_extractor=False)
+    g = torch.Generator().manual_seed(4)
+    obs, actions = torch.randn(64, 18, generator=g) * 3.0, torch.randn(64, 3, generator=g)
+    sb3 = lambda o, a: ActorCriticPolicy.evaluate_actions(policy, o, a)  # noqa: E731
+    ours, theirs = (_evaluated(policy, policy.evaluate_actions, obs, actions),
+                    _evaluated(policy, sb3, obs, actions))
+    assert _same_tensors(ours, theirs) and all(bool(t.abs().sum() > 0) for t in ours)
 
 
 def test_lean_evaluate_actions_is_sb3s_bit_for_bit():
