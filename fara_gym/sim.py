@@ -99,6 +99,35 @@ def _kept_urdf_file(params: ArmParameters | None) -> str:
     return _kept_file(("arm", _params_key(params)), "arm", lambda: _arm_text(params))
 
 
+_KEPT_PREFIX = "fara-gym-urdf-"  # + the pid of the process the folder belongs to + "-"
+
+
+def _remove_dead_folders() -> None:
+    """Remove the kept folders of this user's processes that are gone: atexit removes a
+    process's own, but a multiprocessing worker (a Pool's, SubprocVecEnv's) exits without
+    running atexit, so each worker's folder stayed behind for good. POSIX only (there
+    ``os.kill(pid, 0)`` only asks whether the process exists)."""
+    if os.name != "posix":
+        return
+    root = tempfile.gettempdir()
+    try:
+        entries = list(os.scandir(root))
+    except OSError:
+        return
+    for entry in entries:
+        pid, dash, _ = entry.name[len(_KEPT_PREFIX):].partition("-")
+        if not (entry.name.startswith(_KEPT_PREFIX) and pid.isdigit() and dash):
+            continue  # not a folder of this naming (an older version's names no process)
+        try:
+            if entry.stat(follow_symlinks=False).st_uid != os.getuid() or not entry.is_dir(follow_symlinks=False):
+                continue
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(entry.path, ignore_errors=True)
+        except OSError:  # alive under another user, or the entry went away meanwhile
+            continue
+
+
 def _kept_file(key: tuple, stem: str, text) -> str:
     """This process's kept file for ``key`` (written from ``text()`` the first time)."""
     path = _KEPT_URDF.get(key)
@@ -106,11 +135,15 @@ def _kept_file(key: tuple, stem: str, text) -> str:
         return path
     if not _KEPT_DIR or _KEPT_DIR[0] != os.getpid() or not os.path.isdir(_KEPT_DIR[1]):
         # Per process: a forked child must not share (or delete at its exit) its parent's.
-        folder = tempfile.mkdtemp(prefix="fara-gym-urdf-")
+        _remove_dead_folders()
+        folder = tempfile.mkdtemp(prefix=f"{_KEPT_PREFIX}{os.getpid()}-")
         atexit.register(shutil.rmtree, folder, True)
         _KEPT_DIR[:] = [os.getpid(), folder]
         _KEPT_URDF.clear()
-    path = os.path.join(_KEPT_DIR[1], f"{stem}_{len(_KEPT_URDF)}.urdf")
+    # A vanished file is rewritten under its own name: PyBullet caches a file's contents by
+    # name for a client's life, so a name must only ever hold one arm (a new name per new
+    # key: len() counts every key of this folder, the rewritten one included).
+    path = _KEPT_URDF.get(key) or os.path.join(_KEPT_DIR[1], f"{stem}_{len(_KEPT_URDF)}.urdf")
     fd, tmp = tempfile.mkstemp(suffix=".urdf", dir=_KEPT_DIR[1])
     with os.fdopen(fd, "w") as f:
         f.write(text())
@@ -185,9 +218,12 @@ def _load_world(client: int, params: list[ArmParameters | None]) -> tuple[list[i
     (``_combined_text``), into ``client`` as pure torque plants; returns the body ids, the
     body of each arm and each arm's three joint indices in its body."""
     bodies, arm_body, arm_joints = [], [], []
-    for first in range(0, len(params), ARMS_PER_BODY):
+    firsts = range(0, len(params), ARMS_PER_BODY)
+    # Every file before any load: a write that fails (OSError) leaves the client empty.
+    paths = [_kept_combined_file(params[first:first + ARMS_PER_BODY], first) for first in firsts]
+    for first, path in zip(firsts, paths):
         lot = params[first:first + ARMS_PER_BODY]
-        body = pb.loadURDF(_kept_combined_file(lot, first), [0.0, 0.0, 0.0], useFixedBase=True,
+        body = pb.loadURDF(path, [0.0, 0.0, 0.0], useFixedBase=True,
                            flags=_LOAD_FLAGS, physicsClientId=client)
         index = {pb.getJointInfo(body, j, physicsClientId=client)[1].decode(): j
                  for j in range(pb.getNumJoints(body, physicsClientId=client))}
@@ -223,6 +259,9 @@ def _load_arm(client: int, path: str, index: int = 0) -> int:
 _IDLE: dict[tuple[bytes, ...], list[tuple[int, tuple]]] = {}  # key -> [(client, layout)]
 _IDLE_PER_KEY = 2
 _IDLE_MAX_ARMS = 256
+# And in clients: each costs ~28 MB resident however few arms it holds (measured), so 256
+# idle one-arm worlds (closed envs of distinct payloads) held ~7 GB.
+_IDLE_MAX_CLIENTS = 8
 
 
 def idle_clients() -> set[int]:
@@ -270,7 +309,8 @@ class BulletWorld:
     ``stepSimulation`` (three calls up to 31 arms) instead of two calls per arm. The subtrees of a fixed base do not interact, and the arms do not
     touch (collision filtering off, bases ``ARM_SPACING`` apart), so PyBullet integrates
     each exactly as if it were alone (tested bit for bit against lone arms). A world of one
-    arm, and a world whose arms changed plant (``replace_arm``), holds one multibody per
+    arm, a world whose arms changed plant (``replace_arm``) and a world of packaged arms with
+    no writable temporary folder for its combined file hold one multibody per
     arm (two per-body calls per arm and step): the same numbers, bit for bit.
 
     Args:
@@ -308,18 +348,29 @@ class BulletWorld:
         try:
             pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
             pb.setTimeStep(self.dt, physicsClientId=c)
-            if self.n_arms > 1 and not one_body_per_arm:
-                self._set_layout(None, *_load_world(c, params))
+            try:
+                world = _load_world(c, params) if self.n_arms > 1 and not one_body_per_arm else None
+            except OSError:
+                # No combined file (no usable temporary folder): packaged arms load from
+                # the packaged file itself, one multibody per arm (the same numbers).
+                if any(p is not None for p in params):
+                    raise
+                world = None
+            if world is not None:
+                self._set_layout(None, *world)
             else:
                 self._set_layout(self._load_bodies(), None)
         except BaseException:
-            self.close()
+            # Not close(): a world that failed to load must not be filed in the idle pool.
+            pb.disconnect(c)
+            self.client = -1
             raise
 
-    def _load_bodies(self) -> list[int]:
+    def _load_bodies(self, paths: list[str] | None = None) -> list[int]:
         """One multibody per arm, each from its arm's kept URDF file (one per distinct arm
-        and process: the packaged file itself for the packaged arm)."""
-        return [_load_arm(self.client, _kept_urdf_file(p), i) for i, p in enumerate(self._params)]
+        and process: the packaged file itself for the packaged arm), or from ``paths``."""
+        paths = paths or [_kept_urdf_file(p) for p in self._params]
+        return [_load_arm(self.client, path, i) for i, path in enumerate(paths)]
 
     def _set_layout(self, bodies: list[int] | None, combined: list[int] | None,
                     arm_body: list[int] | None = None, arm_joints: list[list[int]] | None = None) -> None:
@@ -359,17 +410,20 @@ class BulletWorld:
         if self._arm_keys[i] == key:
             return
         c = self.client
+        # Every file before any body is removed: a write that fails (OSError) leaves the
+        # world as it was. The same file for the same arm every time: a fresh temporary
+        # name per reload grew the client's memory at every payload change (_kept_urdf_file).
+        path = _kept_urdf_file(params)
         if self.combined is not None:
+            paths = [_kept_urdf_file(p) for p in self._params]
             states = [BulletWorld.state(self, k) for k in range(self.n_arms)]
             for body in self.combined:
                 pb.removeBody(body, physicsClientId=c)
-            self._set_layout(self._load_bodies(), None)
+            self._set_layout(self._load_bodies(paths), None)
             for k, (q, qd) in enumerate(states):
                 BulletWorld.reset(self, k, q, qd)
         pb.removeBody(self.bodies[i], physicsClientId=c)
-        # The same file for the same arm every time: a fresh temporary name per reload
-        # grew the client's memory at every payload change (_kept_urdf_file).
-        self.bodies[i] = _load_arm(c, _kept_urdf_file(params), i)
+        self.bodies[i] = _load_arm(c, path, i)
         self._arm_keys[i] = key
         self._params[i] = params
         if self._key is not None:  # the idle pool files the world under its arms' plants
@@ -440,7 +494,8 @@ class BulletWorld:
             return
         idle = _IDLE.setdefault(self._key, []) if self._key is not None else None
         if (idle is not None and len(idle) < _IDLE_PER_KEY
-                and _idle_arms() + self.n_arms <= _IDLE_MAX_ARMS):
+                and _idle_arms() + self.n_arms <= _IDLE_MAX_ARMS
+                and len(idle_clients()) < _IDLE_MAX_CLIENTS):
             zeros = np.zeros(N_JOINTS)
             for i in range(self.n_arms):
                 BulletWorld.reset(self, i, zeros, zeros)  # BulletArm.reset takes no index
