@@ -105,6 +105,11 @@ def test_report_counts_harm_among_the_episodes_a_residual_changed():
     # label: the second run overwrites the first in the results.
     (["--torques", "1e-6,1e-6"], "--torques"),
     (["--torques", "1e-6,1.0000001e-6"], "--torques"),
+    (["--sample", "0"], "--sample"),
+    (["--sample", "100001"], "--sample"),
+    (["--sample", "5", "--sample-seed", "-1"], "--sample-seed"),
+    # Two sources of episodes: which one ran would be a guess.
+    (["--sample", "5", "--suite", "test"], "--sample"),
 ])
 def test_bad_input_is_one_line_exit_2_and_no_files(tmp_path, capsys, monkeypatch, argv, field):
     mod = _load()
@@ -131,23 +136,6 @@ def test_an_unusable_out_folder_is_refused_before_any_episode(tmp_path, capsys, 
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--out" in err
     assert ran == []
-
-
-@pytest.mark.parametrize("argv, field", [
-    (["--sample", "0"], "--sample"),
-    (["--sample", "100001"], "--sample"),
-    (["--sample", "5", "--sample-seed", "-1"], "--sample-seed"),
-    # Two sources of episodes: which one ran would be a guess.
-    (["--sample", "5", "--suite", "test"], "--sample"),
-])
-def test_bad_sample_input_is_one_line_exit_2_and_no_files(tmp_path, capsys, monkeypatch, argv, field):
-    mod = _load()
-    monkeypatch.setattr(mod, "run_suite", lambda *a, **k: pytest.fail("episodes were run"))
-    out = tmp_path / "out"
-    assert mod.main(argv + ["--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and field in err
-    assert not out.exists()
 
 
 def test_the_named_training_samples_are_sample_suites():
