@@ -92,7 +92,8 @@ def test_importing_controllers_or_the_model_loads_no_simulator_or_learning_libra
     # The table covers direct imports; this covers what they pull in transitively (the
     # controllers and the model are used in SB3 worker processes and must stay light).
     code = ("import sys, controllers, fara_gym.model\n"
-            "print(sorted({m.split('.')[0] for m in sys.modules} & "
+            # A None entry is an import blocked (tests/install/block_extras.py), not a load.
+            "print(sorted({m.split('.')[0] for m, v in sys.modules.items() if v is not None} & "
             "{'pybullet', 'pybullet_data', 'torch', 'stable_baselines3', 'agents'}))\n"
             "print('controllers.afxtsmc' in sys.modules, 'fara_gym.sim' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

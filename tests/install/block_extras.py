@@ -4,12 +4,16 @@ pytest -p block_extras``. ``.ci/run`` runs the default suite so, and
 ``test_optional_extras.py`` collects with it; every test of an optional package must skip
 (``pytest.importorskip``) instead of failing.
 
-Only this process is blocked: a test's own subprocesses (the CLI as a process, the
-reproduction's worker pool) import what is installed.
+A test's own Python subprocesses (the CLI as a process, the reproduction's worker pool)
+are blocked too: this sets ``FARA_GYM_BLOCK_EXTRAS=1``, which they inherit, and the
+``sitecustomize`` beside this file, which Python imports at start-up from the same
+``PYTHONPATH``, imports this module again there. A subprocess started with an environment
+of its own (no ``PYTHONPATH`` to this folder, or without the variable) is not blocked.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 
 # The optional extras' packages (pyproject.toml: repro, fast, rl, video, study, test, and
@@ -17,5 +21,8 @@ import sys
 EXTRAS = ("torch", "stable_baselines3", "numba", "matplotlib", "rl_zoo3", "moviepy", "ray",
           "yaml", "tqdm", "tensorboard", "rich", "mujoco")
 
+ENV_FLAG = "FARA_GYM_BLOCK_EXTRAS"
+
 for _name in EXTRAS:
     sys.modules[_name] = None  # 'import name' (and of any submodule) now raises ImportError
+os.environ[ENV_FLAG] = "1"

@@ -46,3 +46,24 @@ def test_the_check_catches_a_module_level_import_of_an_extra(tmp_path):
     assert run.returncode != 0 and "test_needs_torch.py" in run.stdout + run.stderr
     bad.unlink()
     assert _collect(tmp_path, good.parent).returncode in (0, 5)  # skipped at collection: nothing to run
+
+
+def test_a_blocked_run_blocks_its_subprocesses_too(tmp_path):
+    # The blocked pass of .ci/run ran the CLI (and worker pools) as subprocesses with every
+    # extra importable, so a command needing an extra unguarded passed there. Now the flag
+    # the plugin sets and the sitecustomize beside it block them as well; without the flag
+    # the same PYTHONPATH blocks nothing.
+    probe = tmp_path / "test_probe.py"
+    probe.write_text(
+        "import os, subprocess, sys\n\n\n"
+        "def test_child():\n"
+        "    code = 'import sys; sys.exit(0 if sys.modules.get(\"torch\", 1) is None else 3)'\n"
+        "    assert os.environ.get('FARA_GYM_BLOCK_EXTRAS') == '1'\n"
+        "    assert subprocess.run([sys.executable, '-c', code]).returncode == 0\n")
+    env = {"PYTHONPATH": f"{HERE}:{ROOT}", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "block_extras", "-p", "no:cacheprovider",
+                          str(probe)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, (run.stdout + run.stderr)[-2000:]
+    code = "import sys; sys.exit(0 if 'torch' not in sys.modules else 3)"
+    plain = subprocess.run([sys.executable, "-c", code], env=env, timeout=60)
+    assert plain.returncode == 0  # no flag: sitecustomize blocks nothing
