@@ -125,3 +125,27 @@ def test_the_second_draw_is_the_stored_one():
     assert f"{max(abs(x) for x in row['j3_rmse_steady_rel']):.2%}" == "0.15%"
     assert ("A4 leaves the floors on 117 of 300, and 1e-4 N·m on joint 3 counts as harm on 20\n"
             "  of them, 17% [11%, 25%], again all on joints 1–2 (A4 there at most 1.8e-5 rad)") in DOC
+
+
+@pytest.mark.parametrize("key, opened, harming, changed", [
+    ("test_inputs", 4, ["0.0003", "0.003", "0.03"], 4),
+    ("fresh_inputs", 5, ["0.0001", "0.003", "0.01", "0.03"], 4),
+])
+def test_the_inputs_on_the_bars_own_episodes_are_the_stored_ones(key, opened, harming, changed):
+    stored = STORED[key]
+    assert len(stored["gate_open"]) == opened and len(stored["torques"]) == 8
+    harmed = {label.split()[1]: len(row["harmed"]) for label, row in stored["summary"].items()}
+    assert sorted(k for k, v in harmed.items() if v) == sorted(harming)
+    assert set(harmed.values()) <= {0, 1}  # one episode each
+    assert {len(row["changed"]) for row in stored["summary"].values()} == {changed}
+    rate = sum(harmed.values()) / (8 * changed)
+    clean = (1 - sum(1 for v in harmed.values() if v) / 8) ** 5
+    if key == "test_inputs":
+        assert f"{rate:.0%}" == "9%" and f"{clean:.0%}" == "10%"
+        assert "(3e-4, 3e-3 and 3e-2 N·m; 1e-3 and 1e-2 do not)" in DOC
+        assert "(5/8)⁵ ≈ 10%" in DOC
+    else:
+        assert rate == 4 / 32
+        assert f"{clean:.0%}" == "3%" and "(4/8)⁵ ≈ 3%" in DOC
+        assert "(1e-4, 3e-3,\n1e-2 and 3e-2 N·m)" in DOC
+    assert "3 and 4 of the 32 changed-episode runs (9% and 12.5%)" in DOC
