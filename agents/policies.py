@@ -134,9 +134,6 @@ class ExactAdam(torch.optim.Adam):
                 continue
             grads = [p.grad for p in params]
             states = [state[p] for p in params]
-            steps = [st["step"] for st in states]
-            exp_avgs = [st["exp_avg"] for st in states]
-            exp_avg_sqs = [st["exp_avg_sq"] for st in states]
             flat = self._flat_state(params, grads, states)
             if flat is not None:
                 # Every tensor at the same step (PPO's case): Adam's operations once each
@@ -159,6 +156,10 @@ class ExactAdam(torch.optim.Adam):
                 w.addcdiv_(m, denom, value=-(lr / (1 - beta1**count)))
                 torch._foreach_copy_(params, w_views)
                 continue
+            # The per-tensor path (the one-buffer step above needs none of these lists).
+            steps = [st["step"] for st in states]
+            exp_avgs = [st["exp_avg"] for st in states]
+            exp_avg_sqs = [st["exp_avg_sq"] for st in states]
             torch._foreach_add_(steps, 1)
             counts = torch.stack(steps).tolist()  # each step_t.item()
             # Adam's per-tensor operations, each as one call over all tensors (on the CPU
