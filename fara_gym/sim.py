@@ -84,6 +84,12 @@ _Q, _QD = itemgetter(0), itemgetter(1)  # q, q̇ of one joint's getJointStates e
 ARM_SPACING = 3.0  # m between the bases of the arms of one world (reach ≈ 0.7 m)
 
 
+def _mount(i: int) -> tuple[float, float]:
+    """(x, y) [m] of arm ``i``'s base in its world: a grid of 16 columns ``ARM_SPACING``
+    apart (one place for both layouts: a lone-arm body and a combined file's mount)."""
+    return ARM_SPACING * (i % 16), ARM_SPACING * (i // 16)
+
+
 _KEPT_URDF: dict[tuple, str] = {}  # the files of _kept_urdf_file, per distinct arm
 _KEPT_DIR: list = []  # [pid, folder] of this process's kept files
 
@@ -163,6 +169,7 @@ def _arm_text(params: ArmParameters | None) -> str:
 
 
 _NAMED = re.compile(r'(<(?:link|joint|parent|child)\s+(?:name|link)=")(\w+)(")')
+_MATERIAL = re.compile(r'<material name="(\w+)">\s*<color[^>]*/>\s*</material>')
 
 
 def _combined_text(params: list[ArmParameters | None], first: int = 0) -> str:
@@ -176,11 +183,11 @@ def _combined_text(params: list[ArmParameters | None], first: int = 0) -> str:
         body = text[text.index("<robot"):]
         inner = body[body.index(">") + 1:body.rindex("</robot>")]
         # Materials are document-wide names: declared once, not per arm.
-        for m in re.finditer(r'<material name="(\w+)">\s*<color[^>]*/>\s*</material>', inner):
+        for m in _MATERIAL.finditer(inner):
             materials.setdefault(m.group(1), m.group(0))
-        inner = re.sub(r'<material name="\w+">\s*<color[^>]*/>\s*</material>', "", inner)
+        inner = _MATERIAL.sub("", inner)
         inner = _NAMED.sub(lambda m: f"{m.group(1)}{m.group(2)}_{i}{m.group(3)}", inner)
-        x, y = ARM_SPACING * (i % 16), ARM_SPACING * (i // 16)
+        x, y = _mount(i)
         arms.append(f'{inner}<joint name="mount_{i}" type="fixed"><parent link="world"/>'
                     f'<child link="base_{i}"/><origin xyz="{x!r} {y!r} 0"/></joint>')
     root = ('<link name="world"><inertial><origin xyz="0 0 0"/><mass value="1.0"/>'
@@ -245,7 +252,7 @@ def _load_arm(client: int, path: str, index: int = 0) -> int:
     slower per arm than spread out), and a fixed base's position does not enter PyBullet's
     joint-space dynamics (bit for bit the numbers of a lone arm at the origin, tested).
     Collision filtering is off, so arms never touch whatever their poses."""
-    base = [ARM_SPACING * (index % 16), ARM_SPACING * (index // 16), 0.0]
+    base = [*_mount(index), 0.0]
     body = pb.loadURDF(path, base, useFixedBase=True, flags=_LOAD_FLAGS,
                        physicsClientId=client)
     _make_torque_plant(client, body, list(range(N_JOINTS)))
