@@ -418,7 +418,7 @@ def post_step_kernel(new, state, k, ref, ref_start, p, prev_tau, obs, info, code
 def outcome_kernel(code, core_truncated, k, max_steps, info, core_obs, terminated, truncated,
                    reward, obs):  # pragma: no cover - compiled
     """The vector env's per-step outcome of the core's latest step, in one call:
-    ``FaraAT2VectorEnv._outcome`` and the copy of ``_observation`` (the numpy reference).
+    ``FaraAT2VectorEnv._outcome`` and a copy of the core's observation (the numpy reference).
 
     code (n,), core_truncated (n,), k (n,), info (n, INFO.size), core_obs (n, 19): the
     core's buffers; max_steps: the vector env's step limit (-1: none). Writes terminated

@@ -345,15 +345,6 @@ class FaraAT2VectorEnv(VectorEnv):
             infos["_" + key] = stepped
         infos["_time"] = self._all
 
-    def _observation(self, terminated: NDArray) -> NDArray:
-        """Every arm's observation (N, 19) after the core's latest step (a fresh array),
-        clipped as ``step`` clips it: the reference the compiled outcome is tested
-        against."""
-        obs = self._batch.obs.copy()
-        if terminated.any():
-            self._clip_terminated(obs, terminated)
-        return obs
-
     def _clip_terminated(self, obs: NDArray, terminated: NDArray) -> None:
         """As the single env: a run-away arm's last observation clipped (in ``obs``)."""
         obs[terminated] = np.clip(obs[terminated], self.observation_space.low[terminated],

@@ -195,7 +195,8 @@ def test_pre_step_kernel_of_a_batch_is_each_arm_alone_when_arms_share_their_step
 @pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
 @pytest.mark.parametrize("max_episode_steps", [None, 5])
 def test_outcome_kernel_matches_the_numpy_reference_on_every_branch(max_episode_steps):
-    # substep()'s compiled outcome against _outcome and _observation (the numpy path):
+    # substep()'s compiled outcome against _outcome and a copy of the core's observation
+    # (the numpy path):
     # arms that terminated (one NaN state among them: its clipped observation), hit the
     # episode length, the step limit, both, or none; byte for byte.
     venv = FaraAT2VectorEnv(num_envs=6, autoreset_mode="Disabled",
@@ -216,7 +217,9 @@ def test_outcome_kernel_matches_the_numpy_reference_on_every_branch(max_episode_
                                   batch.obs, *got)
     venv._clip_terminated(got[3], got[0])
     terminated, truncated, reward = venv._outcome()
-    ref = [terminated, truncated, reward, venv._observation(terminated)]
+    ref_obs = batch.obs.copy()
+    venv._clip_terminated(ref_obs, terminated)
+    ref = [terminated, truncated, reward, ref_obs]
     for a, b in zip(got, ref):
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
     limited = max_episode_steps is not None  # k >= 5 on arms 1, 3, 4
@@ -225,8 +228,9 @@ def test_outcome_kernel_matches_the_numpy_reference_on_every_branch(max_episode_
     batch.code[:] = 0
     obs, reward, term, trunc, _ = venv.substep(np.zeros((n, 3)))
     t2, tr2, r2 = venv._outcome()
+    assert not t2.any()  # so the core's observation is the step's, unclipped
     assert (obs.tobytes(), reward.tobytes(), term.tobytes(), trunc.tobytes()) == (
-        venv._observation(t2).tobytes(), r2.tobytes(), t2.tobytes(), tr2.tobytes())
+        batch.obs.tobytes(), r2.tobytes(), t2.tobytes(), tr2.tobytes())
     venv.close()
 
 
