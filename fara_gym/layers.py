@@ -229,27 +229,6 @@ THIRD_PARTY_INTERNALS = {
     ("agents.checkpoints", "_last_episode_starts"): "SB3 model: which envs start an episode",
     ("agents.checkpoints", "_last_original_obs"): "SB3 model: the unnormalised observation",
     ("agents.checkpoints", "_reset_seeds"): "SB3 VecEnv: forget the seeds of the first reset",
-    # torch's own optimisers run their multi-tensor steps with these; no public call
-    # applies an operation to a list of tensors in one go (agents.policies.ExactAdam,
-    # Adam's numbers bit for bit).
-    ("agents.policies", "_foreach_add_"): "torch: one in-place add over a list of tensors",
-    ("agents.policies", "_foreach_lerp_"): "torch: one in-place lerp over a list of tensors",
-    ("agents.policies", "_foreach_mul_"): "torch: one in-place multiply over a list of tensors",
-    ("agents.policies", "_foreach_addcmul_"): "torch: one in-place addcmul over a list of tensors",
-    ("agents.policies", "_foreach_sqrt"): "torch: one square root over a list of tensors",
-    ("agents.policies", "_foreach_div_"): "torch: one in-place divide over a list of tensors",
-    ("agents.policies", "_foreach_addcdiv_"): "torch: one in-place addcdiv over a list of tensors",
-    ("agents.policies", "_foreach_copy_"): "torch: one in-place copy over a list of tensors",
-    # ExactAdam skips Optimizer's profiling wrapper of step and zero_grad (a profiler
-    # record and the step hooks) only when nothing would see it; torch has no public
-    # query for a running profiler or for the registered optimizer step hooks.
-    ("agents.policies", "_C"): "torch: the C extension, home of the profiler's state",
-    ("agents.policies", "_autograd"): "torch._C: the autograd bindings (profiler state)",
-    ("agents.policies", "_profiler_enabled"): "torch: whether an autograd profiler runs",
-    ("agents.policies", "_global_optimizer_pre_hooks"): "torch: optimizer step pre hooks of all optimisers",
-    ("agents.policies", "_global_optimizer_post_hooks"): "torch: optimizer step post hooks of all optimisers",
-    ("agents.policies", "_optimizer_step_pre_hooks"): "torch optimiser: its own step pre hooks",
-    ("agents.policies", "_optimizer_step_post_hooks"): "torch optimiser: its own step post hooks",
 }
 
 
