@@ -3,8 +3,9 @@
 ``ResidualVectorEnv`` is the agent's wrapper stack (``agents.wrappers.wrap_agent_env``:
 ``ResidualAction``/``TorqueAction``, ``RewardShaping``, ``ActionRepeat``,
 ``AgentObservation``) for a whole ``FaraAT2VectorEnv``: the same composition
-τ = τ_base + M(q)·(g·scale·a) (or τ = scale·a in pure mode), action repeat, reward terms
-and agent observation, but one base-controller ``predict`` for all N arms per physics step
+τ = τ_base + M(q)·(g·scale·a) (or τ = scale·a in pure mode), reward terms and agent
+observation (``agents.composition``, which that stack runs for one arm), the same action
+repeat, but one base-controller ``predict`` for all N arms per physics step
 (one per group of arms that share a nominal model), and one vector-env step. Arm i gives
 bit for bit what that stack over a single env gives with the same seed, options and agent
 actions (tested). Over a vector env whose arms draw a new episode at each reset
@@ -21,6 +22,7 @@ Stable-Baselines3 ``VecEnv``.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
 import gymnasium as gym
@@ -28,28 +30,14 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from numpy.typing import ArrayLike, NDArray
 
-from agents.config import ResidualConfig
-from agents.wrappers import FEATURE_DIMS, LOG_ERROR_FLOOR
-from agents.residual_kernels import gate_kernel, shaping_kernel, torque_kernel
-from fara_gym.kernels import INFO, backend
+from agents.composition import (FEATURE_DIMS, Composition, action_penalty, agent_features, log_error,
+                                map_residual, shaping_kernel)
+from agents.config import MODES, ResidualConfig
+from fara_gym.kernels import INFO
 from fara_gym.spaces import OBS
+from fara_gym.validation import check_choice
 
 _ERROR, _TORQUE = INFO.slice("tracking_error"), INFO.slice("applied_torque")
-
-
-def agent_features_batch(obs: NDArray, base_torque: NDArray, scale: NDArray,
-                         features: str = "full") -> NDArray:
-    """The agent's observations (n, 20) float32 (``"no_time"``: (n, 18)) from the env's
-    (n, 19) and base torques (n, 3): ``agents.wrappers.agent_features`` row by row (tested
-    equal)."""
-    e = obs[:, OBS.q] - obs[:, OBS.q_ref]
-    ed = obs[:, OBS.qd] - obs[:, OBS.qd_ref]
-    log_e = np.sign(e) * np.log10(1.0 + np.abs(e) / LOG_ERROR_FLOOR) / 8.0
-    parts = [100.0 * e, log_e, 10.0 * ed, obs[:, OBS.q], obs[:, OBS.qd], base_torque / scale]
-    if features == "full":
-        t = obs[:, OBS.time]
-        parts += [np.sin(t), np.cos(t)]
-    return np.concatenate(parts, axis=1).astype(np.float32)
 
 
 def _model_key(model: Any) -> tuple:
@@ -74,14 +62,31 @@ def unbatched_reason(config: ResidualConfig) -> str | None:
     return None
 
 
+@dataclass
+class _AgentStep:
+    """The running sums and records of one agent step (``action_repeat`` physics steps)."""
+
+    a: NDArray  # (n, 3) the clipped agent actions
+    penalty: NDArray  # (n,) −w Σa²
+    live: NDArray  # (n,) arms still in their episode
+    total: NDArray  # (n,) summed rewards
+    terminated: NDArray
+    truncated: NDArray
+    errors: NDArray  # (repeat, n, 3), NaN after an arm's end
+    torques: NDArray
+    ended: NDArray  # (n,) the arms that ended at this physics step
+    all_live: bool = True  # live.all(), kept as a flag: it only changes when an arm ends
+    info: dict | None = None
+    early_ends: list = field(default_factory=list)  # (arms, info) of ends before the last step
+
+
 class ResidualVectorEnv(VectorEnv):
-    """The agent's view of N arms; arguments as ``ControllerActionWrapper``'s.
+    """The agent's view of N arms (``agents.wrappers.wrap_agent_env``'s stack, batched).
 
     Args:
         venv: a ``FaraAT2VectorEnv`` (its autoreset mode must be ``DISABLED``: this env
             decides when an arm is reset).
-        mode, action_repeat, scale, gate_error, action_penalty, log_error_weight,
-        hide_residual, residual_space: as ``agents.wrappers.ControllerActionWrapper``.
+        mode: "residual" or "pure"; config: the ``ResidualConfig`` (default options).
         base_factory: builds the base controller from an object with ``nominal_model``,
             ``dt`` and ``torque_limit`` (e.g. ``AFxTSMC.from_env``); called once per
             group of arms that share a nominal model (when arms redraw their episodes:
@@ -94,41 +99,21 @@ class ResidualVectorEnv(VectorEnv):
     def __init__(self, venv: Any, mode: str = "residual", config: ResidualConfig | None = None,
                  base_factory: Callable[[Any], Any] | None = None) -> None:
         from controllers import METHODS
-        from fara_gym.validation import check_choice
-
-        from agents.config import MODES
 
         check_choice("mode", mode, MODES)
         config = config or ResidualConfig()
-        # Refused before the env is looked at: a batch must never drop an option silently.
-        used = [k for k, off in UNBATCHED_OPTIONS.items() if getattr(config, k) != off]
-        if used:
-            raise ValueError(f"ResidualVectorEnv does not implement {', '.join(used)}; use the "
-                             f"per-env wrappers (agents.envs.make_agent_env) for them")
         inner = venv.unwrapped
         if inner.autoreset_mode != AutoresetMode.DISABLED:
             raise ValueError("ResidualVectorEnv needs a FaraAT2VectorEnv with "
                              f"autoreset_mode=DISABLED, got {inner.autoreset_mode}")
-        base_factory = base_factory or METHODS[config.base].from_env
-        self.venv, self.inner = venv, inner
+        self.venv, self.inner, self.mode, self.config = venv, inner, mode, config
         self.num_envs = n = inner.num_envs
-        self.mode, self.action_repeat = mode, config.action_repeat
-        self.scale = config.scale_vector
-        self.gate_error, self.action_penalty = config.gate_error, config.action_penalty
-        self.log_error_weight, self.hide_residual = config.log_error_weight, config.hide_residual
-        self.termination_penalty = config.termination_penalty
-        self.residual_space = config.residual_space
-        # (3,) [rad]: a scalar is the same dead band on every joint (ResidualConfig's rule).
-        self.gate_floor = np.asarray(config.gate_floor, dtype=np.float64) * np.ones(3)
-        self.active_after_s, self.restoring_only = config.active_after_s, config.restoring_only
-        self.features = config.features
-        self._dt = float(inner.dt)
-        # Exact discretisation of dr/dt = (r_raw − r)/T, as agents.wrappers.ResidualAction.
-        self._filter_gain = (1.0 - np.exp(-self._dt / config.residual_filter_s)
-                             if config.residual_filter_s > 0 else 1.0)
+        self.action_repeat, self.scale = config.action_repeat, config.scale_vector
+        self.hide_residual, self.features = config.hide_residual, config.features
         # (n, 3): fixed, as the arms' observation bounds (FaraAT2VectorEnv's episode_options).
         self.torque_limit = np.stack([a.torque_limit for a in inner.arms])
-        self._base_factory = base_factory
+        self._composition = Composition(config, float(inner.dt), self.torque_limit)
+        self._base_factory = base_factory or METHODS[config.base].from_env
         # Arms whose nominal model can change at their resets (a new episode drawn per
         # reset): every base controller keeps a slot for every arm, so an arm changes
         # group at its reset without moving any controller state (_regroup).
@@ -136,25 +121,33 @@ class ResidualVectorEnv(VectorEnv):
         self._keys: list[tuple] | None = None
         self._by_key: dict[tuple, Any] = {}
         self._regroup()
+        dim = FEATURE_DIMS[self.features]
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n, 3), dtype=np.float32)
-        dim = FEATURE_DIMS[self.features]
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float32)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(n, dim), dtype=np.float32)
         self._obs = np.zeros((n, 19))
         self._base_tau = np.zeros((n, 3))
-        self._last_residual = np.zeros((n, 3))
         self._start = np.ones(n, dtype=bool)
         self._every = np.ones(n, dtype=bool)  # the write mask of a call for every arm
         self._every.flags.writeable = False
-        # Rows whose time is below this are zero (ResidualAction's active_after_s).
-        self._t_zero = self.active_after_s - 0.5 * self._dt
-        self._floor_on = bool(self.gate_floor.any())
-        self._compiled = backend() == "numba"
         self._no_hidden = np.empty((0, 19))  # shaping_kernel's unused output (typed as arrays)
         # The vector env itself (no wrapper of it to honour): its physics steps are taken
         # with FaraAT2VectorEnv.substep (the same step, its info built only when returned).
         self._direct = venv is inner and hasattr(inner, "substep")
+
+    @property
+    def _compiled(self) -> bool:
+        return self._composition.compiled
+
+    @_compiled.setter
+    def _compiled(self, value: bool) -> None:
+        self._composition.compiled = value
+
+    @property
+    def _last_residual(self) -> NDArray:
+        """(n, 3) the residual torques [N·m] applied at the last physics step."""
+        return self._composition.last
 
     def _regroup(self) -> None:
         """Arms that share a nominal model share one base controller (one predict per
@@ -200,7 +193,7 @@ class ResidualVectorEnv(VectorEnv):
                      hidden: NDArray | None = None) -> None:
         """One base-controller call per group for every arm; τ_base kept for ``write``
         (n,) (None: every arm). ``hidden``: the base controller's input already made from
-        ``obs`` (``agents.residual_kernels.shaping_kernel``), for no arm at an episode start.
+        ``obs`` (``agents.composition.shaping_kernel``), for no arm at an episode start.
 
         Every arm's controller slot advances once per call, so each call must be the one
         the single-env wrapper would make for each arm still in its episode. Arms whose
@@ -213,7 +206,7 @@ class ResidualVectorEnv(VectorEnv):
         if hidden is not None:
             obs = hidden
         elif self.hide_residual:
-            obs = self._hidden(obs)
+            obs = self._composition.hidden(obs, None if not self._start.any() else ~self._start)
         if write is None:
             write = self._every
         if self._one_group and write is self._every:
@@ -230,89 +223,21 @@ class ResidualVectorEnv(VectorEnv):
             self._base_tau[idx[w]] = action[w] * self.torque_limit[idx[w]]
         self._start[:] = False
 
-    def _hidden(self, obs: NDArray) -> NDArray:
-        """The base controller's input (a copy of ``obs`` (n, 19)): the applied torque less
-        the residual added to it, its own command (bit for bit when the residual is zero),
-        for the arms not at an episode start."""
-        obs = obs.copy()
-        if not self._start.any():  # the common case: every arm inside its episode
-            obs[:, OBS.torque] -= self._last_residual
-        else:
-            inside = ~self._start
-            obs[inside, OBS.torque] -= self._last_residual[inside]
-        return obs
-
-    def _shaped(self, reward: NDArray, tracking_error: NDArray, term: NDArray,
-                penalty: NDArray) -> NDArray:
-        """As RewardShaping: reward + (−w Σa²) + (−w' Σ log10(1 + |e|/1e-7)) + end, (n,)
-        from the env's reward (n,), tracking errors (n, 3) [rad], terminations (n,) and the
-        action penalty (n,)."""
-        log_term = -self.log_error_weight * (
-            np.log10(1.0 + np.abs(tracking_error) / LOG_ERROR_FLOOR).sum(axis=1))
-        end = np.where(term, -self.termination_penalty, 0.0)
-        return reward + penalty + log_term + end
-
-    def _gate(self, obs: NDArray, a: NDArray) -> tuple[NDArray, NDArray | None]:
-        """The raw residual scale·a gated, before the map (n, 3) [N·m], and the rows the
-        wrapper returns as exact zeros (n,) bool (None: no such row can occur): the numpy
-        reference of ``agents.residual_kernels.gate_kernel``."""
-        res = self.scale * a
-        zero = None
-        if self.active_after_s:
-            zero = obs[:, OBS.time.start] < self._t_zero
-        if self.restoring_only:
-            # Only the part that pushes each joint toward its reference (as ResidualAction).
-            res = np.where(res * (obs[:, OBS.q] - obs[:, OBS.q_ref]) > 0.0, 0.0, res)
-        if self.gate_error is not None:
-            e = np.abs(obs[:, OBS.q] - obs[:, OBS.q_ref])
-            if self._floor_on:
-                gate = np.clip((e - self.gate_floor) / self.gate_error, 0.0, 1.0)
-                closed = ~gate.any(axis=1)
-                zero = closed if zero is None else zero | closed
-                res = res * gate
-            else:
-                res = res * np.minimum(1.0, e / self.gate_error)
-        return res, zero
-
-    def _residual(self, obs: NDArray, a: NDArray) -> NDArray:
-        """The raw residual torques (n, 3) [N·m]: ``ResidualAction.residual`` row by row.
-        Rows that the wrapper returns as exact zeros (before ``active_after_s``; a closed
-        dead-band gate on every joint) are exact zeros here too, whatever the map rounds to."""
-        res, zero = self._gate(obs, a)
-        if zero is not None:
-            if zero.all():
-                return np.zeros_like(res)  # nothing to map (the shipped design's first 1.5 s)
-            if not zero.any():
-                zero = None
-        res = self._map(obs, res, zero)
-        if zero is not None:
-            res[zero] = 0.0
-        return res
-
     def _map(self, obs: NDArray, res: NDArray, zero: NDArray | None) -> NDArray:
-        """``res`` (n, 3) mapped through each arm's nominal mass matrix (the
-        ``residual_space``), for the rows not in ``zero`` (None: every row; the others
-        are 0). Stays numpy (cos, sin and the 3×3 inverse: numpy's SIMD and LAPACK)."""
-        if self.residual_space == "torque":
+        """``res`` (n, 3) mapped through each arm's nominal mass matrix (``map_residual``),
+        for the rows not in ``zero`` (None: every row; the others are left to the caller)."""
+        space = self.config.residual_space
+        if space == "torque":
             return res
-        if self._one_group and zero is None:
-            # Every arm mapped by the one nominal model: whole arrays, no gather or scatter
-            # (row by row the same operations as the loop below).
-            w_nom = self._group_models[0].mass_matrix(obs[:, OBS.q])
-            if self.residual_space == "decoupled":
-                res = res * np.diagonal(np.linalg.inv(w_nom), axis1=-2, axis2=-1)
-            return (w_nom @ res[..., None])[..., 0]
+        if self._one_group and zero is None:  # whole arrays, no gather or scatter
+            return map_residual(space, self._group_models[0], obs[:, OBS.q], res)
         out = np.zeros_like(res)
         for idx, model in zip(self._groups, self._group_models):  # Ŵ of each group's arms
             if zero is not None:
-                idx = idx[~zero[idx]]  # the rows set to 0 by the caller are not mapped
+                idx = idx[~zero[idx]]
                 if idx.size == 0:
                     continue
-            w_nom = model.mass_matrix(obs[idx][:, OBS.q])
-            r = res[idx]
-            if self.residual_space == "decoupled":
-                r = r * np.diagonal(np.linalg.inv(w_nom), axis1=-2, axis2=-1)
-            out[idx] = (w_nom @ r[..., None])[..., 0]
+            out[idx] = map_residual(space, model, obs[idx][:, OBS.q], res[idx])
         return out
 
     # ------------------------------------------------------------------ gym API
@@ -326,120 +251,107 @@ class ResidualVectorEnv(VectorEnv):
         self._start[:] = True
         self._last_residual[:] = 0.0
         self._base_torque(self._obs)
-        return agent_features_batch(self._obs, self._base_tau, self.scale, self.features), info
+        return agent_features(self._obs, self._base_tau, self.scale, self.features), info
 
     def step(self, actions: ArrayLike):
+        run = self._begin(actions)
+        obs = self._obs.copy()
+        for j in range(self.action_repeat):
+            new_obs, reward, term, trunc, run.info, error, applied = self._physics(self._env_action(obs, run))
+            obs, hidden, any_ended = self._record(run, j, obs, new_obs, reward, term, trunc, error, applied)
+            if any_ended:
+                run.terminated |= run.ended & term
+                run.truncated |= run.ended & trunc
+                run.live &= ~run.ended
+                run.all_live = False
+            last = j == self.action_repeat - 1 or (any_ended and not run.live.any())
+            if run.info is None and (any_ended or last):
+                run.info = self.inner.substep_info(term)
+            if last:
+                break
+            if any_ended:
+                run.early_ends.append((run.ended, run.info))
+                run.ended = np.empty(self.num_envs, dtype=bool)  # the one kept is not written again
+            self._base_torque(obs, None if run.all_live else run.live,
+                              hidden if run.all_live and not self._start.any() else None)
+        return self._finish(run, obs)
+
+    def _begin(self, actions: ArrayLike) -> _AgentStep:
+        """The agent step's records, from the agents' actions (n, 3) clipped to [-1, 1]."""
         n, repeat = self.num_envs, self.action_repeat
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != (n, 3) or not np.all(np.isfinite(a)):
             raise ValueError(f"actions must be a finite array of shape ({n}, 3), got {actions!r}")
         a = np.clip(a, -1.0, 1.0)
-        live = np.ones(n, dtype=bool)
-        all_live = True  # live.all(), kept as a flag: it only changes when an arm ends
-        total = np.zeros(n)
-        terminated = np.zeros(n, dtype=bool)
-        truncated = np.zeros(n, dtype=bool)
-        errors = np.full((repeat, n, 3), np.nan)
-        torques = np.full((repeat, n, 3), np.nan)
-        # −w Σa² per physics step, as the single wrapper's float(a @ a) (a dot of 3 terms).
-        shaping = bool(self.action_penalty or self.log_error_weight or self.termination_penalty)
-        penalty = -self.action_penalty * (a[:, None, :] @ a[:, :, None])[:, 0, 0]
-        obs = self._obs.copy()
-        early_ends: list[tuple[NDArray, dict[str, Any]]] = []  # arms that ended before the last substep
-        info: dict[str, Any] = {}
-        # The compiled copies of the arithmetic below (agents.residual_kernels), bit for
-        # bit the same: while every arm is live, and for the base controller's input only
-        # when one controller serves every arm.
-        fast = self._compiled
-        hide_fast = fast and self.mode == "residual" and self.hide_residual and self._one_group
-        ended = np.empty(n, dtype=bool)
-        for j in range(repeat):
-            if self.mode == "residual":
-                if fast:
-                    action = self._fast_action(obs, a, live, all_live)
-                else:
-                    res = self._residual(obs, a)
-                    if self._filter_gain != 1.0:  # the low-pass of ResidualAction, from its last value
-                        res = self._last_residual + self._filter_gain * (res - self._last_residual)
-                    if all_live:
-                        self._last_residual[:] = res
-                    else:
-                        self._last_residual[live] = res[live]
-                    action = (self._base_tau + res) / self.torque_limit
+        return _AgentStep(a=a, penalty=action_penalty(a, self.config.action_penalty),
+                          live=np.ones(n, dtype=bool), total=np.zeros(n),
+                          terminated=np.zeros(n, dtype=bool), truncated=np.zeros(n, dtype=bool),
+                          errors=np.full((repeat, n, 3), np.nan), torques=np.full((repeat, n, 3), np.nan),
+                          ended=np.empty(n, dtype=bool))
+
+    def _env_action(self, obs: NDArray, run: _AgentStep) -> NDArray:
+        """The env's normalised actions (n, 3) of this physics step."""
+        if self.mode != "residual":
+            return (self.scale * run.a) / self.torque_limit
+        return self._composition.action(obs, run.a, self._base_tau, run.live, run.all_live, self._map)
+
+    def _physics(self, action: NDArray) -> tuple:
+        """One physics step of every arm: (obs, reward, terminated, truncated, info, tracking
+        errors, applied torques). The vector env itself steps without building the info
+        dict of every step (None: read from its core's columns, built only when returned)."""
+        if self._direct:
+            new_obs, reward, term, trunc, core = self.inner.substep(action)
+            return new_obs, reward, term, trunc, None, core[:, _ERROR], core[:, _TORQUE]
+        new_obs, reward, term, trunc, info = self.venv.step(action)
+        return new_obs, reward, term, trunc, info, info["tracking_error"], info["applied_torque"]
+
+    def _record(self, run: _AgentStep, j: int, obs: NDArray, new_obs: NDArray, reward: NDArray,
+                term: NDArray, trunc: NDArray, error: NDArray, applied: NDArray):
+        """One physics step added to the agent step's sums and records; returns the
+        observations, the base controller's input made on the way (or None) and whether
+        some arm ended."""
+        composition, hidden = self._composition, None
+        if composition.compiled and run.all_live:
+            p = composition.p
+            hide = self.mode == "residual" and self.hide_residual and self._one_group
+            hidden = np.empty_like(new_obs) if hide else self._no_hidden
+            any_ended = shaping_kernel(reward, log_error(error) if p.shaping else error, term, trunc,
+                                       run.penalty, composition.struct, run.total, error, applied,
+                                       run.errors[j], run.torques[j], new_obs, composition.last, hide,
+                                       hidden, run.ended)
+            hidden = hidden if hide else None
+        else:
+            reward = composition.reward(reward, error, term, run.penalty)
+            run.ended = term | trunc
+            if run.all_live:  # the common case: whole rows, no masks
+                run.total += reward
+                run.errors[j], run.torques[j] = error, applied
             else:
-                action = (self.scale * a) / self.torque_limit
-            if self._direct:
-                # The vector env's own step, without the info dict of every substep: the
-                # core's info columns are read here, and the dict is built only for the
-                # substeps whose info is returned (an arm's last one).
-                new_obs, reward, term, trunc, core = self.inner.substep(action)
-                tracking_error, applied = core[:, _ERROR], core[:, _TORQUE]
-                info = None
-            else:
-                new_obs, reward, term, trunc, info = self.venv.step(action)
-                tracking_error, applied = info["tracking_error"], info["applied_torque"]
-            hidden = None
-            if fast and all_live:
-                # as RewardShaping: reward + (−w Σa²) + (−w' Σ log10(1 + |e|/1e-7)) + end
-                logs = (np.log10(1.0 + np.abs(tracking_error) / LOG_ERROR_FLOOR) if shaping
-                        else tracking_error)  # not read unshaped
-                hidden = np.empty_like(new_obs) if hide_fast else self._no_hidden
-                any_ended = shaping_kernel(
-                    reward, logs, term, trunc, shaping, self.log_error_weight, penalty,
-                    self.termination_penalty, total, tracking_error, applied, errors[j],
-                    torques[j], new_obs, self._last_residual, hide_fast, hidden, ended)
-                if not hide_fast:
-                    hidden = None
-                if self._direct:
-                    obs = new_obs  # a fresh array of the vector env's, no one else's
-                else:
-                    obs[:] = new_obs
-            else:
-                if shaping:
-                    reward = self._shaped(reward, tracking_error, term, penalty)
-                ended = term | trunc
-                if all_live:  # the common case: whole rows, no masks
-                    total += reward
-                    errors[j] = tracking_error
-                    torques[j] = applied
-                    if self._direct:
-                        obs = new_obs  # a fresh array of the vector env's, no one else's
-                    else:
-                        obs[:] = new_obs
-                else:
-                    total[live] += reward[live]
-                    errors[j, live] = tracking_error[live]
-                    torques[j, live] = applied[live]
-                    obs[live] = new_obs[live]
-                    ended &= live
-                any_ended = ended.any()
-            if any_ended:
-                terminated |= ended & term
-                truncated |= ended & trunc
-                live &= ~ended
-                all_live = False
-            last = j == repeat - 1 or (any_ended and not live.any())
-            if info is None and (any_ended or last):
-                info = self.inner.substep_info(term)
-            if last:
-                break
-            if any_ended:
-                early_ends.append((ended, info))
-                ended = np.empty(n, dtype=bool)  # the one kept above is not written again
-            self._base_torque(obs, None if all_live else live,
-                              hidden if all_live and not self._start.any() else None)
-        # Each arm's info of its last substep: the final substep's, patched for the arms
-        # that ended before it.
-        last_info = {k: v for k, v in info.items() if not k.startswith("_")}
-        for arms, earlier in early_ends:
+                live = run.live
+                run.total[live] += reward[live]
+                run.errors[j, live], run.torques[j, live] = error[live], applied[live]
+                obs[live] = new_obs[live]
+                run.ended &= live
+                return obs, None, bool(run.ended.any())
+            any_ended = bool(run.ended.any())
+        if self._direct:
+            return new_obs, hidden, any_ended  # a fresh array of the vector env's, no one else's
+        obs[:] = new_obs
+        return obs, hidden, any_ended
+
+    def _finish(self, run: _AgentStep, obs: NDArray):
+        """The agent step's returns: each arm's info of its last physics step, the ended
+        arms reset (their last observation and info in ``final_obs``/``final_info``)."""
+        last_info = {k: v for k, v in run.info.items() if not k.startswith("_")}
+        for arms, earlier in run.early_ends:
             for key in last_info:
                 last_info[key][arms] = earlier[key][arms]
-        done = terminated | truncated
-        last_info["substeps"] = {"tracking_error": errors, "applied_torque": torques}
+        done = run.terminated | run.truncated
+        last_info["substeps"] = {"tracking_error": run.errors, "applied_torque": run.torques}
         if done.any():
             # The episode's last agent observation, with the base torque of its last substep.
-            final = agent_features_batch(obs[done], self._base_tau[done], self.scale, self.features)
-            final_obs = np.full(n, None, dtype=object)
+            final = agent_features(obs[done], self._base_tau[done], self.scale, self.features)
+            final_obs = np.full(self.num_envs, None, dtype=object)
             for row, i in enumerate(np.flatnonzero(done)):
                 final_obs[i] = final[row]
             final_info = dict(last_info)
@@ -455,26 +367,8 @@ class ResidualVectorEnv(VectorEnv):
         # the new episode for the arms just reset: one call per group for all. Every arm
         # is now either live or just reset: its features are those of obs and τ_base.
         self._base_torque(obs)
-        features = agent_features_batch(obs, self._base_tau, self.scale, self.features)
-        return features, total, terminated, truncated, last_info
-
-    def _fast_action(self, obs: NDArray, a: NDArray, live: NDArray, all_live: bool) -> NDArray:
-        """The substep's normalised torques (n, 3) through the compiled copies (what the
-        numpy branch of ``step`` computes, bit for bit); updates the filter's memory."""
-        n = self.num_envs
-        res = np.empty((n, 3))
-        zero = np.empty(n, dtype=bool)
-        gate = self.gate_error is not None
-        count = gate_kernel(obs, a, self.scale, bool(self.active_after_s), self._t_zero,
-                            self.restoring_only, gate, self.gate_error if gate else 1.0,
-                            self.gate_floor, self._floor_on, res, zero)
-        if count < n:  # some rows to map (all zero: nothing to map, as _residual)
-            res = self._map(obs, res, zero if count else None)
-        action = np.empty((n, 3))
-        torque_kernel(res, zero, count > 0, self._filter_gain != 1.0, self._filter_gain,
-                      self._last_residual, live, all_live, self._base_tau, self.torque_limit,
-                      action)
-        return action
+        features = agent_features(obs, self._base_tau, self.scale, self.features)
+        return features, run.total, run.terminated, run.truncated, last_info
 
     def close_extras(self, **kwargs: Any) -> None:
         self.venv.close()

@@ -18,7 +18,8 @@
    (18,) without the two time features, so a policy cannot key on the episode clock (the
    paper's disturbance and reference are functions of time).
 
-Every wrapper records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``,
+The arithmetic of 1, 2 and 4 is ``agents.composition``'s, run for a batch of one arm (as
+``agents.vector_residual`` runs it for N). Every wrapper records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``,
 plain values only), so ``env.spec`` recreates the stack and Gymnasium's ``check_env`` runs
 on it. The base controller's state lives in ``ResidualAction``, one slot (this env), and
 restarts with the episode.
@@ -33,26 +34,16 @@ import numpy as np
 from gymnasium.utils import RecordConstructorArgs
 from numpy.typing import ArrayLike, NDArray
 
-from agents.config import MODES, RESIDUAL_SPACES, ResidualConfig
+from agents.composition import (FEATURE_DIMS, LOG_ERROR_FLOOR, OBS_DIM_AGENT, Composition, action_penalty,
+                                agent_features, log_error, log_term, map_residual, residual_params,
+                                shaped_reward)
+from agents.config import MODES, ResidualConfig
 from fara_gym.spaces import OBS, torque_to_action
-from fara_gym.validation import check_bool, check_choice, check_int, check_number
+from fara_gym.validation import check_choice, check_int
 
-OBS_DIM_AGENT = 20
-FEATURE_DIMS = {"full": 20, "no_time": 18}  # feature set -> observation length
-LOG_ERROR_FLOOR = 1e-7  # rad: the log feature is linear below, logarithmic above
-
-
-def agent_features(obs: NDArray, base_torque: NDArray, scale: NDArray, features: str = "full") -> NDArray:
-    """The agent's observation (20,) float32 (``"no_time"``: (18,)) from the env's (19,) and
-    the base torque (3,) [N·m]."""
-    e = obs[OBS.q] - obs[OBS.q_ref]
-    ed = obs[OBS.qd] - obs[OBS.qd_ref]
-    t = obs[OBS.time][0]
-    log_e = np.sign(e) * np.log10(1.0 + np.abs(e) / LOG_ERROR_FLOOR) / 8.0
-    parts = [100.0 * e, log_e, 10.0 * ed, obs[OBS.q], obs[OBS.qd], base_torque / scale]
-    if features == "full":
-        parts.append([np.sin(t), np.cos(t)])
-    return np.concatenate(parts).astype(np.float32)
+__all__ = ["FEATURE_DIMS", "LOG_ERROR_FLOOR", "OBS_DIM_AGENT", "ActionRepeat", "AgentObservation",
+           "ResidualAction", "RewardShaping", "TorqueAction", "agent_features", "wrap_agent_env"]
+_ONE = np.ones(1, dtype=bool)
 
 
 def _agent_action(action: ArrayLike) -> NDArray:
@@ -147,87 +138,60 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
         gym.Wrapper.__init__(self, env)
         from controllers import METHODS
 
-        check_choice("base", base, METHODS)
-        check_choice("residual_space", residual_space, RESIDUAL_SPACES)
-        self.scale = _scale_vector(scale)
-        self.gate_error = None if gate_error is None else check_number("gate_error", gate_error, 0.0,
-                                                                       low_open=True)
-        self.hide_residual = check_bool("hide_residual", hide_residual)
-        self.residual_space = residual_space
-        # (3,) [rad]: a scalar is the same dead band on every joint (ResidualConfig's rule).
-        self.gate_floor = np.asarray(ResidualConfig(gate_floor=gate_floor, gate_error=gate_error).gate_floor,
-                                     dtype=np.float64) * np.ones(3)
-        self.active_after_s = check_number("active_after_s", active_after_s, 0.0)
-        self.residual_filter_s = check_number("residual_filter_s", residual_filter_s, 0.0)
-        self.restoring_only = check_bool("restoring_only", restoring_only)
-        # Exact discretisation of dr/dt = (r_raw − r)/T at the physics step.
-        self._filter_gain = (1.0 - np.exp(-env.unwrapped.dt / self.residual_filter_s)
-                             if self.residual_filter_s > 0 else 1.0)
+        self.config = ResidualConfig(base=base, scale=scale, gate_error=gate_error, hide_residual=hide_residual,
+                                     residual_space=residual_space, gate_floor=gate_floor,
+                                     active_after_s=active_after_s, residual_filter_s=residual_filter_s,
+                                     restoring_only=restoring_only)
         self.base = METHODS[base].from_env(env)
         self._nominal = env.unwrapped.nominal_model
         self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=np.float64)
+        self._composition = Composition(self.config, env.unwrapped.dt, self.torque_limit[None])
         self.action_space = _unit_box()
         self.base_torque = np.zeros(3)
         self._obs: NDArray | None = None
-        self._last_residual = np.zeros(3)
         self._start = True
 
+    @property
+    def _last_residual(self) -> NDArray:
+        """The residual torque (3,) [N·m] applied at the last physics step."""
+        return self._composition.last[0]
+
     def _base_torque(self, obs: NDArray) -> NDArray:
-        if self.hide_residual and not self._start:
-            # The applied torque less the residual added to it: the base controller's own
-            # command (bit for bit when the residual is zero).
-            obs = obs.copy()
-            obs[OBS.torque] -= self._last_residual
+        if self.config.hide_residual and not self._start:
+            # The base controller's own command (bit for bit when the residual is zero).
+            obs = self._composition.hidden(obs[None])[0]
         action, _ = self.base.predict(obs[None], episode_start=np.array([self._start]))
         self._start = False
         return action[0] * self.torque_limit
 
+    def _map(self, obs: NDArray, res: NDArray, zero: NDArray | None) -> NDArray:
+        return map_residual(self.config.residual_space, self._nominal, obs[:, OBS.q], res)
+
+    def residual(self, obs: NDArray, a: NDArray) -> NDArray:
+        """The residual torque (3,) [N·m] for observation ``obs`` and clipped action ``a``,
+        before the filter."""
+        res, _, count = self._composition.gated(obs[None], np.asarray(a, dtype=np.float64)[None])
+        return np.zeros(3) if count else self._map(obs[None], res, None)[0]
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self._obs, self._start = obs, True
-        self._last_residual = np.zeros(3)
+        self._composition.last[:] = 0.0
         self.base_torque = self._base_torque(obs)
         return obs, info
 
     def step(self, action: ArrayLike):
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        raw = self.residual(self._obs, _agent_action(action))
-        self._last_residual = (raw if self._filter_gain == 1.0 else
-                               self._last_residual + self._filter_gain * (raw - self._last_residual))
-        tau = self.base_torque + self._last_residual
-        obs, reward, terminated, truncated, info = self.env.step(torque_to_action(tau, self.torque_limit))
+        unit = self._composition.action(self._obs[None], _agent_action(action)[None], self.base_torque[None],
+                                        _ONE, True, self._map)
+        obs, reward, terminated, truncated, info = self.env.step(unit[0])
         self._obs = obs
         if not (terminated or truncated):
             # Computed now, for the observation the agent is about to see (its features
             # include it) and for the next step; not on a final observation.
             self.base_torque = self._base_torque(obs)
         return obs, reward, terminated, truncated, info
-
-    def residual(self, obs: NDArray, a: NDArray) -> NDArray:
-        """The residual torque (3,) [N·m] for observation ``obs`` and clipped action ``a``."""
-        if self.active_after_s and obs[OBS.time][0] < self.active_after_s - 0.5 * self.env.unwrapped.dt:
-            return np.zeros(3)
-        res = self.scale * a
-        if self.restoring_only:
-            # Only the part that pushes each joint toward its reference: a biased residual
-            # cannot drive a joint's error up and so open its own gate wider.
-            res = np.where(res * (obs[OBS.q] - obs[OBS.q_ref]) > 0.0, 0.0, res)
-        if self.gate_error is not None:
-            e = np.abs(obs[OBS.q] - obs[OBS.q_ref])
-            if self.gate_floor.any():
-                gate = np.clip((e - self.gate_floor) / self.gate_error, 0.0, 1.0)
-                if not gate.any():
-                    return np.zeros(3)  # exactly 0, whatever the mapping below would round to
-                res = res * gate
-            else:
-                res = res * np.minimum(1.0, e / self.gate_error)
-        if self.residual_space == "acceleration":
-            res = self._nominal.mass_matrix(obs[OBS.q]) @ res
-        elif self.residual_space == "decoupled":
-            w_nom = self._nominal.mass_matrix(obs[OBS.q])
-            res = w_nom @ (res * np.diag(np.linalg.inv(w_nom)))
-        return res
 
 
 class RewardShaping(gym.Wrapper, RecordConstructorArgs):
@@ -244,21 +208,20 @@ class RewardShaping(gym.Wrapper, RecordConstructorArgs):
         RecordConstructorArgs.__init__(self, action_penalty=action_penalty, log_error_weight=log_error_weight,
                                        termination_penalty=termination_penalty)
         gym.Wrapper.__init__(self, env)
-        self.action_penalty = check_number("action_penalty", action_penalty, 0.0)
-        self.log_error_weight = check_number("log_error_weight", log_error_weight, 0.0)
-        # The env's rewards are all ≤ 0, so without it an agent that tracks badly earns more
-        # by leaving the workspace early; pure RL needs it.
-        self.termination_penalty = check_number("termination_penalty", termination_penalty, 0.0)
+        config = ResidualConfig(action_penalty=action_penalty, log_error_weight=log_error_weight,
+                                termination_penalty=termination_penalty)
+        self.action_penalty = config.action_penalty
+        self._params = residual_params(config, env.unwrapped.dt)
 
     def step(self, action: ArrayLike):
         a = _agent_action(action)
         obs, reward, terminated, truncated, info = self.env.step(action)
-        penalty = -self.action_penalty * float(a @ a)
-        log_term = -self.log_error_weight * float(
-            np.sum(np.log10(1.0 + np.abs(info["tracking_error"]) / LOG_ERROR_FLOOR)))
-        info = dict(info, reward_action_penalty=penalty, reward_log_error=log_term)
-        end = -self.termination_penalty if terminated else 0.0
-        return obs, reward + penalty + log_term + end, terminated, truncated, info
+        penalty = float(action_penalty(a[None], self.action_penalty)[0])
+        logs = log_error(info["tracking_error"])
+        log_part = float(log_term(logs[0], logs[1], logs[2], self._params))
+        info = dict(info, reward_action_penalty=penalty, reward_log_error=log_part)
+        return obs, shaped_reward(reward, penalty, logs[0], logs[1], logs[2], terminated, self._params), \
+            terminated, truncated, info
 
 
 class ActionRepeat(gym.Wrapper, RecordConstructorArgs):

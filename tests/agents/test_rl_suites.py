@@ -240,8 +240,9 @@ def test_restoring_only_keeps_just_the_residual_that_pushes_toward_the_reference
     # −10 N·m restore; with sign −1 only joint 1's +10 N·m does.
     expected = np.array([0.0, 10.0, -10.0]) if sign > 0 else np.array([10.0, 0.0, 0.0])
     np.testing.assert_array_equal(_ra(env).residual(obs, a), expected)
-    _ra(env).restoring_only = False
-    np.testing.assert_array_equal(_ra(env).residual(obs, a), 10.0 * a)
+    plain = ControllerActionWrapper(FaraAT2Env(), scale=10.0, residual_space="torque")
+    np.testing.assert_array_equal(_ra(plain).residual(obs, a), 10.0 * a)
+    plain.close()
     env.close()
     # The batched stack implements it too (tests/agents/test_vector_residual.py, bit for bit).
     from agents.vector_residual import unbatched_reason

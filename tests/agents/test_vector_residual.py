@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from agents.config import ResidualConfig
-from agents.vector_residual import ResidualVectorEnv, agent_features_batch
+from agents.vector_residual import ResidualVectorEnv
 from agents.wrappers import agent_features, wrap_agent_env
 from fara_gym.env import FaraAT2Env
 from fara_gym.kernels import HAVE_NUMBA, backend
@@ -32,8 +32,8 @@ def _batched(mode, wrapper, steps, actions, options=OPTIONS, compiled=True):
                                               autoreset_mode="Disabled"),
                              mode=mode, config=ResidualConfig(**wrapper))
     assert venv._one_group is (options is ONE_GROUP)
-    # The compiled copies of the substep arithmetic (agents.residual_kernels, the default
-    # with numba) or the numpy code they copy: both must be the per-env wrappers.
+    # The compiled loops of the substep arithmetic (agents.composition, the default
+    # with numba) or the same functions on whole arrays: both must be the per-env wrappers.
     assert venv._compiled is (backend() == "numba")
     venv._compiled = compiled and HAVE_NUMBA
     obs, _ = venv.reset(seed=3)
@@ -141,13 +141,13 @@ def _compare_with_single_envs(mode, wrapper, arms=OPTIONS, compiled=True):
         np.testing.assert_array_equal(np.array(batch["reward"])[:, i], np.array(rewards))
 
 
-def test_agent_features_batch_is_agent_features_row_by_row():
+def test_agent_features_of_a_batch_are_those_of_each_row():
     rng = np.random.default_rng(1)
     obs = rng.normal(0, 1, size=(50, 19))
     obs[:, 18] = rng.uniform(0, 30, size=50)
     tau = rng.normal(0, 100, size=(50, 3))
     scale = np.array([10.0, 20.0, 30.0])
-    batch = agent_features_batch(obs, tau, scale)
+    batch = agent_features(obs, tau, scale)
     for i in range(50):
         np.testing.assert_array_equal(batch[i], agent_features(obs[i], tau[i], scale))
 
@@ -330,10 +330,10 @@ def test_residual_options_train_on_the_batched_path(option, value):
         assert isinstance(venv, SB3VecEnv) and not said, said
         stack = venv.venv  # the ResidualVectorEnv under the adapter
         if option == "residual_filter_s":
-            assert stack._filter_gain == 1.0 - np.exp(-1e-3 / value)
+            assert stack._composition.p.gain == 1.0 - np.exp(-1e-3 / value)
         elif option == "features":
             assert venv.observation_space.shape == (18,)
         else:
-            assert np.all(np.asarray(getattr(stack, option)) == value)
+            assert np.all(np.asarray(getattr(stack.config, option)) == value)
     finally:
         venv.close()
