@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from fara_gym.validation import (check_bool, check_choice, check_int, check_keys, check_length,
-                                 check_number, check_seed, check_vector3, is_number)
+                                 check_number, check_vector3, is_number)
 
 # Each mode is one registered env id; the id is the Zoo's top-level YAML key.
 MODES: dict[str, str] = {"residual": "FaraAT2Residual-v0", "pure": "FaraAT2Pure-v0"}
@@ -226,12 +226,16 @@ def check_hyperparams(hp: dict) -> dict:
     return hp
 
 
-@dataclass
+@dataclass(frozen=True)
 class TrainConfig:
-    """One block of an RL-Zoo hyperparameter file, resolved and validated.
+    """One block of an RL-Zoo hyperparameter file, resolved and validated once.
 
     The Zoo's keys are fields; every other key is an argument of the algorithm's
     constructor (``algo_kwargs``), checked against its signature and its default's type.
+    Built once at the entry (``agents.train.load_hyperparams``) and handed down: its
+    ``env_kwargs`` resolved into ``scenario``, ``residual`` (the wrappers'
+    ``ResidualConfig``) and ``env_options`` (``FaraAT2-v0`` options), which the layers
+    below take as they are.
     """
 
     algo: str
@@ -245,6 +249,9 @@ class TrainConfig:
     noise_type: str | None = None
     noise_std: float = 0.1
     algo_kwargs: dict = field(default_factory=dict)
+    scenario: str | None = field(init=False, compare=False)
+    residual: ResidualConfig = field(init=False, compare=False)
+    env_options: dict = field(init=False, compare=False)
 
     ZOO_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "env_kwargs", "env_wrapper",
                 "noise_type", "noise_std")
@@ -270,13 +277,14 @@ class TrainConfig:
         if self.noise_type is not None:
             check_choice("noise_type", self.noise_type, NOISE_TYPES)
         check_number("noise_std", self.noise_std, 0.0)
-        self.split_env_kwargs()  # validates the wrapper and env keys
+        for name, value in zip(("scenario", "residual", "env_options"), split_env_kwargs(self.env_kwargs, self.mode)):
+            object.__setattr__(self, name, value)
         self._check_algo_kwargs()
 
     def split_env_kwargs(self) -> tuple[str | None, ResidualConfig, dict[str, Any]]:
-        """``env_kwargs`` as (scenario, wrapper config, ``FaraAT2-v0`` options):
-        ``split_env_kwargs`` of this block's mode."""
-        return split_env_kwargs(self.env_kwargs, self.mode)
+        """``env_kwargs`` as (scenario, wrapper config, ``FaraAT2-v0`` options), as
+        resolved at construction (``split_env_kwargs`` of this block's mode)."""
+        return self.scenario, self.residual, self.env_options
 
     def _check_algo_kwargs(self) -> None:
         for key, value in self.algo_kwargs.items():  # ranges first: no SB3 needed for them

@@ -19,7 +19,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from agents.config import split_env_kwargs
+from agents.config import ResidualConfig, split_env_kwargs
 from agents.scenarios import scenario_kwargs
 from agents.suites import SampledEpisodeEnv, is_suite_scenario
 from agents.wrappers import wrap_agent_env
@@ -28,18 +28,24 @@ DEFAULT_EPISODE_S = 30.0
 
 
 def make_agent_env(mode: str, **env_kwargs: Any) -> gym.Env:
-    """The wrapped env of ``mode`` ("residual" or "pure"); see the module docstring."""
+    """The wrapped env of ``mode`` ("residual" or "pure"); see the module docstring. The
+    keyword arguments are checked here, once (``split_env_kwargs``)."""
+    scenario, config, env_options = split_env_kwargs(env_kwargs, mode)
+    return build_agent_env(mode, scenario or "paper", config, env_options)
+
+
+def build_agent_env(mode: str, scenario: str, config: ResidualConfig, env_options: dict[str, Any]) -> gym.Env:
+    """The wrapped env of ``mode`` from options already resolved and checked (a
+    ``TrainConfig``'s ``residual`` and ``env_options``, ``split_env_kwargs``'s)."""
     from fara_gym.env import FaraAT2Env
 
-    scenario, config, env_options = split_env_kwargs(env_kwargs, mode)
-    if is_suite_scenario(scenario or ""):
+    if is_suite_scenario(scenario):
         # The training distribution: a new episode (plant, nominal model, reference) at
         # every reset, each built like any other scenario's env.
         if scenario != "suite:train":
             raise ValueError(f"only the training distribution can be trained on, got scenario {scenario!r}")
-        rest = {k: v for k, v in env_kwargs.items() if k != "scenario"}
-        return SampledEpisodeEnv(lambda opts: make_agent_env(mode, scenario="paper", **{**rest, **opts}))
-    options = {**scenario_kwargs(scenario or "paper"), **env_options}
+        return SampledEpisodeEnv(lambda opts: build_agent_env(mode, "paper", config, {**env_options, **opts}))
+    options = {**scenario_kwargs(scenario), **env_options}
     options.setdefault("episode_length_s", DEFAULT_EPISODE_S)
     return wrap_agent_env(FaraAT2Env(**options), mode, config)
 

@@ -29,7 +29,7 @@ import yaml
 
 from agents.config import ALGOS, MODES, TrainConfig, algo_class, apply_overrides
 from fara_gym.validation import check_choice
-from agents.envs import make_agent_env
+from agents.envs import build_agent_env, make_agent_env
 from agents.scenarios import scenario_names
 from fara_gym.experiments.io import write_json
 
@@ -94,7 +94,6 @@ def build_vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int, batch
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     names = scenario_names(scenario)
-    kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
     if n_envs > 1 and batched and not cfg.env_wrapper:
         # N arms in one PyBullet world, the base controller batched over them.
         from agents.sb3_vec import make_vec_env
@@ -112,7 +111,7 @@ def build_vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int, batch
     def thunk(i):
         def make():
             env = Monitor(RecordResetRng.wrap(
-                make_agent_env(cfg.mode, scenario=names[i % len(names)], **kwargs)))
+                build_agent_env(cfg.mode, names[i % len(names)], cfg.residual, cfg.env_options)))
             return wrapper(env) if wrapper else env
         return make
 
@@ -211,9 +210,8 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
     elif (out / "model.zip").exists() or ckpt.latest(ckpt_dir) is not None:
         raise ValueError(f"{out} already holds a training run; choose another --out or pass --resume")
     # Build one env per scenario now: env and wrapper options are validated before training.
-    kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
     for name in names:
-        make_agent_env(mode, scenario=name, **kwargs).close()
+        build_agent_env(mode, name, cfg.residual, cfg.env_options).close()
     policy = resolve_policy(cfg.policy)
     _env_wrapper(cfg.env_wrapper)  # an unimportable wrapper fails here, before any work
 
