@@ -19,8 +19,8 @@
    paper's disturbance and reference are functions of time).
 
 The arithmetic of 1, 2 and 4 is ``agents.composition``'s, run for a batch of one arm (as
-``agents.vector_residual`` runs it for N). Every wrapper records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``,
-plain values only), so ``env.spec`` recreates the stack and Gymnasium's ``check_env`` runs
+``agents.vector_residual`` runs it for N). Every wrapper records its constructor arguments
+(``gymnasium.utils.RecordConstructorArgs``, plain values only), so ``env.spec`` recreates the stack and Gymnasium's ``check_env`` runs
 on it. The base controller's state lives in ``ResidualAction``, one slot (this env), and
 restarts with the episode.
 """
@@ -220,8 +220,8 @@ class RewardShaping(gym.Wrapper, RecordConstructorArgs):
         logs = log_error(info["tracking_error"])
         log_part = float(log_term(logs[0], logs[1], logs[2], self._params))
         info = dict(info, reward_action_penalty=penalty, reward_log_error=log_part)
-        return obs, shaped_reward(reward, penalty, logs[0], logs[1], logs[2], terminated, self._params), \
-            terminated, truncated, info
+        total = shaped_reward(reward, penalty, logs[0], logs[1], logs[2], terminated, self._params)
+        return obs, float(total), terminated, truncated, info
 
 
 class ActionRepeat(gym.Wrapper, RecordConstructorArgs):
