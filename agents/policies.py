@@ -59,7 +59,15 @@ class ResidualTD3Policy(TD3Policy):
 
 
 class ResidualPPOPolicy(ActorCriticPolicy):
-    """PPO's ``MlpPolicy`` with a zero action head (SB3's Adam and ``evaluate_actions``)."""
+    """PPO's ``MlpPolicy`` with a zero action head, on SB3's ``evaluate_actions`` and SB3's
+    optimiser, ``torch.optim.Adam`` (eps=1e-5), by default with torch's multi-tensor step
+    (``foreach=True``: the same numbers as its per-tensor step, bit for bit, in fewer calls
+    over PPO's small tensors; tested)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        if kwargs.get("optimizer_class") in (None, torch.optim.Adam) and kwargs.get("optimizer_kwargs") is None:
+            kwargs["optimizer_kwargs"] = {"eps": 1e-5, "foreach": True}  # SB3's eps for its Adam
+        super().__init__(*args, **kwargs)
 
     def _build(self, lr_schedule) -> None:
         super()._build(lr_schedule)
