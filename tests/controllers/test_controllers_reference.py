@@ -1,36 +1,44 @@
-"""Every controller's numbers are bit-identical to a reference recorded before the laws
-were rewritten as pure functions (issue 15).
+"""Every controller's numbers agree with a recorded reference, to the spread another CPU gives.
 
-The reference (``tests/data/controllers_reference.*``) is an open-loop replay: one
+The reference (``tests/data/controllers_reference.npz``) is an open-loop replay: one
 recorded observation sequence (A4 in closed loop on the paper's setup, 600 steps, then a
 second episode of 150 steps that starts again at t = 0) is fed to every controller and
-config; the SHA-256 of each returned torque and internal array is stored. Open loop, so
-that the reference does not depend on the simulator (the env may change its step path
-without changing a controller's numbers); the arm's parameters are stored too, so a new
-URDF reading does not change the nominal model under the test either. 600 steps cover
-both branches of A4's adaptation on every joint (|s| < ρ_res from step 166, 226, 205).
+config, and each returned torque and internal array is stored
+(``controllers_reference_outputs.npz``). Open loop, so that the reference does not depend
+on the simulator (the env may change its step path without changing a controller's
+numbers); the arm's parameters are stored too, so a new URDF reading does not change the
+nominal model under the test either. 600 steps cover both branches of A4's adaptation on
+every joint (|s| < ρ_res from step 166, 226, 205).
 
-Bitwise equality of floating-point results is only promised on the same numpy build and
-CPU features (numpy's exp/log/pow dispatch to SIMD code by CPU), so on another platform the
-test skips, naming the difference. Re-record (only when a change of numbers is intended
-and explained) with ``python tests/controllers/test_controllers_reference.py --record``.
+The outputs were computed on one CPU; numpy's exp/log/pow and glibc's libm are chosen per
+CPU, so another CPU agrees to ``REL`` of each array's size, not bit for bit (the numpy
+path against the compiled one on one machine is bit for bit: test_controllers_kernel.py).
+Re-record (only when a change of numbers is intended and explained) with
+``PYTHONPATH=tests python tests/controllers/test_controllers_reference.py --record``.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
-import platform
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from recorded import assert_recorded, normwise
+
 DATA = Path(__file__).resolve().parents[1] / "data"
-OBS_FILE, HASH_FILE = DATA / "controllers_reference.npz", DATA / "controllers_reference.json"
+OBS_FILE = DATA / "controllers_reference.npz"
+OUT_FILE = DATA / "controllers_reference_outputs.npz"
 EPISODE_STARTS = (0, 600)
+# Measured: the replay computed as three other CPUs would (scripts/cross_cpu.py's targets)
+# differs from this CPU's by at most REL_MEASURED of an array's largest magnitude (the
+# equivalent-control terms through the BLAS kernels; no switching term changed sign). Open
+# loop, so nothing amplifies it; the tolerance is ~125x that, room for numpy's AVX-512
+# exp/log/pow (within 4 ulp, as libm's variants are) on a CPU not measured here.
+REL_MEASURED = 7.9e-15
+REL = 1e-12
 
 
 def _cases():
@@ -55,15 +63,6 @@ def _cases():
     }
 
 
-def platform_signature() -> dict:
-    try:
-        from numpy._core._multiarray_umath import __cpu_features__ as feats
-    except ImportError:  # numpy < 2
-        from numpy.core._multiarray_umath import __cpu_features__ as feats
-    return {"numpy": np.__version__, "machine": platform.machine(),
-            "simd": sorted(k for k in ("AVX2", "FMA3", "AVX512F", "AVX512_SKX") if feats.get(k))}
-
-
 def nominal_model(data):
     """The nominal model (0.85 × the arm) from the stored parameters, on the current backend."""
     from fara_gym.model import ArmParameters, RobotModel
@@ -83,11 +82,7 @@ def replay(cls, config, model, obs, dt=1e-3, torque_limit=1000.0):
     return {name: np.stack(v) for name, v in out.items()}
 
 
-def digest(a: np.ndarray) -> str:
-    return hashlib.sha256(np.ascontiguousarray(a, dtype=np.float64).tobytes()).hexdigest()
-
-
-def _record() -> None:
+def _record_observations() -> None:
     os.environ["FARA_GYM_BACKEND"] = "numpy"
     from controllers import AFxTSMC
     from fara_gym.env import FaraAT2Env
@@ -107,29 +102,33 @@ def _record() -> None:
                         **{f"param_{k}": getattr(p, k) for k in
                            ("joint_origins", "com", "mass", "inertia", "tool_offset")})
     env.close()
+
+
+def replay_all() -> dict[str, np.ndarray]:
+    """Every case's replay on the numpy path, keyed ``case/array``."""
+    os.environ["FARA_GYM_BACKEND"] = "numpy"
     data = np.load(OBS_FILE)
     model = nominal_model(data)
-    hashes = {name: {k: digest(v) for k, v in replay(cls, cfg, model, data["obs"]).items()}
-              for name, (cls, cfg) in _cases().items()}
-    HASH_FILE.write_text(json.dumps({"platform": platform_signature(), "hashes": hashes},
-                                    indent=1, sort_keys=True) + "\n")
+    return {f"{name}/{k}": v for name, (cls, cfg) in _cases().items()
+            for k, v in replay(cls, cfg, model, data["obs"]).items()}
 
 
 @pytest.mark.parametrize("name", list(_cases()))
-def test_numpy_path_is_bit_identical_to_the_recorded_reference(name, monkeypatch):
-    ref = json.loads(HASH_FILE.read_text())
-    if ref["platform"] != platform_signature():
-        pytest.skip(f"reference recorded on {ref['platform']}, this is {platform_signature()}")
+def test_numpy_path_gives_the_recorded_reference(name, monkeypatch):
     monkeypatch.setenv("FARA_GYM_BACKEND", "numpy")
-    data = np.load(OBS_FILE)
+    data, ref = np.load(OBS_FILE), np.load(OUT_FILE)
     cls, cfg = _cases()[name]
     got = replay(cls, cfg, nominal_model(data), data["obs"])
-    assert set(got) == set(ref["hashes"][name])
+    assert {f"{name}/{k}" for k in got} == {k for k in ref.files if k.startswith(name + "/")}
     for key, value in got.items():
-        assert digest(value) == ref["hashes"][name][key], (name, key)
+        expected = ref[f"{name}/{key}"]
+        assert_recorded(value, expected, atol=normwise(expected, REL), err_msg=f"{name}/{key}",
+                        why=f"recorded on another CPU: ~125x the measured spread {REL_MEASURED:g}")
 
 
 if __name__ == "__main__":
-    if sys.argv[1:] != ["--record"]:
-        sys.exit("usage: python tests/controllers/test_controllers_reference.py --record")
-    _record()
+    if sys.argv[1:] not in (["--record"], ["--record", "--observations"]):
+        sys.exit("usage: python tests/controllers/test_controllers_reference.py --record [--observations]")
+    if sys.argv[2:]:
+        _record_observations()
+    np.savez_compressed(OUT_FILE, **replay_all())

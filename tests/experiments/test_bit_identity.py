@@ -1,24 +1,22 @@
-"""Restructuring changes no number (issue 15): a short ``fara-gym reproduce`` and a short
-suite evaluation of AFxTSMC and the pretrained residual agent give, bit for bit, the
-numbers recorded on ``main`` before the restructuring of the tests and the validation.
+"""A short ``fara-gym reproduce`` and a short suite evaluation of AFxTSMC and the pretrained
+residual agent give the numbers recorded in ``tests/data/bit_identity.json``, to the
+spread another CPU gives.
 
 Pinned configuration: the ``identified`` plant named explicitly, seed 0, and A4 (alone and
 as the agent's base) with ρ_res = 1e-6 given explicitly, so that a deliberate change of a
-default (the plant reading, A4's ρ_res) does not masquerade as a restructuring bug. What
-is compared: every metric of every run as the exact float (its ``repr``), and the SHA-256
-of every array of every saved reproduction trace (decompressed, so zlib's version does not
-enter). Recorded per backend (numba, numpy); like ``tests/data/controllers_reference.json``
-it is only promised on the numpy build and CPU features it was recorded on, and skips
-elsewhere, naming the difference.
+default (the plant reading, A4's ρ_res) does not masquerade as a change of the code's
+numbers. What is compared: every metric of every run, per backend (numba, numpy), within
+``RTOL`` (the file was computed on one CPU; see the constant). That the code gives the
+same numbers bit for bit before and after a change is a same-machine property: run
+``PYTHONPATH=tests python tests/experiments/test_bit_identity.py --record`` on the old tree and on the new
+one, on one machine, and compare the two files.
 
 Record (only when a change of numbers is intended and explained), from the tree whose
-numbers are the reference: ``python tests/experiments/test_bit_identity.py --record``.
+numbers are the reference: ``PYTHONPATH=tests python tests/experiments/test_bit_identity.py --record``.
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
 import json
 import os
 import sys
@@ -27,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from recorded import assert_recorded
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 PINS = DATA / "bit_identity.json"
@@ -50,16 +50,36 @@ def platform_signature() -> dict:
             "simd": sorted(k for k in ("AVX2", "FMA3", "AVX512F", "AVX512_SKX") if feats.get(k))}
 
 
-def _exact(value):
-    """Numbers as their exact ``repr``, nested; wall-clock times left out (not results)."""
+def _numbers(value):
+    """Numbers nested as in the results; wall-clock times left out (not results)."""
     if isinstance(value, dict):
-        return {k: _exact(v) for k, v in sorted(value.items()) if "wall" not in k}
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return [_exact(v) for v in np.asarray(value).tolist()] if isinstance(value, np.ndarray) \
-            else [_exact(v) for v in value]
-    if isinstance(value, float):
-        return repr(value)
+        return {k: _numbers(v) for k, v in sorted(value.items()) if "wall" not in k}
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_numbers(v) for v in value]
     return value
+
+
+def _floats(value, path=()):
+    """(path, float) for every float leaf of nested results, in order."""
+    if isinstance(value, dict):
+        for k in sorted(value):
+            yield from _floats(value[k], (*path, k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            yield from _floats(v, (*path, i))
+    elif isinstance(value, float):
+        yield path, value
+
+
+def _others(value):
+    """Everything of nested results but its floats (flags, reasons, names)."""
+    if isinstance(value, dict):
+        return {k: _others(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_others(v) for v in value]
+    return None if isinstance(value, float) else value
 
 
 def _pinned_a4(monkeypatch):
@@ -76,15 +96,9 @@ def _pinned_a4(monkeypatch):
 def reproduce_pins(tmp: Path) -> dict:
     from fara_gym.experiments.reproduce import reproduce
 
-    out = tmp / "repro"
-    results = reproduce(out, duration_s=REPRO_DURATION_S, experiments=("example1", "example2"), jobs=1,
-                        figures=False, plant=PLANT)
-    pins = {"example1": _exact(results["example1"]), "example2": _exact(results["example2"]), "traces": {}}
-    for npz in sorted((out / "runs").glob("*.npz")):
-        with np.load(io.BytesIO(npz.read_bytes())) as data:
-            pins["traces"][npz.stem] = {k: hashlib.sha256(np.ascontiguousarray(data[k]).tobytes()).hexdigest()
-                                        for k in sorted(data.files)}
-    return pins
+    results = reproduce(tmp / "repro", duration_s=REPRO_DURATION_S, experiments=("example1", "example2"),
+                        jobs=1, figures=False, plant=PLANT)
+    return {"example1": _numbers(results["example1"]), "example2": _numbers(results["example2"])}
 
 
 def suite_pins() -> dict:
@@ -95,7 +109,7 @@ def suite_pins() -> dict:
     episodes = [Episode(e.name, e.seed, {**e.options, "plant": PLANT}, e.hard)
                 for e in suite("test") if e.name in SUITE_EPISODES]
     results = run_suite(episodes, list(build_candidates(["A4"], [str(AGENT)])), SUITE_DURATION_S, progress=False)
-    return _exact(results)
+    return _numbers(results)
 
 
 def compute_pins(tmp: Path) -> dict:
@@ -118,23 +132,30 @@ def _record() -> None:
     PINS.write_text(json.dumps(pins, indent=1, sort_keys=True) + "\n")
 
 
-@pytest.mark.slow  # 15 s (numba) and ~40 s (numpy) on the shared 2-core machine
+# The file was computed on one CPU. Measured: the same pins computed on another x86-64 CPU
+# (AVX-512) and as three other CPUs would (scripts/cross_cpu.py's targets) differ by at
+# most RTOL_MEASURED relative (the agent's overshoot on payload10_offset, where its
+# residual acts; every reproduction number by ≤ 3e-10: 2 s is too short for A1's
+# switching to amplify a last-bit difference). The tolerance is 25x that.
+RTOL_MEASURED = 4.1e-8
+RTOL = 1e-6
+
+
+@pytest.mark.slow  # 15 s (numba) and ~40 s (numpy) on a 2-core machine
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_reproduce_and_suite_evaluation_are_bit_identical_to_main(backend, tmp_path, monkeypatch):
+def test_reproduce_and_suite_evaluation_give_the_recorded_numbers(backend, tmp_path, monkeypatch):
     pytest.importorskip("stable_baselines3")  # the pretrained agent
     if backend == "numba":
         pytest.importorskip("numba")
     pins = json.loads(PINS.read_text())
-    if pins["platform"] != platform_signature():
-        pytest.skip(f"pins recorded on {pins['platform']}, this is {platform_signature()}")
     monkeypatch.setenv("FARA_GYM_BACKEND", backend)
     _pinned_a4(monkeypatch)
-    got = compute_pins(tmp_path)
-    ref = pins[backend]
-    assert got["reproduce"]["traces"] == ref["reproduce"]["traces"]
-    assert got["reproduce"]["example1"] == ref["reproduce"]["example1"]
-    assert got["reproduce"]["example2"] == ref["reproduce"]["example2"]
-    assert got["suite"] == ref["suite"]
+    got, ref = compute_pins(tmp_path), pins[backend]
+    assert _others(got) == _others(ref)  # every flag, reason and name, and the same shape
+    (paths, values), (_, recorded) = (zip(*_floats(x)) for x in (got, ref))
+    for path, value, expected in zip(paths, values, recorded):
+        assert_recorded(value, expected, rtol=RTOL, err_msg="/".join(map(str, path)),
+                        why=f"recorded on another CPU: 25x the measured spread {RTOL_MEASURED:g}")
 
 
 def test_the_pins_cover_what_they_claim():
@@ -143,8 +164,6 @@ def test_the_pins_cover_what_they_claim():
     pins = json.loads(PINS.read_text())
     for backend in BACKENDS:
         rec = pins[backend]
-        assert set(rec["reproduce"]["traces"]) == {"example1", "A1", "A2", "A3", "A4"}
-        assert all(len(arrays) >= 5 for arrays in rec["reproduce"]["traces"].values())
         assert set(rec["reproduce"]["example2"]["methods"]) == {"A1", "A2", "A3", "A4"}
         assert set(rec["suite"]) == {"A4", "residual_sac"}
         for label in rec["suite"]:

@@ -1,15 +1,16 @@
 """The reproduction report's numbers are the stored results', and those are this code's.
 
 docs/reproduction_results.json (default plant) and docs/reproduction_results_as_printed.json
-are results.json of ``fara-gym reproduce`` (regenerate: see docs/reproduction.md). Two checks
-keep the report from drifting again:
-1. a fresh 2 s reproduction (the shortest reproduce allows) gives exactly the stored
-   transient RMSE of A1–A4 (the
-   simulation is deterministic, and the 0–1.5 s metric of a 2 s run uses the same
-   samples as that of a 30 s run), so the stored file is this code's output;
+are results.json of ``fara-gym reproduce`` (regenerate: see docs/reproduction.md), made on
+one CPU; docs/data/cross_cpu.json holds the same reproduction computed as four other CPUs
+would (scripts/cross_cpu.py). The checks:
+1. a fresh 2 s reproduction (the shortest reproduce allows; the 0–1.5 s metric of a 2 s run
+   uses the same samples as that of a 30 s run) gives the stored transient RMSE of A1–A4
+   within the spread measured across CPUs, so the stored file is this code's output;
 2. every number the report's text quotes is recomputed from the stored file and must
    appear in the report as written, and every table row of the stored results must be in
-   the report verbatim;
+   the report verbatim, printed to the digits on which every CPU target agrees: each
+   target's results give the same rows and the same quoted numbers;
 3. the stored runs' configs are the ones the reproduction builds today (a changed
    default, such as A4's ρ_res, makes the stored steady state stale).
 """
@@ -22,13 +23,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fara_gym.experiments.report import tables_markdown
+from fara_gym.experiments.report import reproducible_digits, spread_markdown, tables_markdown
 from fara_gym.experiments.reproduce import reproduce
 from fara_gym.plants import DEFAULT_PLANT
+from recorded import assert_recorded
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 STORED = {DEFAULT_PLANT: DOCS / "reproduction_results.json",
           "as_printed": DOCS / "reproduction_results_as_printed.json"}
+CROSS_CPU = DOCS / "data" / "cross_cpu.json"
 REPORT = DOCS / "reproduction.md"
 METHODS = ("A1", "A2", "A3", "A4")
 
@@ -37,27 +40,43 @@ def _stored(plant: str) -> dict:
     return json.loads(STORED[plant].read_text())
 
 
+def _targets(plant: str) -> dict[str, dict]:
+    """The stored results (their own CPU) and each CPU target's (the same runs' numbers,
+    with the stored file's config and wall time), by name."""
+    stored = _stored(plant)
+    frame = {k: stored[k] for k in ("config", "wall_time_s")}
+    return {"stored": stored, **{name: {**frame, **runs} for name, runs in
+                                 json.loads(CROSS_CPU.read_text())["runs"][plant].items()}}
+
+
+def _digits(plant: str) -> dict[str, list[int]]:
+    return reproducible_digits(list(_targets(plant).values()))
+
+
 def _m(res: dict, name: str, key: str) -> np.ndarray:
     return np.asarray(res["example2"]["methods"][name][key])
 
 
+def _spread(plant: str, name: str, key: str) -> float:
+    """The largest relative difference of ``key`` between any two CPU targets."""
+    values = np.array([_m(t, name, key) for t in _targets(plant).values()])
+    return float(np.max((values.max(axis=0) - values.min(axis=0)) / np.abs(values).min(axis=0)))
+
+
 @pytest.mark.parametrize("plant", sorted(STORED))
 def test_stored_results_are_this_codes_output(tmp_path, plant):
-    from fara_gym import kernels
-
-    if kernels.backend() != "numba":
-        # The stored results were made on the numba backend; the numpy reference of the env
-        # step rounds differently (|Δe| < 1e-14 rad, tests/fara_gym/test_kernels.py; the two
-        # backends have their own recorded references in tests/data), so bit equality with
-        # the stored numbers is defined on numba only.
-        pytest.skip("docs/reproduction_results*.json were made on the numba backend (the fast extra)")
     stored = _stored(plant)
     assert stored["config"]["plant"] == plant
     fresh = reproduce(tmp_path, duration_s=2.0, experiments=("example2",), jobs=1,
                       figures=False, plant=plant)
     assert fresh["config"]["plant"] == plant
     for m in METHODS:
-        assert np.array_equal(_m(fresh, m, "rmse_transient"), _m(stored, m, "rmse_transient")), m
+        # An unseen CPU moves the same last bits as the measured targets do; 10x their
+        # largest spread, and never below the numpy backend's rounding (1e-12).
+        rtol = max(10 * _spread(plant, m, "rmse_transient"), 1e-12)
+        assert_recorded(_m(fresh, m, "rmse_transient"), _m(stored, m, "rmse_transient"),
+                        rtol=rtol, err_msg=m,
+                        why=f"10x the spread across CPU targets ({rtol / 10:.1e} relative)")
 
 
 SENS = DOCS / "plant_identification" / "sensitivity.json"
@@ -202,13 +221,15 @@ def test_stored_results_were_made_with_todays_defaults():
 README = DOCS.parent / "README.md"
 
 
-def test_readme_reproduction_section_is_the_stored_results():
+@pytest.mark.parametrize("target", ["stored", *json.loads(CROSS_CPU.read_text())["runs"][DEFAULT_PLANT]])
+def test_readme_reproduction_section_is_the_stored_results(target):
     # The README's reproduction section: its Example 2 table rows and the numbers of the
-    # paragraph under them, from the same stored file as the report.
-    res, ap = _stored(DEFAULT_PLANT), _stored("as_printed")
+    # paragraph under them, from the same stored file as the report, and the same from
+    # every CPU target's numbers.
+    res, ap = _targets(DEFAULT_PLANT)[target], _targets("as_printed")[target]
     text = README.read_text()
     section = text[text.index("## Reproduction of the paper"):text.index("## RL agents")]
-    rows = [line for line in tables_markdown(res).split("## Variants")[0].splitlines()
+    rows = [line for line in tables_markdown(res, _digits(DEFAULT_PLANT)).split("## Variants")[0].splitlines()
             if line.startswith("| A") and line.split(" | ")[0] in ("| A1", "| A2", "| A3", "| A4")]
     assert len(rows) == 16 and sum(r in section for r in rows) == 12  # Tables 2 (both) and 3; not overshoot
     q = quoted_numbers(res, ap)
@@ -227,7 +248,7 @@ def test_readme_reproduction_section_is_the_stored_results():
     # the A3 row of the controllers table: W̄ = 4 on both readings
     assert ap["variants"]["A3_paper"]["terminated"] and not res["variants"]["A3_paper"]["terminated"]
     assert (f"leaves {res['variants']['A3_paper']['rmse_steady'][2]:.1g} rad of joint-3 error on the default "
-            f"plant and diverges at {ap['variants']['A3_paper']['simulated_s']:.1f} s on the printed one") in text
+            f"plant and diverges at {ap['variants']['A3_paper']['simulated_s']:.0f} s on the printed one") in text
 
 
 def test_report_inertia_numbers_are_the_models():
@@ -286,10 +307,36 @@ def test_report_claims_hold_on_the_stored_results():
     assert ap["example1"]["observers"]["observer3"]["settling_time_s"][2] > 20  # "only at 25.7 s of 30"
 
 
+def _rows(results: dict, digits: dict) -> list[str]:
+    return [line for line in tables_markdown(results, digits).splitlines()
+            if line.startswith("| ") and not line.startswith("| method") and not line.startswith("| observer |")]
+
+
 @pytest.mark.parametrize("plant", sorted(STORED))
 def test_report_tables_are_the_stored_tables(plant):
     text = REPORT.read_text()
-    rows = [line for line in tables_markdown(_stored(plant)).splitlines()
-            if line.startswith("| ") and not line.startswith("| method") and not line.startswith("| observer |")]
+    rows = _rows(_stored(plant), _digits(plant))
     missing = [r for r in rows if r not in text]
     assert not missing, missing[:3]
+
+
+@pytest.mark.parametrize("plant", sorted(STORED))
+def test_report_tables_print_the_same_on_every_cpu_target(plant):
+    digits = _digits(plant)
+    rows = {name: _rows(res, digits) for name, res in _targets(plant).items()}
+    assert len(rows) == 5
+    for name, got in rows.items():
+        assert got == rows["stored"], (name, [r for r in got if r not in rows["stored"]][:2])
+
+
+@pytest.mark.parametrize("plant", sorted(STORED))
+def test_report_shows_the_spread_across_cpu_targets(plant):
+    assert spread_markdown(list(_targets(plant).values())) in REPORT.read_text()
+
+
+def test_quoted_numbers_are_the_same_on_every_cpu_target():
+    default, printed = _targets(DEFAULT_PLANT), _targets("as_printed")
+    quoted = quoted_numbers(default["stored"], printed["stored"])
+    for name in default:
+        got = quoted_numbers(default[name], printed[name])
+        assert got == quoted, (name, {k: v for k, v in got.items() if quoted[k] != v})

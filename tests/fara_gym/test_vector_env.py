@@ -21,8 +21,17 @@ from fara_gym.vector_env import FaraAT2VectorEnv
 DATA = Path(__file__).resolve().parents[1] / "data"
 sys.path.insert(0, str(DATA))
 from make_env_reference import CASES, run_case  # noqa: E402
+from recorded import assert_recorded, normwise  # noqa: E402
 
 EPS = np.finfo(np.float64).eps
+# The recording was made on another CPU: its trajectories differ from a fresh run's in the
+# last bits (libm's sin/cos/pow and the BLAS kernels are chosen per CPU), and the closed
+# loop carries those differences along. Measured on this suite's cases under the four
+# targets of scripts/cross_cpu.py: at most 1.1e-12 of an array's largest magnitude
+# (A4 with a 10 kg payload and generic libm; every other case and key ≤ 5e-14).
+CROSS_CPU_REL = 1e-10
+CROSS_CPU_WHY = ("recorded on another CPU: |Δ| ≤ 1e-10 · max|x| per array, ~90x the largest "
+                 "spread measured across CPU targets (1.1e-12)")
 
 
 # ---------------------------------------------------------------------- recorded numbers
@@ -54,15 +63,15 @@ def _env_forcing(**options):
 
 @pytest.mark.parametrize("name, force", BACKEND_CASES)
 def test_env_reproduces_the_numbers_recorded_before_the_core(name, force, monkeypatch):
-    """Every observation, flag, reason and info field of today's env equals the recording
-    made on main before the batched core (tests/data/make_env_reference.py), per backend
-    (the default one, and the numpy reference forced by FARA_GYM_BACKEND=numpy)."""
+    """Every observation, flag, reason and info field of today's env agrees with the
+    recording made before the batched core (tests/data/make_env_reference.py), per backend
+    (the default one, and the numpy reference forced by FARA_GYM_BACKEND=numpy): flags
+    exactly, floats within the spread another CPU gives (the recording's CPU is not this one)."""
     if force is not None:
         monkeypatch.setenv("FARA_GYM_BACKEND", force)
     backend = kernels.backend()
     ref = np.load(DATA / f"env_reference_{backend}.npz")
     got = run_case(_env_forcing, CASES[name])
-    payload = CASES[name]["options"].get("payload_mass", 0.0) > 0
     # Since the recording, a terminated step's observation is clipped into
     # observation_space (agents' normalisers see bounded values; info keeps the truth).
     space = _env_forcing(**CASES[name]["options"]).observation_space
@@ -73,19 +82,13 @@ def test_env_reproduces_the_numbers_recorded_before_the_core(name, force, monkey
     for key, value in got.items():
         expected = ref[f"{name}/{key}"]
         assert value.shape == expected.shape, key
-        if key.startswith("reward"):
-            # Σe² is now summed left to right; numpy's e @ e used BLAS's order (with FMA).
-            # Three non-negative terms: each sum ≤ 2 ulp apart, the weighted total ≤ 4 ulp.
-            np.testing.assert_allclose(value, expected, rtol=4 * EPS, atol=0, err_msg=key)
-        elif key == "lumped_disturbance" and (payload or backend == "numpy"):
-            if name == "non_finite":
-                continue  # D of a 1.8e308 N·m torque: overflow either way, no number to keep
-            # D is now solved by cofactors where LAPACK's pivoted LU was used (the numba
-            # backend already used cofactors when Ŵ = s·W): cond(W) ≲ 15 on this arm, so
-            # the two solves agree to ~cond · eps · |D| ≲ 1e-12 relative (measured 7e-13).
-            np.testing.assert_allclose(value, expected, rtol=2e-12, atol=1e-12, err_msg=key)
-        else:
+        if value.dtype.kind != "f":  # flags, reasons, step counts: the same on every CPU
             np.testing.assert_array_equal(value, expected, err_msg=key)
+        elif key == "lumped_disturbance" and name == "non_finite" and backend == "numpy":
+            continue  # D of a 1.8e308 N·m torque: overflow either way, no number to keep
+        else:
+            assert_recorded(value, expected, atol=normwise(expected, CROSS_CPU_REL), err_msg=key,
+                            why=CROSS_CPU_WHY)
 
 
 # ---------------------------------------------------------------------- kernel vs numpy

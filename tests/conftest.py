@@ -1,0 +1,8 @@
+"""Makes the suite's shared helpers (``tests/recorded.py``) importable by name."""
+
+import sys
+from pathlib import Path
+
+_TESTS = str(Path(__file__).resolve().parent)
+if _TESTS not in sys.path:
+    sys.path.insert(0, _TESTS)
