@@ -152,6 +152,16 @@ class ResidualAction(gym.Wrapper, RecordConstructorArgs):
         self._start = True
 
     @property
+    def scale(self) -> NDArray:
+        """(3,) the residual per unit action [N·m] (``"acceleration"``: [rad/s²])."""
+        return self._composition.scale
+
+    @property
+    def gate_floor(self) -> NDArray:
+        """(3,) the gate's dead band per joint [rad]."""
+        return self._composition.floor
+
+    @property
     def _last_residual(self) -> NDArray:
         """The residual torque (3,) [N·m] applied at the last physics step."""
         return self._composition.last[0]
