@@ -5,9 +5,9 @@ without the import.
 
 This package is the bottom layer (the env core: ``env``, ``vector_env``, ``batch``,
 ``model``, ``kernels``, ``sim``, ``spaces``, ``plants``, ``protocols``, ``validation`` — the
-one module of input checks every layer uses) plus, in ``experiments`` and ``cli``, the
-application layer on top of ``controllers`` and ``agents``; ``fara_gym.layers.LAYERS`` is
-the table of who may import whom (tests/fara_gym/test_layers.py enforces it).
+one module of input checks every layer uses) and, in ``experiments``, the episode loop,
+metrics and result files the layers above share; ``fara_gym.layers.LAYERS`` is the table
+of who may import whom (tests/fara_gym/test_layers.py enforces it).
 """
 
 from gymnasium.envs.registration import register, registry

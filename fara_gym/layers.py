@@ -10,12 +10,12 @@ names it or one of its parent packages (so a new module inherits its package's l
 | `analysis`    | `fara_gym.experiments` (its package, `rollout`, `metrics`, `io`) | torch, SB3          |
 | `controllers` | `controllers`                                                  | PyBullet, torch, SB3 |
 | `agents`      | `agents`                                                       |                     |
-| `application` | `fara_gym.cli`, `fara_gym.__main__`, `fara_gym.experiments.{reproduce,bench,figures,report}`, `scripts` | |
+| `application` | `fara_app` (CLI, reproduce, bench, figures, report), `scripts`  |                     |
 
 ``analysis`` holds what every layer above needs to run and measure an episode and to
 write results (the episode loop against ``fara_gym.protocols``, the metrics, atomic
-files); the application layer (CLI, reproduction, benchmark, figures) lives in the
-modules it names. ``tests/fara_gym/test_layers.py`` runs ``check`` on the source, lazy
+files); the application layer (CLI, reproduction, benchmark, figures) is the
+``fara_app`` package and the scripts. ``tests/fara_gym/test_layers.py`` runs ``check`` on the source, lazy
 (function-level) imports included, and shows that an upward import fails it.
 
 An import is any reference to a module that ``check`` can read off the source: import
@@ -39,9 +39,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("analysis", ("fara_gym.experiments",)),
     ("controllers", ("controllers",)),
     ("agents", ("agents",)),
-    ("application", ("fara_gym.cli", "fara_gym.__main__", "fara_gym.experiments.reproduce",
-                     "fara_gym.experiments.bench", "fara_gym.experiments.figures",
-                     "fara_gym.experiments.report", "scripts")),
+    ("application", ("fara_app", "scripts")),
 )
 
 # Third-party packages a layer must not import (top-level names).
@@ -52,7 +50,7 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
 }
 
 # The top-level folders whose modules are scanned (tests may import anything).
-SOURCE_ROOTS = ("fara_gym", "controllers", "agents", "scripts")
+SOURCE_ROOTS = ("fara_gym", "controllers", "agents", "fara_app", "scripts")
 _RANK = {name: rank for rank, (name, _) in enumerate(LAYERS)}
 
 

@@ -3,7 +3,7 @@
 
 import sys
 
-from fara_gym.cli import main
+from fara_app.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["bench", *sys.argv[1:]]))

@@ -42,7 +42,7 @@ from typing import Callable
 
 import numpy as np
 
-from fara_gym.experiments.report import PAPER_CHATTERING, PAPER_RMSE_STEADY, PAPER_RMSE_TRANSIENT
+from fara_app.report import PAPER_CHATTERING, PAPER_RMSE_STEADY, PAPER_RMSE_TRANSIENT
 from fara_gym.plants import ALL_FLIPS, AS_PRINTED, PlantReading
 
 METHODS = ("A1", "A2", "A3", "A4")

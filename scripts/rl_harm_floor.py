@@ -46,7 +46,7 @@ from agents.suites import SUITES, Episode, sample_suite, suite
 from agents.train import load_hyperparams
 from agents.wrappers import wrap_agent_env
 from fara_gym.experiments.io import write_json, write_text
-from fara_gym.cli import OneLineParser
+from fara_app.cli import OneLineParser
 from fara_gym.env import MAX_TIME_S
 from fara_gym.validation import (ValidationError, check_choice, check_int, check_number,
                                  check_output_dir)

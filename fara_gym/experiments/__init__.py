@@ -1,2 +1,3 @@
-"""Experiments on top of the environment and the controllers: rollouts, metrics, the
-paper's reproduction. Nothing in the environment core imports this package."""
+"""What every layer above the core needs to run and measure an episode and to write its
+results: the episode loop (``rollout``), the metrics (``metrics``) and atomic files and
+folder locks (``io``). It imports only the env core."""

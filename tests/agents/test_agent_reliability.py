@@ -19,7 +19,7 @@ pytest.importorskip("stable_baselines3")
 from agents import checkpoints as ckpt  # noqa: E402
 from agents.evaluate import agent_labels, evaluate  # noqa: E402
 from agents.train import train  # noqa: E402
-from fara_gym.cli import main  # noqa: E402
+from fara_app.cli import main  # noqa: E402
 
 FAST = ["env_kwargs.episode_length_s=0.3", "learning_starts=50", "policy_kwargs.net_arch=[16, 16]"]
 
@@ -267,7 +267,7 @@ def test_training_survives_kills_at_random_moments(tmp_path):
     # --resume goes on from the newest complete checkpoint, and the run ends at 300 steps
     # with the same networks, bit for bit, as a run never interrupted.
     out = tmp_path / "agent"
-    base = [sys.executable, "-m", "fara_gym", "train", "--mode", "residual", "--algo", "sac",
+    base = [sys.executable, "-m", "fara_app", "train", "--mode", "residual", "--algo", "sac",
             "--scenario", "paper", "--timesteps", "300", "--out", str(out), "--checkpoint-freq", "50",
             "--eval-freq", "10000", "--no-progress", *sum((["--set", s] for s in FAST), [])]
     rng = np.random.default_rng(17)

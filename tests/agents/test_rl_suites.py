@@ -402,7 +402,7 @@ def test_evaluate_suite_writes_tables_and_compares_with_a4(tmp_path):
 
 
 def test_cli_evaluate_suite_refuses_bad_suite_before_work(tmp_path, capsys):
-    from fara_gym.cli import main
+    from fara_app.cli import main
 
     out = tmp_path / "out"
     assert main(["evaluate", "--suite", "nope", "--controllers", "A4", "--out", str(out)]) == 2
@@ -416,7 +416,7 @@ def test_evaluate_help_names_every_suite():
     # The CLI's parser is built without importing agents, so its help lists the suites by
     # hand: this keeps the list in step with SUITES.
     from agents.suites import SUITES
-    from fara_gym.cli import build_parser
+    from fara_app.cli import build_parser
 
     evaluate = next(a for a in build_parser()._actions if a.dest == "command").choices["evaluate"]
     text = next(a for a in evaluate._actions if a.dest == "suite").help

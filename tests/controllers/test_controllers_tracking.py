@@ -139,7 +139,7 @@ def test_atdc_with_the_paper_w_bar_diverges():
     0.47 rad/s over 8 s (measured), 10x below that bound, and does not terminate."""
     # On the printed plant, where 2 λ_min(W) is 1.3–1.6. On the default plant it is 3.0–3.2
     # and W̄ = 4 does not diverge within 30 s (0.3 rad of joint-3 error instead: checked in
-    # tests/experiments/test_reproduction_claims.py on the stored reproduction).
+    # tests/fara_app/test_reproduction_claims.py on the stored reproduction).
     paper = _rollout(ATDC, ATDCConfig.paper(), duration=2.0, max_velocity=5.0, plant="as_printed")
     assert "max_velocity" in paper.termination_reason
     assert paper.terminated_at_s <= 1.0  # measured 0.222 s; 4.5x

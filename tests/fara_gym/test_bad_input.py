@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import controllers as C
-from fara_gym.cli import main
+from fara_app.cli import main
 from fara_gym.env import FaraAT2Env
 from fara_gym.model import ArmParameters, RobotModel
 
@@ -172,10 +172,10 @@ CLI_CASES = [
 @pytest.mark.parametrize("case, argv, match", CLI_CASES, ids=[c[0] for c in CLI_CASES])
 def test_cli_rejects(case, argv, match, tmp_path, capsys, monkeypatch):
     if argv[0] == "train" and not _argparse_level(argv):
-        # Without the rl extra, train refuses for that reason first (tests/cli/test_cli.py).
+        # Without the rl extra, train refuses for that reason first (tests/fara_app/test_cli.py).
         pytest.importorskip("stable_baselines3")
     if "--env-kwargs" in argv:
-        # Without yaml, --env-kwargs refuses for that reason first (tests/cli/test_cli.py).
+        # Without yaml, --env-kwargs refuses for that reason first (tests/fara_app/test_cli.py).
         pytest.importorskip("yaml")
     monkeypatch.chdir(tmp_path)
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
@@ -209,7 +209,7 @@ def test_cli_refuses_a_bad_backend_in_one_line(value, tmp_path, capsys, monkeypa
 
 
 def test_cli_error_as_a_process_has_no_traceback():
-    proc = subprocess.run([sys.executable, "-m", "fara_gym", "evaluate", "--controllers", "A9"],
+    proc = subprocess.run([sys.executable, "-m", "fara_app", "evaluate", "--controllers", "A9"],
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert "unknown controller" in proc.stderr and "Traceback" not in proc.stderr
@@ -222,7 +222,7 @@ def test_the_table_is_large_enough():
 
 # ---------------------------------------------------------------- reproduce, as a library call
 def _reproduce(out, **kw):
-    from fara_gym.experiments.reproduce import reproduce
+    from fara_app.reproduce import reproduce
 
     return reproduce(out, **{"duration_s": 2.0, "experiments": ("example2",), "jobs": 1,
                              "figures": False, **kw})

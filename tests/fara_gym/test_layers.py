@@ -20,8 +20,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_every_import_follows_the_layer_table():
     modules = layers.source_modules(ROOT)
-    assert {"fara_gym.env", "controllers.base", "agents.train", "fara_gym.cli",
-            "fara_gym.experiments.reproduce", "scripts.bench"} <= set(modules)  # the scan sees the tree
+    assert {"fara_gym.env", "controllers.base", "agents.train", "fara_app.cli",
+            "fara_app.reproduce", "scripts.bench"} <= set(modules)  # the scan sees the tree
     violations = layers.check(ROOT)
     assert not violations, "\n".join(map(str, violations))
 
@@ -43,11 +43,11 @@ def _append(path: Path, code: str) -> None:
     # A lazy import inside a function, upward from controllers to agents.
     ("controllers/base.py", "def _late():\n    from agents.wrappers import ControllerActionWrapper", "agents.wrappers"),
     # The env core reaching into the application layer.
-    ("fara_gym/env.py", "def _cli():\n    import fara_gym.cli", "fara_gym.cli"),
+    ("fara_gym/env.py", "def _cli():\n    import fara_app.cli", "fara_app.cli"),
     # The analysis layer (used by agents) importing the reproduction.
-    ("fara_gym/experiments/rollout.py", "from fara_gym.experiments import reproduce", "fara_gym.experiments.reproduce"),
+    ("fara_gym/experiments/rollout.py", "from fara_app import reproduce", "fara_app.reproduce"),
     # agents importing the CLI, relative form.
-    ("agents/train.py", "def _f():\n    from fara_gym import cli", "fara_gym.cli"),
+    ("agents/train.py", "def _f():\n    from fara_app import cli", "fara_app.cli"),
     ("controllers/smc.py", "from . import _nothing_here\nfrom ..agents import policy", "agents.policy"),
     # controllers pulling in a learning framework or the simulator.
     ("controllers/atdc.py", "def _f():\n    import torch", "torch"),
@@ -55,9 +55,9 @@ def _append(path: Path, code: str) -> None:
     ("fara_gym/model.py", "from stable_baselines3 import SAC", "stable_baselines3"),
     # importlib, plain and aliased, relative to its package argument; __import__; runpy.
     ("controllers/base.py", "import importlib\ndef _f():\n    return importlib.import_module('agents')", "agents"),
-    ("fara_gym/env.py", "from importlib import import_module as im\ndef _f():\n    return im('fara_gym.cli')",
-     "fara_gym.cli"),
-    ("agents/train.py", "import importlib\nimportlib.import_module('.cli', package='fara_gym')", "fara_gym.cli"),
+    ("fara_gym/env.py", "from importlib import import_module as im\ndef _f():\n    return im('fara_app.cli')",
+     "fara_app.cli"),
+    ("agents/train.py", "import importlib\nimportlib.import_module('.cli', package='fara_app')", "fara_app.cli"),
     ("fara_gym/model.py", "def _f():\n    return __import__('agents.train')", "agents.train"),
     ("agents/study.py", "import runpy\nrunpy.run_module('scripts.bench')", "scripts.bench"),
     # Gymnasium entry points: keyword strings, and a string a loop passes to register.
@@ -66,7 +66,7 @@ def _append(path: Path, code: str) -> None:
     ("controllers/smc.py", "from gymnasium import register\n"
      "register(id='X-v0', entry_point='fara_gym.env:FaraAT2Env', vector_entry_point='agents.envs:Vec')",
      "agents.envs"),
-    ("fara_gym/batch.py", "for _e in ('fara_gym.cli:main',):\n    pass", "fara_gym.cli"),
+    ("fara_gym/batch.py", "for _e in ('fara_app.cli:main',):\n    pass", "fara_app.cli"),
     # The allowlist is exact: the same module registering another agents entry fails.
     ("fara_gym/__init__.py", "register(id='Other-v0', entry_point='agents.envs:make_other')", "agents.envs"),
     # exec / eval of a constant string that imports.

@@ -141,7 +141,7 @@ def test_bad_flip_is_named(bad):
 
 @pytest.mark.parametrize("command", ["reproduce", "evaluate"])
 def test_cli_refuses_a_bad_plant_before_any_work(tmp_path, capsys, command):
-    from fara_gym.cli import main
+    from fara_app.cli import main
 
     out = tmp_path / "out"
     extra = ["--controllers", "A4"] if command == "evaluate" else []

@@ -91,7 +91,7 @@ def _wait_for(predicate, timeout: float) -> bool:
 @pytest.mark.slow  # measured 5.2 s on the shared 2-core machine
 def test_killed_reproduction_leaves_no_torn_file_and_resumes(tmp_path):
     out = tmp_path / "rep"
-    cmd = [sys.executable, "-m", "fara_gym", "reproduce", "--out", str(out), "--duration", "2",
+    cmd = [sys.executable, "-m", "fara_app", "reproduce", "--out", str(out), "--duration", "2",
            "--jobs", "1", "--no-figures", "--experiments", "example2"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -116,7 +116,7 @@ def test_killed_reproduction_leaves_no_torn_file_and_resumes(tmp_path):
 def test_killed_training_resumes_from_its_latest_checkpoint(tmp_path):
     pytest.importorskip("stable_baselines3")
     out = tmp_path / "agent"
-    base = [sys.executable, "-m", "fara_gym", "train", "--mode", "residual", "--algo", "sac",
+    base = [sys.executable, "-m", "fara_app", "train", "--mode", "residual", "--algo", "sac",
             "--scenario", "paper", "--timesteps", "400", "--out", str(out), "--checkpoint-freq", "100",
             "--eval-freq", "10000", "--no-progress", "--set", "env_kwargs.episode_length_s=0.3",
             "--set", "learning_starts=50", "--set", "policy_kwargs.net_arch=[16, 16]"]
@@ -253,7 +253,7 @@ def test_evaluate_reports_divergence_instead_of_crashing(tmp_path, monkeypatch):
 
 # ---------------------------------------------------------------- artefacts that verify themselves
 def _reproduce_quiet(out, **kw):
-    from fara_gym.experiments.reproduce import reproduce
+    from fara_app.reproduce import reproduce
 
     kw = {"duration_s": 2.0, "experiments": ("example2",), "jobs": 1, "figures": False, **kw}
     return reproduce(out, **kw)
@@ -376,7 +376,7 @@ def test_a_second_reproduction_into_the_same_folder_is_refused(tmp_path):
 _KILL_HOOK = r"""
 import os, signal, sys
 import fara_gym.experiments.io as fio
-import fara_gym.experiments.reproduce as rep
+import fara_app.reproduce as rep
 where, target = sys.argv[1], sys.argv[2]
 orig_atomic, orig_json = fio.atomic_write, rep.write_json
 def atomic(path, write, binary=False):
@@ -412,7 +412,7 @@ def test_kill_inside_a_trace_write_or_before_its_record_finishes_identically(
         assert list(runs.glob(".A2.npz.*.tmp")) and not (runs / "A2.npz").exists()
     else:  # the new trace is there, its record is not
         assert (runs / "A2.npz").exists() and not (runs / "A2.json").exists()
-    done = subprocess.run([sys.executable, "-m", "fara_gym", "reproduce", "--out", str(out),
+    done = subprocess.run([sys.executable, "-m", "fara_app", "reproduce", "--out", str(out),
                            "--duration", "2", "--jobs", "1", "--no-figures", "--experiments",
                            "example2"], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -443,7 +443,7 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
 def test_workers_exit_when_the_main_process_is_killed(tmp_path):
-    cmd = [sys.executable, "-m", "fara_gym", "reproduce", "--out", str(tmp_path / "rep"),
+    cmd = [sys.executable, "-m", "fara_app", "reproduce", "--out", str(tmp_path / "rep"),
            "--duration", "30", "--jobs", "2", "--no-figures", "--experiments", "example2"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     workers: list[int] = []
@@ -470,7 +470,7 @@ def test_reproduction_killed_at_random_moments_finishes_with_the_same_numbers(
     # take a share of the 2 s runs), several times, then let it finish.
     src, first = clean_reproduction
     out = tmp_path / "rep"
-    cmd = [sys.executable, "-m", "fara_gym", "reproduce", "--out", str(out), "--duration", "2",
+    cmd = [sys.executable, "-m", "fara_app", "reproduce", "--out", str(out), "--duration", "2",
            "--jobs", "2", "--no-figures", "--experiments", "example2"]
     # The kill moments are fractions of how long this command takes here, uninterrupted,
     # measured now (a fixed window in seconds missed every run on a quiet machine, and would

@@ -17,9 +17,9 @@ from fara_gym import layers
 ROOT = Path(__file__).resolve().parents[2]
 HELPERS = ("check_bool", "check_number", "check_int", "check_seed", "check_vector3", "check_choice",
            "check_keys", "check_unique", "check_output_dir", "is_number")
-# fara_gym.cli keeps a same-named pass-through to validation.check_output_dir: the CLI
+# fara_app.cli keeps a same-named pass-through to validation.check_output_dir: the CLI
 # imports nothing heavy at start-up, so it imports the module inside the function.
-PASS_THROUGH = {("fara_gym.cli", "check_output_dir")}
+PASS_THROUGH = {("fara_app.cli", "check_output_dir")}
 
 
 def test_no_module_defines_its_own_copy_of_a_validation_helper():

@@ -160,7 +160,8 @@ def test_install_ships_every_module_of_the_checkout(installed):
     _, _, site = installed
     expected = set()
     for top, installed_as in (("fara_gym", "fara_gym"), ("controllers", "controllers"),
-                              ("agents", "agents"), ("urdf", "fara_gym/urdf")):
+                              ("agents", "agents"), ("fara_app", "fara_app"),
+                              ("urdf", "fara_gym/urdf")):
         root = REPO_ROOT / top
         for path in root.rglob("*"):
             if (path.suffix in (".py", ".urdf") and "__pycache__" not in path.parts

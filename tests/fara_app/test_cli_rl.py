@@ -10,13 +10,13 @@ import sys
 import numpy as np
 import pytest
 
-from fara_gym.cli import build_parser, main
+from fara_app.cli import build_parser, main
 
 
 def test_version():
     from fara_gym import __version__
 
-    out = subprocess.run([sys.executable, "-m", "fara_gym", "--version"], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "fara_app", "--version"], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.strip() == f"fara-gym {__version__}"
 
 

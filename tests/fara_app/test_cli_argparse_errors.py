@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from fara_gym.cli import main
+from fara_app.cli import main
 
 BAD = {
     "reproduce": [

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fara_gym.experiments.report import tables_markdown
-from fara_gym.experiments.reproduce import reproduce
+from fara_app.report import tables_markdown
+from fara_app.reproduce import reproduce
 from fara_gym.plants import DEFAULT_PLANT
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
@@ -177,7 +177,7 @@ def test_stored_results_were_made_with_todays_defaults():
     # A changed default (ρ_res moved twice in issue 11) makes the stored files stale even
     # where the 2 s check above cannot see it (the steady state): every stored run's config
     # must be what the reproduction builds today.
-    from fara_gym.experiments.reproduce import RUNS, _config_record, _policy
+    from fara_app.reproduce import RUNS, _config_record, _policy
     from fara_gym.env import FaraAT2Env
 
     for plant in STORED:

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from fara_gym.experiments import bench
+from fara_app import bench
 
 
 def test_the_peer_is_skipped_cleanly_without_mujoco(monkeypatch):

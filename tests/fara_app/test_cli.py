@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from fara_gym import cli
-from fara_gym.cli import main
+from fara_app import cli
+from fara_app.cli import main
 
 
 def _tree(root: Path) -> set[str]:
@@ -145,7 +145,7 @@ def test_refusal_as_a_process_exits_2_with_one_line(tmp_path):
     if not Path("/proc/self").exists():
         pytest.skip("no /proc on this platform")
     env = {k: v for k, v in os.environ.items() if k != "FARA_GYM_DEBUG"}
-    proc = subprocess.run([sys.executable, "-m", "fara_gym", "reproduce", "--out", "/proc/x"],
+    proc = subprocess.run([sys.executable, "-m", "fara_app", "reproduce", "--out", "/proc/x"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=120, env=env)
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

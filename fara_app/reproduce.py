@@ -321,7 +321,7 @@ def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
         print(f"figures skipped ({figure_error}); install the 'repro' extra for them")
     to_draw: dict[str, tuple[str, ...]] = {}
     if figures and not figure_error:
-        from fara_gym.experiments.figures import figure_runs
+        from fara_app.figures import figure_runs
 
         to_draw = figure_runs(names)
     drawn: dict[str, Any] = {}  # figure -> its file name, or the pool's future of it
@@ -360,16 +360,16 @@ def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
         traces.setdefault(n, trace)
     for fig, needs in to_draw.items():
         if fig not in drawn:  # sequential runs, or every run reused: drawn here
-            from fara_gym.experiments.figures import draw_one
+            from fara_app.figures import draw_one
 
             drawn[fig] = draw_one(out, fig, {r: traces[r] for r in needs})
     results = assemble({n: records[n] for n in names}, duration_s, seed,
                        time.perf_counter() - start, plant)
-    from fara_gym.experiments.report import tables_markdown
+    from fara_app.report import tables_markdown
 
     write_text(out / "tables.md", tables_markdown(results))
     if figures and not figure_error:
-        from fara_gym.experiments.figures import FIGURE_FILES
+        from fara_app.figures import FIGURE_FILES
 
         results["figures"] = [drawn[f] for f in FIGURE_FILES if drawn.get(f)]
         # A figure of an earlier reproduction that this one did not draw would show
@@ -390,7 +390,7 @@ def _figures_unavailable() -> str | None:
 
 def _draw_figure(out: str, figure: str, traces: dict[str, dict]) -> str | None:
     """A pool task: draw one figure from the verified traces it reads."""
-    from fara_gym.experiments.figures import draw_one
+    from fara_app.figures import draw_one
 
     return draw_one(Path(out), figure, traces)
 

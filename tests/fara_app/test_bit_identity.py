@@ -12,7 +12,7 @@ it is only promised on the numpy build and CPU features it was recorded on, and 
 elsewhere, naming the difference.
 
 Record (only when a change of numbers is intended and explained), from the tree whose
-numbers are the reference: ``python tests/experiments/test_bit_identity.py --record``.
+numbers are the reference: ``python tests/fara_app/test_bit_identity.py --record``.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def _pinned_a4(monkeypatch):
 
 
 def reproduce_pins(tmp: Path) -> dict:
-    from fara_gym.experiments.reproduce import reproduce
+    from fara_app.reproduce import reproduce
 
     out = tmp / "repro"
     results = reproduce(out, duration_s=REPRO_DURATION_S, experiments=("example1", "example2"), jobs=1,
@@ -160,5 +160,5 @@ def test_the_pins_cover_what_they_claim():
 
 if __name__ == "__main__":
     if sys.argv[1:] != ["--record"]:
-        sys.exit("usage: python tests/experiments/test_bit_identity.py --record")
+        sys.exit("usage: python tests/fara_app/test_bit_identity.py --record")
     _record()

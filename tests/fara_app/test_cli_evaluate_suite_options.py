@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from fara_gym.cli import main
+from fara_app.cli import main
 
 
 @pytest.mark.parametrize("option", [["--plant", "as_printed"], ["--env-kwargs", "payload_mass=5"],

@@ -483,7 +483,7 @@ def bench_reproduce() -> dict[str, float]:
     import resource
     import tempfile
 
-    from fara_gym.experiments.reproduce import reproduce
+    from fara_app.reproduce import reproduce
 
     def cpu() -> float:
         return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),

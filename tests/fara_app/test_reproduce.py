@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fara_gym.experiments import metrics
-from fara_gym.experiments.reproduce import EXPERIMENTS, reproduce
+from fara_app.reproduce import EXPERIMENTS, reproduce
 
 DURATION = 2.0  # s: past the 1.5 s split, so both RMSE windows have samples
 
@@ -94,7 +94,7 @@ def test_reproduction_is_deterministic(short_run, tmp_path):
 
 def test_cli_rejects_bad_arguments_without_traceback():
     for args in (["--duration", "-1"], ["--experiments", "example9"], ["--jobs", "0"]):
-        proc = subprocess.run([sys.executable, "-m", "fara_gym", "reproduce", *args],
+        proc = subprocess.run([sys.executable, "-m", "fara_app", "reproduce", *args],
                               capture_output=True, text=True)
         assert proc.returncode != 0
         assert "Traceback" not in proc.stderr and "error" in proc.stderr, proc.stderr

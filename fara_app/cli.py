@@ -45,7 +45,7 @@ def _flag(kind: type, check: Callable[[Any], Any]) -> Callable[[str], Any]:
 
 
 def _check_duration_reproduce(x: Any) -> float:
-    from fara_gym.experiments.reproduce import MAX_DURATION_S, MIN_DURATION_S
+    from fara_app.reproduce import MAX_DURATION_S, MIN_DURATION_S
     from fara_gym.validation import check_number
 
     return check_number("--duration", x, MIN_DURATION_S, MAX_DURATION_S)
@@ -71,7 +71,7 @@ def _seed_check(x: Any) -> int:
 
 
 def _jobs_check(x: Any) -> int:
-    from fara_gym.experiments.reproduce import MAX_JOBS
+    from fara_app.reproduce import MAX_JOBS
 
     return _int_check("--jobs", 1, MAX_JOBS)(x)
 
@@ -91,7 +91,7 @@ def _initial_noise_check(x: Any) -> float:
 
 
 def _experiments(text: str) -> tuple[str, ...]:
-    from fara_gym.experiments.reproduce import EXPERIMENTS
+    from fara_app.reproduce import EXPERIMENTS
     from fara_gym.validation import check_unique
 
     names = tuple(x.strip() for x in text.split(",") if x.strip())
@@ -279,7 +279,7 @@ def _run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     if args.command == "bench":
-        from fara_gym.experiments.bench import run
+        from fara_app.bench import run
 
         run(args.out, quick=args.quick, reproduce=not args.no_reproduce)
         return 0
@@ -308,7 +308,7 @@ def _run(args: argparse.Namespace) -> int:
         print((Path(args.out) / "evaluation.md").read_text())
         return 0
     if args.command == "reproduce":
-        from fara_gym.experiments.reproduce import reproduce
+        from fara_app.reproduce import reproduce
 
         from fara_gym.plants import DEFAULT_PLANT
 
