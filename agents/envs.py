@@ -6,8 +6,8 @@ builds a ``FaraAT2-v0`` env of the named scenario and stacks the agent's wrapper
 ``agents.scenarios.SCENARIOS``, default "paper"; ``"suite:train"``: a new episode of the
 training distribution of ``agents.suites`` at every reset), the fields of
 ``agents.config.ResidualConfig`` and the options of ``FaraAT2Env``, one flat mapping: the
-RL Zoo's ``env_kwargs``. ``fara_gym`` registers the ids by these strings, so importing it
-does not import this package (Gymnasium imports it on ``make``).
+RL Zoo's ``env_kwargs``. ``agents/__init__.py`` registers the ids by these strings, so
+``import agents`` does not import this module (Gymnasium imports it on ``make``).
 
 Episodes are 30 s unless ``episode_length_s`` says otherwise (no ``TimeLimit`` counts agent
 steps here: the env truncates on its own clock).

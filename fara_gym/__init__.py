@@ -29,12 +29,6 @@ if "FaraAT2-v0" not in registry:
     register(id="FaraAT2-v0", entry_point="fara_gym.env:FaraAT2Env",
              vector_entry_point="fara_gym.vector_env:FaraAT2VectorEnv",
              kwargs={"episode_length_s": EPISODE_S})
-# The agents' tasks (residual RL on top of a base controller, pure RL). Entry points are
-# strings, so this does not import `agents` (a layer above): Gymnasium imports it on make.
-for _id, _entry in (("FaraAT2Residual-v0", "agents.envs:make_residual"),
-                    ("FaraAT2Pure-v0", "agents.envs:make_pure")):
-    if _id not in registry:
-        register(id=_id, entry_point=_entry)
 
 
 def __getattr__(name: str):

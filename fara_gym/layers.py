@@ -21,16 +21,18 @@ files); the application layer (CLI, reproduction, benchmark, figures) is the
 An import is any reference to a module that ``check`` can read off the source: import
 statements, ``importlib.import_module``/``__import__``/``runpy.run_module`` of a constant
 name, Gymnasium entry-point strings ``"pkg.mod:attr"``, and the imports inside
-``exec``/``eval`` of a constant string (see ``_imports`` for what it cannot see). The one
-upward reference allowed is ``ALLOWED_UPWARD``: the core's registration of the agents'
-Gymnasium ids, by string. ``private_reads`` is the companion check that no module uses
-another's private (single-underscore) names.
+``exec``/``eval`` of a constant string (see ``_imports`` for what it cannot see). No
+upward reference is allowed (``ALLOWED_UPWARD`` is empty). ``private_reads`` is the
+companion check that no module uses another's private (single-underscore) names, and
+``lazy_imports`` the check that an import sits inside a function only when it has to
+(``LAZY_PACKAGES``, or a cycle that a module-level import would close).
 """
 
 from __future__ import annotations
 
 import ast
 import re
+import sys
 from pathlib import Path
 from typing import NamedTuple
 
@@ -93,16 +95,10 @@ _IMPORT_CALLS = {"import_module", "__import__", "run_module"}
 _ENTRY_POINT = re.compile(r"^([A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*):[A-Za-z_][\w.]*$")
 
 # Upward references the table allows, each exact (importing module, target module,
-# attribute) of an entry-point string "target:attribute", with its reason. Nothing else
-# may point up, by import or by string. (Kept in three parts so that this table is not
-# itself an entry-point string.)
-ALLOWED_UPWARD = {
-    # fara_gym registers the agents' tasks so that `gym.make("FaraAT2Residual-v0")` works
-    # after `import fara_gym`; the entry point is a string, so fara_gym never imports
-    # agents at import time: Gymnasium imports agents.envs only when such an id is made.
-    ("fara_gym", "agents.envs", "make_residual"): "registers FaraAT2Residual-v0 (lazy, by string)",
-    ("fara_gym", "agents.envs", "make_pure"): "registers FaraAT2Pure-v0 (lazy, by string)",
-}
+# attribute) of an entry-point string "target:attribute", with its reason: none. Each
+# layer registers its own Gymnasium ids (``agents`` the agents' tasks), so nothing points
+# up, by import or by string.
+ALLOWED_UPWARD: dict[tuple[str, str, str], str] = {}
 
 
 def _call_name(func: ast.AST) -> str | None:
@@ -326,3 +322,96 @@ def private_reads(root: str | Path) -> list[Violation]:
             if (module, name) not in THIRD_PARTY_INTERNALS:
                 found.append(Violation(module, line, text, "reads a private attribute of another object"))
     return found
+
+
+# Packages imported inside functions on purpose, each with its reason: the optional extras
+# (a core install has none of them, and the commands that do not need one must run
+# without it) and PyBullet (``import fara_gym`` and the controllers stay free of the
+# simulator, see tests/fara_gym/test_layers.py). A function-level import of a project
+# module is needed only if a module-level one would bring one of these that the module
+# does not already import, or close a cycle; the standard library is not checked.
+LAZY_PACKAGES = {
+    "torch": "rl extra; seconds to import",
+    "stable_baselines3": "rl extra; imports torch",
+    "sb3_contrib": "rl extra; imports torch",
+    "rl_zoo3": "test extra",
+    "tensorboard": "rl extra",
+    "ray": "study extra",
+    "yaml": "rl extra",
+    "rich": "rl extra",
+    "tqdm": "repro and rl extras",
+    "matplotlib": "repro extra; a second to import",
+    "numba": "fast extra; compiles on first use",
+    "moviepy": "video extra",
+    "mujoco": "the benchmark's peer env (gymnasium[mujoco]), not a dependency",
+    "pybullet": "the simulator: imported only where an env is built",
+    "pybullet_data": "the simulator's data",
+}
+
+
+def _module_level_imports(tree: ast.Module, module: str, is_package: bool, known: set[str]) -> set[str]:
+    """What ``tree`` imports when it is imported: import statements outside functions
+    (inside module-level ``if``/``try``/``with`` too), not in classes' methods."""
+    inner: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            inner |= {id(n) for n in ast.walk(node) if n is not node}
+    top = ast.Module(body=[n for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))
+                           and id(n) not in inner], type_ignores=[])
+    return {imported for _, imported, entry in _imports(top, module, is_package, known) if entry is None}
+
+
+def _with_parents(name: str) -> list[str]:
+    parts = name.split(".")
+    return [".".join(parts[: i + 1]) for i in range(len(parts))]
+
+
+def lazy_imports(root: str | Path, packages: tuple[str, ...] = ()) -> list[Violation]:
+    """Every function-level import (in the modules under ``packages``, all if empty) that no
+    reason keeps inside its function: of a third-party package not in ``LAZY_PACKAGES``, or
+    of a project module whose module-level imports (transitively, parent packages
+    included) neither come back to the importing module (a cycle) nor bring a
+    ``LAZY_PACKAGES`` package that the importing module does not already import."""
+    modules = source_modules(root)
+    known = set(modules)
+    trees = {m: ast.parse(p.read_text(encoding="utf-8"), filename=str(p)) for m, p in modules.items()}
+    direct = {m: _module_level_imports(t, m, modules[m].name == "__init__.py", known)
+              for m, t in trees.items()}
+    closure: dict[str, set[str]] = {}
+
+    def reach(module: str) -> set[str]:
+        if module not in closure:
+            closure[module] = set()  # a cycle among module-level imports ends here
+            out = set()
+            for imported in direct.get(module, ()):
+                for name in _with_parents(imported):
+                    out.add(name)
+                    if name in known:
+                        out |= reach(name)
+            closure[module] = out
+        return closure[module]
+
+    def heavy(names: set[str]) -> set[str]:
+        return {n.split(".")[0] for n in names} & set(LAZY_PACKAGES)
+
+    tops = {m.split(".")[0] for m in known}
+    stdlib = getattr(sys, "stdlib_module_names", frozenset())
+    found = []
+    for module, tree in trees.items():
+        if packages and not any(module == p or module.startswith(p + ".") for p in packages):
+            continue
+        for func in (n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))):
+            body = ast.Module(body=[n for n in ast.walk(func) if isinstance(n, (ast.Import, ast.ImportFrom))],
+                              type_ignores=[])
+            for line, imported, entry in _imports(body, module, modules[module].name == "__init__.py", known):
+                top = imported.split(".")[0]
+                if entry is not None or top in LAZY_PACKAGES or top in stdlib:
+                    continue
+                if top in tops:
+                    brings = {n for name in _with_parents(imported) if name in known
+                              for n in reach(name) | {name}}
+                    if module in brings or heavy(brings) - heavy(reach(module)):
+                        continue
+                found.append(Violation(module, line, imported,
+                                       "imported inside a function for no reason (LAZY_PACKAGES, or a cycle)"))
+    return sorted(set(found), key=lambda v: (v.module, v.line, v.imported))

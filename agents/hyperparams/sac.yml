@@ -1,6 +1,6 @@
 # SAC hyperparameters in RL Baselines3 Zoo's own format: one block per env id, read as is by
 #   fara-gym train --mode residual --algo sac ...            (FaraAT2Residual-v0)
-#   python -m rl_zoo3.train --algo sac --env FaraAT2Residual-v0 --gym-packages fara_gym \
+#   python -m rl_zoo3.train --algo sac --env FaraAT2Residual-v0 --gym-packages agents \
 #       --conf-file agents/hyperparams/sac.yml
 # Zoo keys: n_timesteps, policy, n_envs, normalize (VecNormalize arguments), env_kwargs
 # (scenario, the wrapper's ResidualConfig fields and FaraAT2-v0 options, one mapping);

@@ -115,17 +115,28 @@ def _stack(env):
     return out
 
 
-def test_importing_fara_gym_does_not_import_agents():
-    code = "import sys, fara_gym, gymnasium as gym; gym.spec('FaraAT2Residual-v0'); print('agents' in sys.modules)"
+def test_the_agents_package_registers_its_ids_without_loading_rl_libraries():
+    # `import agents` (what `gym.make("agents:...")` and the Zoo's --gym-packages do)
+    # registers both ids by string: neither agents.envs nor torch or SB3 is loaded.
+    code = ("import sys, agents, gymnasium as gym; print([gym.spec(i).entry_point for i in "
+            "('FaraAT2Residual-v0', 'FaraAT2Pure-v0')]); print(sorted({'agents.envs', 'torch', "
+            "'stable_baselines3'} & set(sys.modules)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
+    assert out.stdout.split("\n")[-3:-1] == ["['agents.envs:make_residual', 'agents.envs:make_pure']", "[]"]
+
+
+def test_gym_make_by_module_and_id_needs_no_prior_import():
+    code = ("import gymnasium as gym; env = gym.make('agents:FaraAT2Residual-v0', episode_length_s=0.02);"
+            "env.reset(seed=0); env.step(env.action_space.sample()); print(env.spec.id); env.close()")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split("\n")[-2] == "FaraAT2Residual-v0"
 
 
 def _zoo(tmp_path: Path, env_id: str, extra: list[str]) -> Path:
     block = yaml.safe_load((HP / "sac.yml").read_text())[env_id]
     env_kwargs = {**block["env_kwargs"], "scenario": "paper", "episode_length_s": 0.3}
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "sac", "--env", env_id,
-           "--gym-packages", "fara_gym", "--conf-file", str(HP / "sac.yml"), "-n", "200",
+           "--gym-packages", "agents", "--conf-file", str(HP / "sac.yml"), "-n", "200",
            "--eval-freq", "-1", "--log-folder", str(tmp_path), "--seed", "0", "--device", "cpu",
            "-params", f"env_kwargs:{env_kwargs!r}", *extra]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)

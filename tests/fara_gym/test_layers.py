@@ -6,6 +6,7 @@ catch each form of an upward import; likewise for reads of another module's priv
 
 from __future__ import annotations
 
+import ast
 import shutil
 import subprocess
 import sys
@@ -67,8 +68,8 @@ def _append(path: Path, code: str) -> None:
      "register(id='X-v0', entry_point='fara_gym.env:FaraAT2Env', vector_entry_point='agents.envs:Vec')",
      "agents.envs"),
     ("fara_gym/batch.py", "for _e in ('fara_app.cli:main',):\n    pass", "fara_app.cli"),
-    # The allowlist is exact: the same module registering another agents entry fails.
-    ("fara_gym/__init__.py", "register(id='Other-v0', entry_point='agents.envs:make_other')", "agents.envs"),
+    # The core registering an agents' env by string.
+    ("fara_gym/__init__.py", "register(id='Other-v0', entry_point='agents.envs:make_residual')", "agents.envs"),
     # exec / eval of a constant string that imports.
     ("controllers/laws.py", "exec('import torch')", "torch"),
     ("controllers/atdc.py", "POLICY = 'stable_baselines3.sac:SAC'", "stable_baselines3.sac"),
@@ -101,19 +102,41 @@ def test_importing_controllers_or_the_model_loads_no_simulator_or_learning_libra
     assert out == ["[]", "True False"], out
 
 
-def test_the_allowed_upward_entry_points_are_the_registered_ones():
-    # fara_gym/__init__.py registers the agents' tasks by string (so it never imports
-    # agents); without the allowlist entries exactly those two strings fail the check.
-    import fara_gym  # noqa: F401  (registers)
-    from gymnasium.envs.registration import registry
+def test_no_upward_import_is_allowed():
+    assert layers.ALLOWED_UPWARD == {}
+    assert [name for name, _ in layers.LAYERS] == ["core", "analysis", "controllers", "agents", "application"]
+    # One folder per layer: every entry is a package (a folder), and the application is
+    # the fara_app package and the scripts.
+    for _, prefixes in layers.LAYERS:
+        assert all((ROOT / p.replace(".", "/")).is_dir() for p in prefixes), prefixes
+    assert dict(layers.LAYERS)["application"] == ("fara_app", "scripts")
 
-    allowed = {(m, f"{t}:{a}") for m, t, a in layers.ALLOWED_UPWARD}
-    assert allowed == {("fara_gym", registry[i].entry_point) for i in ("FaraAT2Residual-v0", "FaraAT2Pure-v0")}
+
+def test_fara_gym_references_no_module_above_it():
+    # Lazily or not, by import statement or by string (Gymnasium entry points included).
+    modules = layers.source_modules(ROOT)
+    known = set(modules)
+    above = ("controllers", "agents", "fara_app", "scripts")
+    found = []
+    for module, path in modules.items():
+        if layers.layer_of(module) not in ("core", "analysis"):
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        found += [(module, line, imported) for line, imported, _ in
+                  layers._imports(tree, module, path.name == "__init__.py", known)
+                  if imported.split(".")[0] in above]
+    assert found == []
 
 
-def test_without_the_allowlist_the_registrations_fail(monkeypatch):
-    monkeypatch.setattr(layers, "ALLOWED_UPWARD", {})
-    assert {(v.module, v.imported) for v in layers.check(ROOT)} == {("fara_gym", "agents.envs")}
+def test_import_fara_gym_registers_only_its_own_ids():
+    code = ("import sys, fara_gym\n"
+            "from gymnasium.envs.registration import registry\n"
+            "print(sorted(i for i, s in registry.items() if isinstance(s.entry_point, str)"
+            " and s.entry_point.startswith(('fara_gym', 'agents', 'controllers', 'fara_app'))))\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('agents', 'controllers', 'fara_app')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out == ["['FaraAT2-v0']", "[]"], out
 
 
 def test_no_module_reads_another_objects_private_attribute():
@@ -151,3 +174,4 @@ def test_own_and_dunder_names_are_not_private_reads(tree):
         "                getattr(p, '__name__'), p.__dict__['__doc__'], super()._q)",
     )))
     assert layers.private_reads(tree) == []
+
