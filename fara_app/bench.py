@@ -11,14 +11,31 @@ from __future__ import annotations
 
 import os
 import platform
+import resource
 import statistics
+import tempfile
 import time
+from collections import deque
+from itertools import repeat
 from pathlib import Path
 from typing import Any, Callable
 
+import gymnasium as gym
 import numpy as np
+import pybullet as pb
 
+import controllers
+import fara_gym  # noqa: F401  (registers FaraAT2-v0)
+from agents.envs import make_agent_env
+from agents.vector_residual import ResidualVectorEnv
+from controllers import AFxTSMC
+from fara_app.reproduce import reproduce as run_reproduction
+from fara_gym.env import FaraAT2Env
 from fara_gym.experiments.io import atomic_write, write_json
+from fara_gym.experiments.rollout import rollout
+from fara_gym.model import RobotModel
+from fara_gym.sim import BulletWorld, drain_idle
+from fara_gym.vector_env import FaraAT2VectorEnv
 
 BATCHES = (1, 8, 64, 256)
 
@@ -67,11 +84,6 @@ def _floor_step(world) -> Callable[[], None]:
     one ``setJointMotorControlArray`` and one ``getJointStates`` per multibody of up to 31
     arms and one ``stepSimulation``; for one multibody per arm those two calls per arm (positional
     arguments, through map)."""
-    from collections import deque
-    from itertools import repeat
-
-    import pybullet as pb
-
     c, joints, zeros = world.client, world.joints, (0.0, 0.0, 0.0)
     control, get, torque = pb.setJointMotorControlArray, pb.getJointStates, pb.TORQUE_CONTROL
     if world.combined is not None:
@@ -98,8 +110,6 @@ def _floor_step(world) -> Callable[[], None]:
 
 def bench_floor(n: int, repeats: int) -> float:
     """Bare PyBullet, one arm in its own world: seconds per step."""
-    from fara_gym.sim import BulletWorld
-
     world = BulletWorld(0.001, [None])
     try:
         return _time(_floor_step(world), n, repeats)
@@ -111,10 +121,6 @@ def bench_worlds(n: int, repeats: int, sizes: tuple[int, ...] = WORLD_SIZES) -> 
     """Per world of N arms, seconds per step of all N arms: the bare PyBullet floor, the
     vector env (fixed gravity-compensating actions), the vector env + AFxTSMC batched over
     the N arms, all three measured in turn. At N = 64 also 64 separate one-arm worlds."""
-    from controllers import AFxTSMC
-    from fara_gym.sim import BulletWorld, drain_idle
-    from fara_gym.vector_env import FaraAT2VectorEnv
-
     out: dict[str, dict] = {}
     for size in sizes:
         world = BulletWorld(0.001, [None] * size)
@@ -157,8 +163,6 @@ def bench_worlds(n: int, repeats: int, sizes: tuple[int, ...] = WORLD_SIZES) -> 
 
 
 def bench_env_step(n: int, repeats: int) -> float:
-    from fara_gym.env import FaraAT2Env
-
     env = FaraAT2Env(episode_length_s=None)
     env.reset(seed=0)
     try:
@@ -186,11 +190,6 @@ def _holding_step(env) -> Callable[[], Any]:
 def bench_creation(repeats: int) -> dict[str, float]:
     """``gym.make("FaraAT2-v0")`` after the first in this process (made and closed, as
     Gymnasium's ``benchmark_init`` does), and building a 64-arm vector env."""
-    import gymnasium as gym
-
-    import fara_gym  # noqa: F401
-    from fara_gym.vector_env import FaraAT2VectorEnv
-
     gym.make("FaraAT2-v0").close()
     make = _time(lambda: gym.make("FaraAT2-v0").close(), 50, repeats)
     builds = []
@@ -198,8 +197,6 @@ def bench_creation(repeats: int) -> dict[str, float]:
         t0 = time.perf_counter()
         FaraAT2VectorEnv(num_envs=64).close()
         builds.append(time.perf_counter() - t0)
-        from fara_gym.sim import drain_idle
-
         drain_idle()  # a fresh build each time, not an idle world
     return {"make_s": make, "vector64_build_s": statistics.median(builds)}
 
@@ -209,14 +206,11 @@ def bench_single_vs_reacher(n: int, repeats: int) -> dict[str, float] | None:
     (the peer; both with gym.make's wrappers, fixed actions), measured in turn within each
     repeat, and gym.make of the peer after the first. None without gymnasium[mujoco]."""
     try:
-        import gymnasium as gym
         import mujoco  # noqa: F401
 
         reacher = gym.make("Reacher-v5")
     except Exception:  # noqa: BLE001 - any missing piece of the optional extra
         return None
-    import fara_gym  # noqa: F401
-
     ours = gym.make("FaraAT2-v0")
     ours.reset(seed=0)
     reacher.reset(seed=0)
@@ -236,8 +230,6 @@ def bench_single_vs_reacher(n: int, repeats: int) -> dict[str, float] | None:
 
 
 def _observations(batch: int, seed: int = 0) -> np.ndarray:
-    from fara_gym.env import FaraAT2Env
-
     env = FaraAT2Env()
     obs, _ = env.reset(seed=seed)
     env.close()
@@ -251,9 +243,6 @@ def _observations(batch: int, seed: int = 0) -> np.ndarray:
 
 
 def bench_controllers(n: int, repeats: int) -> dict[str, dict[str, float]]:
-    import controllers
-    from fara_gym.env import FaraAT2Env
-
     env = FaraAT2Env()
     results: dict[str, dict[str, float]] = {}
     # A1–A4, CT and Example 1's SMC with its three observers.
@@ -272,8 +261,6 @@ def bench_controllers(n: int, repeats: int) -> dict[str, dict[str, float]]:
 
 
 def bench_model(n: int, repeats: int) -> dict[str, float]:
-    from fara_gym.model import RobotModel
-
     model = RobotModel().scaled(0.85)
     out = {}
     rng = np.random.default_rng(0)
@@ -294,10 +281,6 @@ def bench_episode(repeats: int, duration_s: float = 30.0) -> tuple[float, float]
     """Wall and CPU time [s] of one env + AFxTSMC episode through ``rollout`` with its
     recording (the reproduction's inner loop), medians. The CPU time (this process's) is
     what the episode costs whatever else the shared machine runs."""
-    from controllers import AFxTSMC
-    from fara_gym.env import FaraAT2Env
-    from fara_gym.experiments.rollout import rollout
-
     walls, cpus = [], []
     for _ in range(repeats):
         env = FaraAT2Env()
@@ -355,15 +338,9 @@ def bench_residual_wrapper(n: int, repeats: int, arms: int = 16) -> dict[str, fl
     physics steps with AFxTSMC, decoupled residual hidden from the observer, and the
     block's other options) over one env (the agent's wrapper stack) and over ``arms`` arms of one world (``ResidualVectorEnv``)."""
     try:
-        from agents.envs import make_agent_env
-        from agents.vector_residual import ResidualVectorEnv
-
         cfg, config, env_options = _batchable_config()  # reads the block with PyYAML
     except ImportError:
         return None
-    from controllers import AFxTSMC
-    from fara_gym.vector_env import FaraAT2VectorEnv
-
     single = make_agent_env("residual", scenario="paper", **{k: v for k, v in cfg.env_kwargs.items()
                                                               if k != "scenario"})
     single.reset(seed=0)
@@ -444,11 +421,6 @@ def bench_example2_batch(duration_s: float = 3.0) -> dict[str, float]:
     against the four controllers on four arms of one world (each controller's own
     ``predict`` per step, one vector-env step), in one process, with the rollout's
     recording. The reproduction's worker pool runs the single-env runs two at a time."""
-    import controllers
-    from fara_gym.env import FaraAT2Env
-    from fara_gym.experiments.rollout import rollout
-    from fara_gym.vector_env import FaraAT2VectorEnv
-
     labels = ("A1", "A2", "A3", "A4")
     t0 = time.perf_counter()
     for label in labels:
@@ -480,19 +452,17 @@ def bench_reproduce() -> dict[str, float]:
     """The full reproduction (2 workers, figures) in this process: its wall time and the
     CPU time it used (this process and its workers), whose half is the wall time two
     free cores would need if nothing else ran."""
-    import resource
-    import tempfile
-
-    from fara_app.reproduce import reproduce
-
-    def cpu() -> float:
-        return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
-                                                       resource.getrusage(resource.RUSAGE_CHILDREN)))
-
     with tempfile.TemporaryDirectory() as tmp:
-        c0, t0 = cpu(), time.perf_counter()
-        reproduce(tmp, figures=True)
-        return {"wall_s": time.perf_counter() - t0, "cpu_s": cpu() - c0}
+        c0, t0 = _cpu(resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN), time.perf_counter()
+        run_reproduction(tmp, figures=True)
+        return {"wall_s": time.perf_counter() - t0,
+                "cpu_s": _cpu(resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN) - c0}
+
+
+def _cpu(*who: int) -> float:
+    """User + system CPU seconds of ``who`` (``resource.RUSAGE_SELF``, ``RUSAGE_CHILDREN``:
+    the finished child processes)."""
+    return sum(r.ru_utime + r.ru_stime for r in map(resource.getrusage, who))
 
 
 def machine() -> dict[str, Any]:
@@ -544,35 +514,55 @@ def run(out: str | Path = "bench", quick: bool = False, reproduce: bool = True) 
     return results
 
 
+def _us(s: float) -> str:
+    return f"{s * 1e6:9.2f} µs"
+
+
+def _row(label: str, s: float, ratio: float) -> str:
+    return f"{label:<58}{_us(s)}{ratio:>10.2f}"
+
+
 def table(r: dict) -> str:
-    floor = r["floor_s_per_step"]
-    us = lambda s: f"{s * 1e6:9.2f} µs"  # noqa: E731
-    row = lambda label, s, ratio: f"{label:<58}{us(s)}{ratio:>10.2f}"  # noqa: E731
+    """The printed report of ``run``'s results, one line per measurement."""
     lines = [f"machine: {r['machine'].get('cpu', '?')}, {r['machine']['cpus']} cpus, "
              f"Python {r['machine']['python']}, numpy {r['machine']['numpy']}",
              f"{'what':<58}{'time':>13}{'ratio':>10}",
-             row("1. bare PyBullet step, one arm alone (floor)", floor, 1.0)]
+             _row("1. bare PyBullet step, one arm alone (floor)", r["floor_s_per_step"], 1.0)]
+    for part in (_table_worlds, _table_single_env, _table_per_call, _table_rl, _table_runs):
+        lines += part(r)
+    lines.append("load average (1 min) at the start and the end of the run: "
+                 + " / ".join(f"{x:.1f}" for x in r["machine"].get("load_1min", [])))
+    return "\n".join(lines)
+
+
+def _table_worlds(r: dict) -> list[str]:
+    lines = []
     for size, w in r["worlds"].items():
         k = int(size)
-        lines.append(row(f"1. N={k} arms in one world: PyBullet floor, per arm", w["floor_s"] / k, 1.0))
-        lines.append(row("   vector env step, per arm (× that floor)", w["vector_s"] / k,
-                         w["vector_s"] / w["floor_s"]))
-        lines.append(row("   vector env + AFxTSMC, per arm (× that floor)", w["vector_afxtsmc_s"] / k,
-                         w["vector_afxtsmc_s"] / w["floor_s"]))
+        lines.append(_row(f"1. N={k} arms in one world: PyBullet floor, per arm", w["floor_s"] / k, 1.0))
+        lines.append(_row("   vector env step, per arm (× that floor)", w["vector_s"] / k,
+                          w["vector_s"] / w["floor_s"]))
+        lines.append(_row("   vector env + AFxTSMC, per arm (× that floor)", w["vector_afxtsmc_s"] / k,
+                          w["vector_afxtsmc_s"] / w["floor_s"]))
         if "per_body_floor_s" in w:
-            lines.append(row("   the floor with one multibody per arm, per arm (× one multibody)",
-                             w["per_body_floor_s"] / k, w["per_body_floor_s"] / w["floor_s"]))
-            lines.append(row("   vector env step, per arm (× the per-body floor)", w["vector_s"] / k,
-                             w["vector_s"] / w["per_body_floor_s"]))
+            lines.append(_row("   the floor with one multibody per arm, per arm (× one multibody)",
+                              w["per_body_floor_s"] / k, w["per_body_floor_s"] / w["floor_s"]))
+            lines.append(_row("   vector env step, per arm (× the per-body floor)", w["vector_s"] / k,
+                              w["vector_s"] / w["per_body_floor_s"]))
         if "separate_worlds_floor_s" in w:
-            lines.append(row(f"   {k} separate one-arm worlds: floor per arm (× one world)",
-                             w["separate_worlds_floor_s"] / k, w["separate_worlds_floor_s"] / w["floor_s"]))
-    lines.append(row("2. env.step, fixed action (× floor)", r["env_step_s"], r["env_step_s"] / floor))
+            lines.append(_row(f"   {k} separate one-arm worlds: floor per arm (× one world)",
+                              w["separate_worlds_floor_s"] / k, w["separate_worlds_floor_s"] / w["floor_s"]))
+    return lines
+
+
+def _table_single_env(r: dict) -> list[str]:
+    floor = r["floor_s_per_step"]
+    lines = [_row("2. env.step, fixed action (× floor)", r["env_step_s"], r["env_step_s"] / floor)]
     if r.get("vs_reacher"):
         v = r["vs_reacher"]
-        lines.append(row("2. gym.make('FaraAT2-v0').step (in turn with the next)", v["env_step_s"], 1.0))
-        lines.append(row("2. gym.make('Reacher-v5').step (MuJoCo peer)", v["reacher_step_s"],
-                         v["reacher_step_s"] / v["env_step_s"]))
+        lines.append(_row("2. gym.make('FaraAT2-v0').step (in turn with the next)", v["env_step_s"], 1.0))
+        lines.append(_row("2. gym.make('Reacher-v5').step (MuJoCo peer)", v["reacher_step_s"],
+                          v["reacher_step_s"] / v["env_step_s"]))
         lines.append(f"   FaraAT2-v0 step / Reacher-v5 step = {v['env_step_s'] / v['reacher_step_s']:.2f} "
                      "(medians)" + (f", {v['env_step_s_min'] / v['reacher_step_s_min']:.2f} "
                                     "(least-disturbed blocks)" if "env_step_s_min" in v else ""))
@@ -580,50 +570,63 @@ def table(r: dict) -> str:
     lines.append(f"2. gym.make after the first: FaraAT2-v0 {c['make_s'] * 1e3:.2f} ms"
                  + (f", Reacher-v5 {r['vs_reacher']['reacher_make_s'] * 1e3:.2f} ms" if r.get("vs_reacher") else "")
                  + f"; 64-arm vector env built in {c['vector64_build_s']:.3f} s")
+    return lines
+
+
+def _table_per_call(r: dict) -> list[str]:
+    floor = r["floor_s_per_step"]
+    lines = []
     for name, by_batch in r["controllers_s_per_call"].items():
         for b, s in by_batch.items():
-            lines.append(row(f"3. {name}.predict, batch {b}: per env", s / int(b), s / int(b) / floor))
+            lines.append(_row(f"3. {name}.predict, batch {b}: per env", s / int(b), s / int(b) / floor))
     for b, s in r["model_s_per_call"].items():
-        lines.append(row(f"4. nominal model W, h + solve, batch {b}: per state", s / int(b), s / int(b) / floor))
+        lines.append(_row(f"4. nominal model W, h + solve, batch {b}: per state", s / int(b), s / int(b) / floor))
     ep = r["episode_env_afxtsmc"]
     steps = ep["duration_s"] / 0.001
-    lines.append(row(f"5. env + AFxTSMC per step ({ep['duration_s']:g} s episode)", ep["wall_s"] / steps,
-                     ep["wall_s"] / steps / floor))
+    lines.append(_row(f"5. env + AFxTSMC per step ({ep['duration_s']:g} s episode)", ep["wall_s"] / steps,
+                      ep["wall_s"] / steps / floor))
     lines.append(f"   episode wall time {ep['wall_s']:.2f} s, real-time factor {ep['real_time_factor']:.1f}"
                  + (f"; CPU time {ep['cpu_s']:.2f} s, real-time factor on CPU time "
                     f"{ep['real_time_factor_cpu']:.1f}" if "cpu_s" in ep else ""))
+    return lines
+
+
+def _table_rl(r: dict) -> list[str]:
+    lines = []
     if r["residual_sac_s_per_agent_step"] is not None:
         s = r["residual_sac_s_per_agent_step"]
-        lines.append(row("6. residual wrapper (10 steps) + SAC predict", s, s / floor))
+        lines.append(_row("6. residual wrapper (10 steps) + SAC predict", s, s / r["floor_s_per_step"]))
     if r.get("residual_wrapper"):
         w = r["residual_wrapper"]
-        lines.append(row("6. residual composition, one env, per agent step", w["single_s_per_agent_step"], 1.0))
-        lines.append(row(f"6. ... {w['arms']} arms of one world, per agent step and arm",
-                         w["batched_s_per_agent_step_per_arm"],
-                         w["single_s_per_agent_step"] / w["batched_s_per_agent_step_per_arm"]))
+        lines.append(_row("6. residual composition, one env, per agent step", w["single_s_per_agent_step"], 1.0))
+        lines.append(_row(f"6. ... {w['arms']} arms of one world, per agent step and arm",
+                          w["batched_s_per_agent_step_per_arm"],
+                          w["single_s_per_agent_step"] / w["batched_s_per_agent_step_per_arm"]))
     for key in ("ppo_residual_training", "ppo_residual_training_suite"):
         if not r.get(key):
             continue
         p = r[key]
         lines.append(f"6. residual PPO training on {p.get('scenario', 'paper')}: "
                      f"{p['single_steps_per_s']:.0f} agent steps/s with one env, "
-                         f"{p['batched_steps_per_s']:.0f} with {p['arms']} batched arms "
-                         f"({p['batched_steps_per_s'] / p['single_steps_per_s']:.2f}×"
-                         + (f"; on CPU time {p['batched_steps_per_cpu_s'] / p['single_steps_per_cpu_s']:.2f}×"
-                            if "single_steps_per_cpu_s" in p else "")
-                         + f"); PPO's update alone "
-                         f"{1e3 * p['single_update_s_per_step']:.2f} / {1e3 * p['batched_update_s_per_step']:.2f} ms "
-                         f"per agent step")
+                     f"{p['batched_steps_per_s']:.0f} with {p['arms']} batched arms "
+                     f"({p['batched_steps_per_s'] / p['single_steps_per_s']:.2f}×"
+                     + (f"; on CPU time {p['batched_steps_per_cpu_s'] / p['single_steps_per_cpu_s']:.2f}×"
+                        if "single_steps_per_cpu_s" in p else "")
+                     + f"); PPO's update alone "
+                     f"{1e3 * p['single_update_s_per_step']:.2f} / {1e3 * p['batched_update_s_per_step']:.2f} ms "
+                     f"per agent step")
+    return lines
+
+
+def _table_runs(r: dict) -> list[str]:
     e = r["example2_batch"]
-    lines.append(f"7. Example 2 ({e['duration_s']:g} s, A1–A4): four single-env runs in turn "
-                 f"{e['singles_sequential_s']:.2f} s, one 4-arm batch {e['batch_s']:.2f} s")
+    lines = [f"7. Example 2 ({e['duration_s']:g} s, A1–A4): four single-env runs in turn "
+             f"{e['singles_sequential_s']:.2f} s, one 4-arm batch {e['batch_s']:.2f} s"]
     if r.get("reproduce") is not None:
         rep = r["reproduce"]
         lines.append(f"7. full fara-gym reproduce: {rep['wall_s']:.1f} s wall, {rep['cpu_s']:.1f} s CPU "
                      f"(parent and workers)")
-    lines.append("load average (1 min) at the start and the end of the run: "
-                 + " / ".join(f"{x:.1f}" for x in r["machine"].get("load_1min", [])))
-    return "\n".join(lines)
+    return lines
 
 
 def _axes():

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import math
 import os
 import re
 import sys
+from pathlib import Path
 from typing import Any, Callable, NoReturn
 
 DESCRIPTION = ("fara-gym: the FARA-AT2 arm of Vo et al. (2025) as a Gymnasium env; reproduce the "
@@ -83,8 +86,6 @@ def _n_envs_check(x: Any) -> int:
 
 
 def _initial_noise_check(x: Any) -> float:
-    import math
-
     from fara_gym.validation import check_number
 
     return check_number("--initial-noise", x, 0.0, math.pi)
@@ -116,6 +117,12 @@ def build_parser() -> OneLineParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     parser.commands = sub.choices  # the subcommands' parsers, by name
     seed = _flag(int, _seed_check)
+    for add in (_add_reproduce, _add_train, _add_bench, _add_evaluate):
+        add(sub, seed)
+    return parser
+
+
+def _add_reproduce(sub: Any, seed: Callable[[str], int]) -> None:
     rep = sub.add_parser("reproduce", help="run the paper's Examples 1 and 2, write tables and figures")
     rep.add_argument("--out", default="results", help="output folder (default: %(default)s)")
     rep.add_argument("--duration", type=_flag(float, _check_duration_reproduce), default=30.0,
@@ -127,6 +134,9 @@ def build_parser() -> OneLineParser:
     rep.add_argument("--force", action="store_true", help="rerun runs already finished in --out")
     rep.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     rep.add_argument("--plant", default=None, help="plant reading, e.g. as_printed (default: the env's)")
+
+
+def _add_train(sub: Any, seed: Callable[[str], int]) -> None:
     from agents.config import ALGOS, MODES  # defined once there (no SB3 import)
 
     tr = sub.add_parser("train", help="train a Stable-Baselines3 agent (needs the 'rl' extra)")
@@ -159,11 +169,15 @@ def build_parser() -> OneLineParser:
                     help="training envs (overrides the hyperparameters' n_envs); more than one "
                          "run as arms of one PyBullet world, the base controller batched over them")
 
+
+def _add_bench(sub: Any, seed: Callable[[str], int]) -> None:
     be = sub.add_parser("bench", help="benchmark the simulation loop (figures and ratios to the PyBullet floor)")
     be.add_argument("--out", default="bench", help="folder for bench.json and bench_batch.png")
     be.add_argument("--quick", action="store_true", help="fewer repeats, a 5 s episode")
     be.add_argument("--no-reproduce", action="store_true", help="skip timing the full reproduction")
 
+
+def _add_evaluate(sub: Any, seed: Callable[[str], int]) -> None:
     ev = sub.add_parser("evaluate", help="controllers and agents on the same seeded episodes")
     ev.add_argument("--scenario", default="paper")
     ev.add_argument("--controllers", default="", help="comma-separated: A1,A2,A3,A4,CT")
@@ -185,7 +199,6 @@ def build_parser() -> OneLineParser:
                          "per-episode, aggregate and harm tables (agents/suite_eval.py)")
     ev.add_argument("--out", default="evaluation")
     ev.add_argument("--plant", default=None, help="plant reading, e.g. as_printed (default: the env's)")
-    return parser
 
 
 # Which extra brings which top-level module, for "install the X extra" messages.
@@ -208,8 +221,6 @@ class UsageError(ValueError):
 
 def missing_extra(extra: str, modules: tuple[str, ...]) -> None:
     """Raise ``UsageError`` naming the extra if any of ``modules`` is not importable."""
-    import importlib.util
-
     absent = [m for m in modules if importlib.util.find_spec(m) is None]
     if absent:
         raise UsageError(f"this command needs the '{extra}' extra ({', '.join(absent)} not "
@@ -226,8 +237,6 @@ def check_output_dir(option: str, path: str) -> None:
 
 def check_input_path(option: str, path: str, kind: str = "file") -> None:
     """Refuse a missing input file or folder before any work."""
-    from pathlib import Path
-
     p = Path(path).expanduser()
     ok = p.is_file() if kind == "file" else p.is_dir()
     if not ok:
@@ -276,8 +285,6 @@ def _preflight(args: argparse.Namespace) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     if args.command == "bench":
         from fara_app.bench import run
 

@@ -24,17 +24,24 @@ import sys
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+import controllers
+from fara_app.report import tables_markdown
+from fara_gym import __version__
+from fara_gym.env import FaraAT2Env
 from fara_gym.experiments.io import (folder_lock, json_digest, remove_stale_temporaries,
                                      sha256, write_bytes, write_json, write_text)
 from fara_gym.experiments.metrics import observer_metrics, tracking_metrics
 from fara_gym.experiments.rollout import decimate, rollout
+from fara_gym.kernels import backend
 from fara_gym.plants import DEFAULT_PLANT, PLANTS
+from fara_gym.validation import (ValidationError, check_int, check_number, check_output_dir,
+                                 check_seed, check_unique)
 
 OBSERVERS = ("observer1", "observer2", "observer3")
 METHOD_NAMES = ("A1", "A2", "A3", "A4")
@@ -69,8 +76,6 @@ RECORD_FIELDS = ("key", "wall_time_s", "terminated", "termination_reason", "simu
 
 
 def _policy(name: str, env: Any):
-    import controllers
-
     method, preset = RUNS[name]
     if method == "SMC":
         return controllers.ConventionalSMC.from_env(env, observers=OBSERVERS)
@@ -89,8 +94,6 @@ def _config_record(policy: Any) -> dict:
 
 def run_key(name: str, duration_s: float, seed: int, plant: str = DEFAULT_PLANT) -> dict:
     """What a finished run must match to be reused (the plant reading included)."""
-    from fara_gym import __version__
-
     return {"schema": SCHEMA, "name": name, "duration_s": duration_s, "seed": seed,
             "version": __version__, "settling_band": SETTLING_BAND, "plant": plant}
 
@@ -98,8 +101,6 @@ def run_key(name: str, duration_s: float, seed: int, plant: str = DEFAULT_PLANT)
 def run_one(name: str, duration_s: float, seed: int, out_dir: str,
             plant: str = DEFAULT_PLANT) -> dict:
     """Simulate one run, write its files, return its record (also in runs/<name>.json)."""
-    from fara_gym.env import FaraAT2Env
-
     env = FaraAT2Env(plant=plant)
     try:
         policy = _policy(name, env)
@@ -196,10 +197,6 @@ def load_finished(name: str, duration_s: float, seed: int, out_dir: Path,
 
 def validate(out_dir: Any, duration_s: Any, experiments: Any, seed: Any, jobs: Any) -> Path:
     """Every argument of ``reproduce`` checked before any work; ``ValueError`` names it."""
-    from fara_gym.kernels import backend
-    from fara_gym.validation import (ValidationError, check_int, check_number, check_output_dir,
-                                     check_seed, check_unique)
-
     out = check_output_dir("--out", out_dir)
     check_number("--duration", duration_s, MIN_DURATION_S, MAX_DURATION_S)
     if isinstance(experiments, str) or not experiments:
@@ -288,90 +285,115 @@ def reproduce(out_dir: str | Path = "results", duration_s: float = 30.0,
         return _reproduce_locked(out, names, duration_s, seed, jobs, force, figures, plant)
 
 
+@dataclass
+class _Runs:
+    """One reproduction's settings and what it has so far: the records of finished runs,
+    their verified traces, and the figures drawn (file names, or the pool's futures)."""
+
+    out: Path
+    names: list[str]
+    duration_s: float
+    seed: int
+    plant: str
+    records: dict[str, dict] = field(default_factory=dict)
+    traces: dict[str, dict] = field(default_factory=dict)
+    drawn: dict[str, Any] = field(default_factory=dict)
+    to_draw: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+    def reuse_finished(self) -> None:
+        for n in self.names:
+            rec, _, why = verify_run(n, self.duration_s, self.seed, self.out, self.plant)
+            if rec is not None:
+                self.records[n] = rec
+            elif why:
+                _note(f"runs/{why}; rerunning {n}")
+
+    def checked(self, n: str) -> dict:
+        """A finished run's trace, read back once and checked against its record: the
+        figures draw these bytes, so tables and figures describe the same runs."""
+        rec, data, why = verify_run(n, self.duration_s, self.seed, self.out, self.plant)
+        if rec is None or rec["record_sha256"] != self.records[n]["record_sha256"]:
+            raise RuntimeError(f"runs/{n} changed while this reproduction ran ({why or 'replaced'}); "
+                               f"is another process writing to {self.out}?")
+        return dict(np.load(io.BytesIO(data)))
+
+    def submit_ready(self, pool: ProcessPoolExecutor) -> None:
+        """Each figure goes to the pool as soon as every run it draws is finished (Fig. 4
+        while Example 2 still runs), so drawing overlaps the simulation."""
+        for fig, needs in self.to_draw.items():
+            if fig not in self.drawn and all(r in self.records for r in needs):
+                for r in needs:
+                    if r not in self.traces:
+                        self.traces[r] = self.checked(r)
+                self.drawn[fig] = pool.submit(_draw_figure, str(self.out), fig,
+                                              {r: self.traces[r] for r in needs})
+
+
 def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
                       jobs: int | None, force: bool, figures: bool,
                       plant: str = DEFAULT_PLANT) -> dict:
-    records: dict[str, dict] = {}
+    runs = _Runs(out, names, duration_s, seed, plant)
     if not force:
-        for n in names:
-            rec, _, why = verify_run(n, duration_s, seed, out, plant)
-            if rec is not None:
-                records[n] = rec
-            elif why:
-                _note(f"runs/{why}; rerunning {n}")
+        runs.reuse_finished()
     # Longest runs first, so that the pool's two workers finish together.
-    todo = sorted((n for n in names if n not in records), key=lambda n: -COST.get(n, 1.0))
+    todo = sorted((n for n in names if n not in runs.records), key=lambda n: -COST.get(n, 1.0))
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
     bar = _progress(len(names))
-    bar.update(len(records))
+    bar.update(len(runs.records))
     start = time.perf_counter()
-    traces: dict[str, dict] = {}
-
-    def checked(n: str) -> dict:
-        # Read a finished run's trace back once and check it against its record: the
-        # figures draw these bytes, so tables and figures describe the same runs.
-        rec, data, why = verify_run(n, duration_s, seed, out, plant)
-        if rec is None or rec["record_sha256"] != records[n]["record_sha256"]:
-            raise RuntimeError(f"runs/{n} changed while this reproduction ran ({why or 'replaced'}); "
-                               f"is another process writing to {out}?")
-        return dict(np.load(io.BytesIO(data)))
-
     figure_error = _figures_unavailable() if figures else None
     if figure_error:
         print(f"figures skipped ({figure_error}); install the 'repro' extra for them")
-    to_draw: dict[str, tuple[str, ...]] = {}
     if figures and not figure_error:
         from fara_app.figures import figure_runs
 
-        to_draw = figure_runs(names)
-    drawn: dict[str, Any] = {}  # figure -> its file name, or the pool's future of it
+        runs.to_draw = figure_runs(names)
     if todo and jobs == 1:
         for n in todo:
-            records[n] = run_one(n, duration_s, seed, str(out), plant)
+            runs.records[n] = run_one(n, duration_s, seed, str(out), plant)
             bar.set_postfix_str(n)
             bar.update()
     elif todo:
-        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-        with ProcessPoolExecutor(jobs, mp_context=mp.get_context(method),
-                                 initializer=_watch_parent, initargs=(os.getpid(),)) as pool:
-            futures = {pool.submit(run_one, n, duration_s, seed, str(out), plant): n for n in todo}
-
-            def submit_ready() -> None:
-                # Each figure goes to the pool as soon as every run it draws is finished
-                # (Fig. 4 while Example 2 still runs), so drawing overlaps the simulation.
-                for fig, needs in to_draw.items():
-                    if fig not in drawn and all(r in records for r in needs):
-                        for r in needs:
-                            if r not in traces:
-                                traces[r] = checked(r)
-                        drawn[fig] = pool.submit(_draw_figure, str(out), fig,
-                                                 {r: traces[r] for r in needs})
-
-            submit_ready()
-            for fut in as_completed(futures):
-                records[futures[fut]] = fut.result()
-                bar.set_postfix_str(futures[fut])
-                bar.update()
-                submit_ready()
-            drawn = {fig: f.result() for fig, f in drawn.items()}
+        _run_in_pool(runs, todo, jobs, bar)
     bar.close()
     for n in names:  # every run checked at the end (again): none changed while others ran
-        trace = checked(n)
-        traces.setdefault(n, trace)
-    for fig, needs in to_draw.items():
-        if fig not in drawn:  # sequential runs, or every run reused: drawn here
+        trace = runs.checked(n)
+        runs.traces.setdefault(n, trace)
+    return _write_results(runs, figures and not figure_error, start)
+
+
+def _run_in_pool(runs: _Runs, todo: list[str], jobs: int, bar: Any) -> None:
+    """The runs of ``todo`` on ``jobs`` worker processes, each figure drawn there too as
+    soon as its runs are finished."""
+    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    with ProcessPoolExecutor(jobs, mp_context=mp.get_context(method),
+                             initializer=_watch_parent, initargs=(os.getpid(),)) as pool:
+        futures = {pool.submit(run_one, n, runs.duration_s, runs.seed, str(runs.out), runs.plant): n
+                   for n in todo}
+        runs.submit_ready(pool)
+        for fut in as_completed(futures):
+            runs.records[futures[fut]] = fut.result()
+            bar.set_postfix_str(futures[fut])
+            bar.update()
+            runs.submit_ready(pool)
+        runs.drawn = {fig: f.result() for fig, f in runs.drawn.items()}
+
+
+def _write_results(runs: _Runs, figures: bool, start: float) -> dict:
+    """Draw the figures not drawn yet, then write tables.md and, last, results.json."""
+    out = runs.out
+    for fig, needs in runs.to_draw.items():
+        if fig not in runs.drawn:  # sequential runs, or every run reused: drawn here
             from fara_app.figures import draw_one
 
-            drawn[fig] = draw_one(out, fig, {r: traces[r] for r in needs})
-    results = assemble({n: records[n] for n in names}, duration_s, seed,
-                       time.perf_counter() - start, plant)
-    from fara_app.report import tables_markdown
-
+            runs.drawn[fig] = draw_one(out, fig, {r: runs.traces[r] for r in needs})
+    results = assemble({n: runs.records[n] for n in runs.names}, runs.duration_s, runs.seed,
+                       time.perf_counter() - start, runs.plant)
     write_text(out / "tables.md", tables_markdown(results))
-    if figures and not figure_error:
+    if figures:
         from fara_app.figures import FIGURE_FILES
 
-        results["figures"] = [drawn[f] for f in FIGURE_FILES if drawn.get(f)]
+        results["figures"] = [runs.drawn[f] for f in FIGURE_FILES if runs.drawn.get(f)]
         # A figure of an earlier reproduction that this one did not draw would show
         # other runs beside these results: remove it.
         for stale in set(FIGURE_FILES) - set(results["figures"]):

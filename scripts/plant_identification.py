@@ -42,8 +42,12 @@ from typing import Callable
 
 import numpy as np
 
+import controllers
 from fara_app.report import PAPER_CHATTERING, PAPER_RMSE_STEADY, PAPER_RMSE_TRANSIENT
-from fara_gym.plants import ALL_FLIPS, AS_PRINTED, PlantReading
+from fara_gym.env import FaraAT2Env
+from fara_gym.experiments.metrics import chattering, observer_metrics, rmse, tracking_metrics
+from fara_gym.experiments.rollout import rollout
+from fara_gym.plants import ALL_FLIPS, AS_PRINTED, DEFAULT_PLANT, PLANTS, PlantReading
 
 METHODS = ("A1", "A2", "A3", "A4")
 PAPER_TR = np.array([PAPER_RMSE_TRANSIENT[m] for m in METHODS])  # (4, 3) rad
@@ -74,10 +78,6 @@ def reading(flips: tuple[str, ...]) -> PlantReading:
 
 
 def _run(flips: tuple[str, ...], method: str, duration: float, extra: dict | None = None):
-    import controllers
-    from fara_gym.env import FaraAT2Env
-    from fara_gym.experiments.rollout import rollout
-
     env = FaraAT2Env(plant=reading(flips))
     try:
         if method == "SMC":
@@ -98,7 +98,6 @@ def _run(flips: tuple[str, ...], method: str, duration: float, extra: dict | Non
 
 def transient(flips: tuple[str, ...]) -> list[list[float]]:
     """RMSE of e1 over 0–1.5 s (4, 3) [rad] for A1–A4 on this reading."""
-    from fara_gym.experiments.metrics import rmse
 
     out = []
     for m in METHODS:
@@ -109,7 +108,6 @@ def transient(flips: tuple[str, ...]) -> list[list[float]]:
 
 def steady(flips: tuple[str, ...]) -> dict:
     """30 s of A1–A4 on this reading: Table 2 and 3 per method."""
-    from fara_gym.experiments.metrics import tracking_metrics
 
     out = {}
     for m in METHODS:
@@ -122,7 +120,6 @@ def steady(flips: tuple[str, ...]) -> dict:
 
 def full(flips: tuple[str, ...]) -> dict:
     """30 s of A1–A4 and Example 1 on this reading: Table 2, 3 and the qualitative claims."""
-    from fara_gym.experiments.metrics import observer_metrics, tracking_metrics
 
     rec: dict = {"methods": {}}
     for m in METHODS:
@@ -169,7 +166,6 @@ REACHING = ("saturation", "sign")  # Example 1's base SMC: the two laws compared
 def rho_res_run(args: tuple) -> dict:
     """A4 for 30 s with ``rho_res``: Table 2/3 numbers and θ̂ (max over joints) over time."""
     flips, rho = args
-    from fara_gym.experiments.metrics import tracking_metrics
 
     tr = _run(flips, "A4", 30.0, extra={"rho_res": rho})
     met = tracking_metrics(tr["t"], tr["e"], tr["u"])
@@ -181,7 +177,6 @@ def rho_res_run(args: tuple) -> dict:
 def reaching_run(args: tuple) -> dict:
     """Example 1 with the base SMC's reaching law ``law``: the observers' numbers."""
     flips, law = args
-    from fara_gym.experiments.metrics import chattering, observer_metrics
 
     tr = _run(flips, "SMC", 30.0, extra={"reaching": law})
     t, d = tr["t"][:-2], tr["d"][:-1]
@@ -295,8 +290,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.jobs < 1 or not 0 < args.matter < 10 or not 1 <= args.max_exhaustive <= 10:
         ap.error("--jobs >= 1, 0 < --matter < 10, 1 <= --max-exhaustive <= 10")
     if args.sensitivity is not None:
-        from fara_gym.plants import DEFAULT_PLANT, PLANTS
-
         flips = (PLANTS[DEFAULT_PLANT].flips() if args.sensitivity == "default"
                  else tuple(f for f in args.sensitivity.split("+") if f))
         try:

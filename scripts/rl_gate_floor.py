@@ -18,6 +18,7 @@ import numpy as np
 
 from agents.suite_eval import GATE_FLOOR_MULTIPLE, GATE_FLOOR_PERCENTILE, gate_floor_rule, run_suite
 from agents.suites import suite
+from controllers import AFxTSMC
 from fara_gym.experiments.io import write_json
 
 
@@ -29,7 +30,6 @@ def main(argv: list[str] | None = None) -> int:
     if not args.duration > 1.5:
         print(f"error: --duration must be > 1.5 s, got {args.duration:g}", file=sys.stderr)
         return 2
-    from controllers import AFxTSMC
 
     episodes = suite("design")
     res = run_suite(episodes, [("A4", lambda env: (env, AFxTSMC.from_env(env)))], args.duration)["A4"]

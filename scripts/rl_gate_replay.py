@@ -20,6 +20,7 @@ import sys
 from agents.policy import AgentPolicy
 from agents.suite_eval import BASELINE, run_suite, summary
 from agents.suites import suite
+from controllers import AFxTSMC
 from fara_gym.experiments.io import write_json
 
 
@@ -40,7 +41,6 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, json.JSONDecodeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from controllers import AFxTSMC
 
     cands = [(BASELINE, lambda env: (env, AFxTSMC.from_env(env)))]
     for folder in args.agents:

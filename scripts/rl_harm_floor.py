@@ -45,9 +45,10 @@ from agents.suite_eval import BASELINE, HARM_METRICS, HARM_TOLERANCE, harm, rela
 from agents.suites import SUITES, Episode, sample_suite, suite
 from agents.train import load_hyperparams
 from agents.wrappers import wrap_agent_env
-from fara_gym.experiments.io import write_json, write_text
+from controllers import AFxTSMC
 from fara_app.cli import OneLineParser
 from fara_gym.env import MAX_TIME_S
+from fara_gym.experiments.io import write_json, write_text
 from fara_gym.validation import (ValidationError, check_choice, check_int, check_number,
                                  check_output_dir)
 
@@ -70,7 +71,6 @@ def shipped_block():
 def candidates(torques: list[float], joint: int, config=None, gated_only: bool = False):
     """(label, build) pairs for ``run_suite``: A4, then per torque the gated and (unless
     ``gated_only``) the ungated constant residual of ``torque`` N·m on ``joint`` (1-based)."""
-    from controllers import AFxTSMC
 
     config = config or shipped_block()
     ungated = dataclasses.replace(config, gate_error=None, gate_floor=0.0)

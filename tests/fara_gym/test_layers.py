@@ -175,3 +175,44 @@ def test_own_and_dunder_names_are_not_private_reads(tree):
     )))
     assert layers.private_reads(tree) == []
 
+
+# The packages whose function-level imports are held to ``layers.lazy_imports``.
+LAZY_CHECKED = ("fara_app", "scripts", "fara_gym.experiments", "fara_gym.layers")
+
+
+def test_no_function_level_import_without_a_reason():
+    violations = layers.lazy_imports(ROOT, LAZY_CHECKED)
+    assert not violations, "\n".join(map(str, violations))
+
+
+@pytest.mark.parametrize("module, code, imported", [
+    # numpy is no optional extra; fara_gym.spaces brings nothing that bench lacks ...
+    ("fara_app/report.py", "def _f():\n    import numpy", "numpy"),
+    ("fara_app/bench.py", "def _f():\n    from fara_gym.spaces import OBS", "fara_gym.spaces"),
+    # ... nor the metrics to a script that already imports fara_gym.experiments.io.
+    ("scripts/rl_gate_floor.py", "def _f():\n    from fara_gym.experiments import metrics", "fara_gym.experiments.metrics"),
+])
+def test_an_unneeded_function_level_import_fails_the_check(tree, module, code, imported):
+    _append(tree / module, code)
+    name = module[:-3].replace("/", ".")
+    assert [(v.module, v.imported) for v in layers.lazy_imports(tree, LAZY_CHECKED)] == [(name, imported)]
+
+
+@pytest.mark.parametrize("module, code", [
+    ("fara_app/report.py", "def _f():\n    import matplotlib.pyplot"),  # an optional extra
+    ("fara_app/report.py", "def _f():\n    import json"),  # the standard library is not checked
+    # The CLI's module imports nothing of fara_gym: the env brings PyBullet and numba.
+    ("fara_app/cli.py", "def _f():\n    from fara_gym.env import FaraAT2Env"),
+])
+def test_a_needed_function_level_import_passes_the_check(tree, module, code):
+    _append(tree / module, code)
+    assert layers.lazy_imports(tree, LAZY_CHECKED) == []
+
+
+def test_a_function_level_import_that_breaks_a_cycle_passes_the_check(tree):
+    _append(tree / "fara_app/bench.py", "def _f():\n    from fara_app import report")
+    assert [v.imported for v in layers.lazy_imports(tree, ("fara_app.bench",))] == ["fara_app.report"]
+    # Once fara_app.report imports fara_app.bench at module level, bench's import of
+    # report inside a function is the one way round the cycle.
+    _append(tree / "fara_app/report.py", "import fara_app.bench")
+    assert layers.lazy_imports(tree, ("fara_app.bench",)) == []
