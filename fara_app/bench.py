@@ -9,10 +9,13 @@ plot of per-environment controller cost against batch size.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import resource
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from collections import deque
@@ -465,6 +468,48 @@ def _cpu(*who: int) -> float:
     return sum(r.ru_utime + r.ru_stime for r in map(resource.getrusage, who))
 
 
+# What a newcomer's first run does, timed inside the fresh process: the imports,
+# gym.make, then `steps` steps of the env with AFxTSMC (its first call compiles the kernels
+# when the cache is empty). Printed as one JSON line.
+COLD_START_CODE = """
+import json, sys, time
+steps = int(sys.argv[1])
+t0 = time.perf_counter()
+import gymnasium as gym
+import fara_gym
+import controllers
+from fara_gym.kernels import backend
+t1 = time.perf_counter()
+env = gym.make("FaraAT2-v0")
+obs, _ = env.reset(seed=0)
+policy = controllers.AFxTSMC.from_env(env)
+t2 = time.perf_counter()
+for _ in range(steps):
+    action, _ = policy.predict(obs)
+    obs, reward, terminated, truncated, info = env.step(action)
+t3 = time.perf_counter()
+env.close()
+print(json.dumps({"steps": steps, "import_s": t1 - t0, "make_s": t2 - t1, "steps_s": t3 - t2,
+                  "backend": backend(), "cpu_s_in_process": time.process_time()}))
+"""
+
+
+def bench_cold_start(steps: int = 1000, env: dict[str, str] | None = None) -> dict[str, Any]:
+    """A newcomer's first run: a fresh Python process with an empty kernel cache (numba's
+    and fara-gym's cache folders both set to a new temporary folder) imports fara_gym,
+    makes FaraAT2-v0 and steps it ``steps`` times with AFxTSMC. Its wall time from start
+    to exit and its CPU time (user + system, interpreter start and compilation included),
+    with the in-process split. ``env``: more environment variables for the process."""
+    with tempfile.TemporaryDirectory(prefix="fara-gym-cold-") as cache:
+        child_env = {**os.environ, "NUMBA_CACHE_DIR": cache, "FARA_GYM_CACHE_DIR": cache, **(env or {})}
+        c0, t0 = _cpu(resource.RUSAGE_CHILDREN), time.perf_counter()
+        done = subprocess.run([sys.executable, "-c", COLD_START_CODE, str(steps)], env=child_env,
+                              capture_output=True, text=True, check=True)
+        wall, cpu = time.perf_counter() - t0, _cpu(resource.RUSAGE_CHILDREN) - c0
+    inside = json.loads(done.stdout.strip().splitlines()[-1])
+    return {"wall_s": wall, "cpu_s": cpu, **inside}
+
+
 def machine() -> dict[str, Any]:
     info = {"platform": platform.platform(), "python": platform.python_version(),
             "cpus": os.cpu_count(), "numpy": np.__version__}
@@ -501,6 +546,7 @@ def run(out: str | Path = "bench", quick: bool = False, reproduce: bool = True) 
     results["ppo_residual_training_suite"] = None if quick else bench_ppo_training(scenario="suite:train")
     results["example2_batch"] = bench_example2_batch(1.0 if quick else 3.0)
     results["reproduce"] = bench_reproduce() if reproduce else None
+    results["cold_start"] = bench_cold_start()
     # The machine is shared: the load it carried, for reading the absolute numbers.
     results["machine"]["load_1min"].append(os.getloadavg()[0])
     out = Path(out)
@@ -626,6 +672,11 @@ def _table_runs(r: dict) -> list[str]:
         rep = r["reproduce"]
         lines.append(f"7. full fara-gym reproduce: {rep['wall_s']:.1f} s wall, {rep['cpu_s']:.1f} s CPU "
                      f"(parent and workers)")
+    if r.get("cold_start") is not None:
+        c = r["cold_start"]
+        lines.append(f"8. cold start (fresh process, empty kernel cache: import, gym.make, {c['steps']} "
+                     f"steps with AFxTSMC, {c['backend']}): {c['wall_s']:.1f} s wall, {c['cpu_s']:.1f} s CPU "
+                     f"(import {c['import_s']:.1f} s, make {c['make_s']:.1f} s, steps {c['steps_s']:.1f} s)")
     return lines
 
 

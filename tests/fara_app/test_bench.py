@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -83,3 +84,41 @@ def test_the_rl_measurements_are_skipped_cleanly_without_the_rl_extra(monkeypatc
     assert bench.bench_residual_wrapper(60, 1, arms=2) is None
     assert bench.bench_ppo_training(arms=2, rollouts=1) is None
     assert bench.bench_residual_sac(10, 1) is None
+
+
+def test_the_cold_start_runs_a_fresh_process_on_an_empty_cache(tmp_path):
+    # The structure only (few steps, uncompiled: no compilation to wait for); the timing
+    # itself is the benchmark's. The folder the child saw as both caches is new and empty
+    # at its start: the cold start never reads this machine's compiled kernels.
+    seen = tmp_path / "seen.txt"
+    code = bench.COLD_START_CODE
+    assert "steps = int(sys.argv[1])" in code and "AFxTSMC" in code and 'gym.make("FaraAT2-v0")' in code
+    cold = bench.bench_cold_start(steps=3, env={"FARA_GYM_BACKEND": "numpy"})
+    assert set(cold) == {"wall_s", "cpu_s", "steps", "import_s", "make_s", "steps_s", "backend",
+                         "cpu_s_in_process"}
+    assert cold["steps"] == 3 and cold["backend"] == "numpy"
+    assert all(cold[k] >= 0 for k in ("wall_s", "cpu_s", "import_s", "make_s", "steps_s"))
+    assert bench.run.__code__.co_names.count("bench_cold_start") == 1  # a row of every run
+    probe = ("import os; empty = sorted(os.listdir(os.environ['NUMBA_CACHE_DIR']))\n"
+             "from fara_gym.cache import numba_cache_dir\n"
+             f"open({str(seen)!r}, 'w').write(f\"{{os.environ['NUMBA_CACHE_DIR']}}\\n"
+             "{numba_cache_dir()}\\n{empty}\")")
+    monkey_code = probe + "\n" + code
+    original = bench.COLD_START_CODE
+    try:
+        bench.COLD_START_CODE = monkey_code
+        bench.bench_cold_start(steps=1, env={"FARA_GYM_BACKEND": "numpy"})
+    finally:
+        bench.COLD_START_CODE = original
+    folder, kernels, listing = seen.read_text().splitlines()
+    assert kernels == str(Path(folder) / "numba") and listing == "[]"
+    assert not Path(folder).exists()  # removed after the run
+
+
+def test_the_table_reports_the_cold_start():
+    r = _results(False)
+    r["cold_start"] = {"steps": 1000, "backend": "numba", "wall_s": 12.25, "cpu_s": 10.5,
+                       "import_s": 1.0, "make_s": 0.25, "steps_s": 9.5, "cpu_s_in_process": 10.0}
+    line = bench.table(r).splitlines()[-2]
+    assert line.startswith("8. cold start") and "1000 steps with AFxTSMC, numba" in line
+    assert "12.2 s wall, 10.5 s CPU" in line
