@@ -312,11 +312,7 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
     """Stages 1-5 (or only the sensitivity runs with ``--sensitivity``); see the module doc."""
     start = time.perf_counter()
     if args.sensitivity is not None:  # the reading's sorted flips, checked by main
-        doc = sensitivity(pool, args.sensitivity)
-        doc["wall_time_s"] = time.perf_counter() - start
-        (out / "sensitivity.json").write_text(json.dumps(doc, indent=1))
-        print(sensitivity_markdown(doc))
-        return 0
+        return _sensitivity_only(pool, args.sensitivity, out, start)
     score = lambda tr: log_error(tr, PAPER_TR)  # noqa: E731
 
     # Stage 1: every single flip from the printed reading (all characters, to show which
@@ -334,20 +330,7 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
         lambda keys, desc: [score(r) for r in pool.map(transient, keys, desc)],
         base, base_score, TASK_FLIPS, "stage 2")
 
-    # Stage 3: exhaustive over the task characters that matter at the optimum.
-    matter = sorted((f for f in TASK_FLIPS if abs(margins[f]) > args.matter), key=lambda f: margins[f])
-    matter = matter[: args.max_exhaustive]
-    others = tuple(f for f in best if f not in matter)
-    combos = [tuple(sorted(others + c)) for n in range(len(matter) + 1)
-              for c in itertools.combinations(matter, n)]
-    res = pool.map(transient, combos, f"stage 3: 2^{len(matter)} readings")
-    ranked = sorted(((score(v), k) for (fn, k), v in pool.cache.items()
-                     if fn == "transient" and set(k) <= set(TASK_FLIPS)), key=lambda x: x[0])
-    # Readings within TIE of the best are not told apart by the transient (the CoM and
-    # disturbance characters alone move it by up to ~0.007). Among them prefer readings
-    # that need no "+" to have been lost (the extraction keeps "+"), then fewer flips.
-    tied = [k for s_, k in ranked if s_ <= ranked[0][0] + TIE]
-    task = min(tied, key=lambda k: (sum(f.endswith(".const") for f in k), len(k), k))
+    matter, ranked, tied, task = _exhaustive(pool, best, margins, args, score)
 
     # Stage 4: coordinate descent on the steady-state score (30 s, A1–A4) over the CoM x/z
     # and disturbance characters, from the chosen task reading.
@@ -364,15 +347,7 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
     plant_part = tuple(f for f in cur if f not in TASK_FLIPS)
     finalists = list(dict.fromkeys([cur] + [tuple(sorted(k + plant_part)) for k in tied[:3]]
                                    + [task, ()]))
-    fulls = pool.map(full, finalists, "stage 5: finalists")
-    stage5 = []
-    for k, rec in zip(finalists, fulls):
-        ss = np.array([rec["methods"][m]["rmse_steady"] for m in METHODS])
-        ch = np.array([rec["methods"][m]["chattering"] for m in METHODS])
-        tr = np.array([rec["methods"][m]["rmse_transient"] for m in METHODS])
-        stage5.append({"flips": list(k), "transient_score": log_error(tr, PAPER_TR),
-                       "steady_score": log_error(ss, PAPER_SS), "chattering_score": log_error(ch, PAPER_CH),
-                       "claims": claims(rec), "record": rec})
+    stage5 = _finalists_in_full(pool, finalists)
     wall = time.perf_counter() - start
 
     doc = {"score": "RMS over the numbers of ln(ours / paper)", "paper_transient": PAPER_TR.tolist(),
@@ -389,6 +364,54 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
                              if fn == "steady"},
            "stage5": stage5, "n_transient_readings": len(ranked),
            "n_steady_readings": sum(fn == "steady" for fn, _ in pool.cache), "wall_time_s": wall}
+    _write_study(out, doc, ranked, pool)
+    print(f"\n{len(ranked)} + {doc['n_steady_readings']} readings scored in {wall:.0f} s; files in {out}", file=sys.stderr)
+    return 0
+
+
+def _sensitivity_only(pool: "Pool", flips: tuple[str, ...], out: Path, start: float) -> int:
+    doc = sensitivity(pool, flips)
+    doc["wall_time_s"] = time.perf_counter() - start
+    (out / "sensitivity.json").write_text(json.dumps(doc, indent=1))
+    print(sensitivity_markdown(doc))
+    return 0
+
+
+def _exhaustive(pool: "Pool", best: tuple[str, ...], margins: dict, args: argparse.Namespace,
+                score: Callable) -> tuple[list, list, list, tuple[str, ...]]:
+    """Stage 3: exhaustive over the task characters that matter at the optimum; the
+    ranked task readings, those tied with the best, and the one chosen among them."""
+    matter = sorted((f for f in TASK_FLIPS if abs(margins[f]) > args.matter), key=lambda f: margins[f])
+    matter = matter[: args.max_exhaustive]
+    others = tuple(f for f in best if f not in matter)
+    combos = [tuple(sorted(others + c)) for n in range(len(matter) + 1)
+              for c in itertools.combinations(matter, n)]
+    pool.map(transient, combos, f"stage 3: 2^{len(matter)} readings")
+    ranked = sorted(((score(v), k) for (fn, k), v in pool.cache.items()
+                     if fn == "transient" and set(k) <= set(TASK_FLIPS)), key=lambda x: x[0])
+    # Readings within TIE of the best are not told apart by the transient (the CoM and
+    # disturbance characters alone move it by up to ~0.007). Among them prefer readings
+    # that need no "+" to have been lost (the extraction keeps "+"), then fewer flips.
+    tied = [k for s_, k in ranked if s_ <= ranked[0][0] + TIE]
+    task = min(tied, key=lambda k: (sum(f.endswith(".const") for f in k), len(k), k))
+    return matter, ranked, tied, task
+
+
+def _finalists_in_full(pool: "Pool", finalists: list) -> list[dict]:
+    """Stage 5: each finalist's full record (Example 1 too), scores and claims."""
+    stage5 = []
+    for k, rec in zip(finalists, pool.map(full, finalists, "stage 5: finalists")):
+        ss = np.array([rec["methods"][m]["rmse_steady"] for m in METHODS])
+        ch = np.array([rec["methods"][m]["chattering"] for m in METHODS])
+        tr = np.array([rec["methods"][m]["rmse_transient"] for m in METHODS])
+        stage5.append({"flips": list(k), "transient_score": log_error(tr, PAPER_TR),
+                       "steady_score": log_error(ss, PAPER_SS), "chattering_score": log_error(ch, PAPER_CH),
+                       "claims": claims(rec), "record": rec})
+    return stage5
+
+
+def _write_study(out: Path, doc: dict, ranked: list, pool: "Pool") -> None:
+    """plant_identification.json, .csv and .png, and the report on stdout."""
     (out / "plant_identification.json").write_text(json.dumps(doc, indent=1))
     with open(out / "plant_identification.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -398,8 +421,6 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
                        + [f"{x:.5g}" for x in np.ravel(pool.cache[("transient", k)])])
     _figure(doc, out / "plant_identification.png")
     print(markdown(doc))
-    print(f"\n{len(ranked)} + {doc['n_steady_readings']} readings scored in {wall:.0f} s; files in {out}", file=sys.stderr)
-    return 0
 
 
 def _figure(doc: dict, path: Path) -> None:
