@@ -3,10 +3,10 @@
 docs/reproduction_results.json (default plant) and docs/reproduction_results_as_printed.json
 are results.json of ``fara-gym reproduce`` (regenerate: see docs/reproduction.md). Two checks
 keep the report from drifting again:
-1. a fresh 2 s reproduction (the shortest reproduce allows) gives exactly the stored
-   transient RMSE of A1–A4 (the
-   simulation is deterministic, and the 0–1.5 s metric of a 2 s run uses the same
-   samples as that of a 30 s run), so the stored file is this code's output;
+1. a fresh 2 s reproduction (the shortest reproduce allows) gives the stored transient
+   RMSE of A1–A4, to the last bits another machine's rounding moves (the simulation is
+   deterministic, and the 0–1.5 s metric of a 2 s run uses the same samples as that of a
+   30 s run), so the stored file is this code's output;
 2. every number the report's text quotes is recomputed from the stored file and must
    appear in the report as written, and every table row of the stored results must be in
    the report verbatim;
@@ -56,8 +56,14 @@ def test_stored_results_are_this_codes_output(tmp_path, plant):
     fresh = reproduce(tmp_path, duration_s=2.0, experiments=("example2",), jobs=1,
                       figures=False, plant=plant)
     assert fresh["config"]["plant"] == plant
+    # The stored files were made on another machine, whose libm and vector code round the
+    # last bit of a step's arithmetic differently; over the 2000 steps of this transient
+    # the stable closed loop keeps that at a few ulps of the RMSE (measured: relative
+    # differences <= 6e-15, 0 for A3). rtol 1e-12 allows it and is still nine orders below
+    # the three significant digits the report quotes, so any change of the code shows.
     for m in METHODS:
-        assert np.array_equal(_m(fresh, m, "rmse_transient"), _m(stored, m, "rmse_transient")), m
+        np.testing.assert_allclose(_m(fresh, m, "rmse_transient"), _m(stored, m, "rmse_transient"),
+                                   rtol=1e-12, atol=0, err_msg=m)
 
 
 SENS = DOCS / "plant_identification" / "sensitivity.json"
