@@ -14,9 +14,9 @@ names it or one of its parent packages (so a new module inherits its package's l
 
 ``analysis`` holds what every layer above needs to run and measure an episode and to
 write results (the episode loop against ``fara_gym.protocols``, the metrics, atomic
-files); the application layer (CLI, reproduction, benchmark, figures) is the
-``fara_app`` package and the scripts. ``tests/fara_gym/test_layers.py`` runs ``check`` on the source, lazy
-(function-level) imports included, and shows that an upward import fails it.
+files); the application layer (CLI, reproduction, benchmark, figures) is the ``fara_app``
+package and the scripts. ``tests/fara_gym/test_layers.py`` runs ``check`` on the source,
+lazy (function-level) imports included, and shows that an upward import fails it.
 
 An import is any reference to a module that ``check`` can read off the source: import
 statements, ``importlib.import_module``/``__import__``/``runpy.run_module`` of a constant
