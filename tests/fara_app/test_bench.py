@@ -58,6 +58,7 @@ def test_the_table_reports_ratios_with_and_without_the_peer(tmp_path):
     assert (tmp_path / "w.png").stat().st_size > 1000
 
 
+@pytest.mark.slow  # trains PPO for a rollout on two scenarios, single and batched (~18 s)
 def test_the_rl_measurements_run_on_the_shipped_configuration():
     # They read agents/hyperparams and the agents' API: a change there must not leave
     # `fara-gym bench` broken behind a green suite (it once indexed the old dict block).
