@@ -71,10 +71,12 @@ def as_record(record: type, config: Any, **derived: Any) -> Any:
 def as_struct(record: Any) -> NDArray:
     """``record`` as a one-element structured array with the same field names, for the
     compiled step: numba reads its fields by name as fast as a vector, while a NamedTuple
-    argument would cost a type inference of every field at each call."""
+    argument would cost a type inference of every field at each call. A ``np.recarray``
+    view (numba types it as the plain array): its element reads fields by attribute in
+    Python too, so the same step functions run with ``NUMBA_DISABLE_JIT=1``."""
     dtype = [(n, np.bool_ if isinstance(v, (bool, np.bool_)) else np.float64)
              for n, v in zip(record._fields, record)]
-    return np.array([tuple(record)], dtype=dtype)
+    return np.array([tuple(record)], dtype=dtype).view(np.recarray)
 
 
 # ---------------------------------------------------------------------- primitives

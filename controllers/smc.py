@@ -71,9 +71,9 @@ class ConventionalSMC(ControllerPolicy):
         self._kinds = np.array([0 if isinstance(o, TOSMO) else 1 for o in obs], dtype=np.int64)
         zero_t, zero_f = TOSMOParams(0.0, 0.0, 0.0, 0.0), FxTDOParams(0.0, 0.0, 0.0)
         self._tosmo = np.concatenate([as_struct(o.params if isinstance(o, TOSMO) else zero_t) for o in obs]
-                                     or [as_struct(zero_t)[:0]])
+                                     or [as_struct(zero_t)[:0]]).view(np.recarray)
         self._fxtdo = np.concatenate([as_struct(o.params if isinstance(o, FxTDO) else zero_f) for o in obs]
-                                     or [as_struct(zero_f)[:0]])
+                                     or [as_struct(zero_f)[:0]]).view(np.recarray)
 
     def _derived_params(self):
         return {"saturation": self.config.reaching == "saturation"}
