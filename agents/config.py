@@ -39,6 +39,9 @@ def algo_class(algo: str) -> type:
     return getattr(stable_baselines3, algo.upper())
 
 
+MAX_ACTION_REPEAT = 100_000  # physics steps per agent step: 100 s at 1 kHz, longer than any episode
+
+
 @dataclass(frozen=True)
 class ResidualConfig:
     """The agent's wrappers (``agents.wrappers.wrap_agent_env``); see that module.
@@ -78,7 +81,8 @@ class ResidualConfig:
         from controllers import METHODS
 
         check_choice("base", self.base, METHODS)
-        object.__setattr__(self, "action_repeat", check_int("action_repeat", self.action_repeat, 1))
+        object.__setattr__(self, "action_repeat", check_int("action_repeat", self.action_repeat, 1,
+                                                            MAX_ACTION_REPEAT))
         # A scalar stays a scalar (config.json records what was given); 3 values → a tuple.
         if is_number(self.scale):
             object.__setattr__(self, "scale", check_number("scale", self.scale, 0.0, low_open=True))
@@ -175,6 +179,7 @@ def _integer(lo: int | None, hi: int | None = None):
 
 
 MAX_N_ENVS = 256  # training envs: arms of one PyBullet world
+MAX_TIMESTEPS = 10**9  # agent steps of one run: ~12 days at 1 ms each, beyond any run here
 
 HYPERPARAM_CHECKS = {
     "learning_rate": _number(0.0, 1.0, lo_open=True),
@@ -254,7 +259,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         check_choice("algo", self.algo, ALGOS)
         check_choice("mode", self.mode, MODES)
-        check_int("n_timesteps", self.n_timesteps, 1)
+        check_int("n_timesteps", self.n_timesteps, 1, MAX_TIMESTEPS)
         if not isinstance(self.policy, str):
             raise ValueError(f"policy must be a name (MlpPolicy or a dotted class path), got {self.policy!r}")
         check_int("n_envs", self.n_envs, 1)

@@ -34,6 +34,7 @@ from controllers.laws import as_record, as_struct
 from fara_gym.kernels import njit
 from fara_gym.model import RobotModel
 from fara_gym.spaces import OBS, OBS_DIM
+from fara_gym.validation import check_observations
 
 
 @dataclass
@@ -61,6 +62,29 @@ class StepModel:
 
 
 _TIME = OBS.time.start  # the observation's time column
+# What ``_look`` compares between two calls: the time and the reference's p, ṗ, p̈.
+_LOOKED = np.r_[OBS.time, OBS.q_ref, OBS.qd_ref, OBS.qdd_ref]
+LOOKS = 20  # calls after construction during which the observations are looked at
+
+
+def not_the_envs(before: NDArray, after: NDArray, dt: float) -> str | None:
+    """Why two successive observations of the same episodes (rows of time, q_ref, qd_ref,
+    qdd_ref: ``_LOOKED``) cannot be the env's, or None. The env's time advances by exactly
+    ``dt`` per step (k·dt: a rounding of ~1e-16 s per second of episode, far below the
+    1e-9 s allowed), and its reference moves by the integral of its velocity: Δp against
+    dt·(ṗ + ṗ') / 2 within 10 % of dt·|ṗ| plus dt²·(|p̈| + |p̈'|) (the trapezoid's error
+    and the discrete derivatives' half-step shift are O(dt²·|p̈|))."""
+    t0, t1 = before[:, 0], after[:, 0]
+    if np.any(np.abs(t1 - t0 - dt) > 1e-9):
+        step = float(np.max(np.abs(t1 - t0 - dt)) + dt)
+        return f"the time advanced by {step:.6g} s between two calls, not by dt = {dt:g} s"
+    p0, v0, a0 = before[:, 1:4], before[:, 4:7], before[:, 7:10]
+    p1, v1, a1 = after[:, 1:4], after[:, 4:7], after[:, 7:10]
+    error = np.abs(p1 - p0 - dt * (v0 + v1) / 2)
+    bound = 0.1 * dt * np.maximum(np.abs(v0), np.abs(v1)) + dt**2 * (np.abs(a0) + np.abs(a1)) + 1e-12
+    if np.any(error > bound):
+        return "the reference position does not move with the reference velocity"
+    return None
 
 
 @njit
@@ -99,6 +123,28 @@ def _env_attr(env: Any, name: str) -> Any:
         values = env.get_attr(name)
         return values[0]
     return getattr(env.unwrapped, name)
+
+
+def _warn_if_transformed(env: Any, who: str) -> None:
+    """One warning if a Gymnasium observation or action wrapper (``NormalizeObservation``,
+    ``RescaleAction``, ...; not ``ClipAction``, which the env does itself) lies between
+    ``env`` and the FARA-AT2 env: the controller reads raw observations and returns the
+    env's normalised torques."""
+    import gymnasium as gym
+
+    found, layer = [], env
+    while isinstance(layer, gym.Wrapper):
+        if (isinstance(layer, (gym.ObservationWrapper, gym.ActionWrapper))
+                and not isinstance(layer, gym.wrappers.ClipAction)):
+            found.append(type(layer).__name__)
+        layer = layer.env
+    if found:
+        import warnings
+
+        warnings.warn(f"{who}.from_env: the env is behind {', '.join(found)}, which changes "
+                      f"observations or actions; a controller reads the env's raw observations "
+                      f"and returns its normalised torques, so build it from the bare env and "
+                      f"call it outside such wrappers", RuntimeWarning, stacklevel=3)
 
 
 # The template methods: never overridden (checked when a subclass is defined).
@@ -145,6 +191,7 @@ class ControllerPolicy(ABC):
         self.torque_limit = limit.copy()
         self.n_envs = 0  # 0: no episode running; the next call fixes the batch size
         self._time = np.zeros(0)  # each slot's observation time at the previous call [s]
+        self._looks_left, self._seen = LOOKS, None  # see _look
         self.internals: dict[str, NDArray] = {}
         if self.config_class is not None:
             if config is not None and not isinstance(config, self.config_class):
@@ -159,7 +206,10 @@ class ControllerPolicy(ABC):
     @classmethod
     def from_env(cls, env: Any, **kwargs: Any) -> ControllerPolicy:
         """Build from a Gymnasium env or a vectorised env (SB3 or Gymnasium), reading its
-        ``nominal_model``, ``dt`` and ``torque_limit``; ``kwargs`` go to the constructor."""
+        ``nominal_model``, ``dt`` and ``torque_limit``; ``kwargs`` go to the constructor.
+        Warns if ``env`` is behind a wrapper that changes observations or actions (the
+        controller's are the env's own)."""
+        _warn_if_transformed(env, cls.__name__)
         return cls(_env_attr(env, "nominal_model"), float(_env_attr(env, "dt")),
                    np.asarray(_env_attr(env, "torque_limit")), **kwargs)
 
@@ -175,7 +225,10 @@ class ControllerPolicy(ABC):
         or a batch size other than the running one (call ``reset()`` first).
         """
         # C-contiguous: the compiled steps take it as is.
-        obs = np.ascontiguousarray(observation, dtype=np.float64)
+        if type(observation) is np.ndarray and observation.dtype == np.float64:
+            obs = np.ascontiguousarray(observation)
+        else:  # a list, another dtype: real numbers only (a str, dict or complex refused)
+            obs = check_observations("observation", observation, OBS_DIM)
         single = obs.ndim == 1
         obs = obs.reshape(1, -1) if single else obs
         if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
@@ -213,6 +266,8 @@ class ControllerPolicy(ABC):
                 reset = start | (time == 0.0) | (time < self._time)
             self._time = time.copy()
         tau = self._compute_torque(obs, reset)  # compute_torque's check holds: n == n_envs
+        if self._looks_left:
+            self._look(obs, reset)
         action = tau / self.torque_limit  # fara_gym.spaces.torque_to_action, tau is float64
         return (action[0] if single else action), None
 
@@ -221,6 +276,7 @@ class ControllerPolicy(ABC):
         """Forget every environment's state; the next call starts fresh episodes (and may
         change the batch size)."""
         self.n_envs = 0
+        self._seen = None  # the next batch may be another one
 
     @final
     def compute_torque(self, obs: NDArray, reset: NDArray) -> NDArray:
@@ -232,6 +288,24 @@ class ControllerPolicy(ABC):
                              f"allocated for {self.n_envs}; call predict (which allocates it) first")
         return self._compute_torque(np.ascontiguousarray(obs, dtype=np.float64),
                                     np.ascontiguousarray(reset, dtype=np.bool_))
+
+    def _look(self, obs: NDArray, reset: NDArray) -> None:
+        """During the first ``LOOKS`` calls: warn once if the observations cannot be the
+        env's (``not_the_envs``), e.g. behind ``NormalizeObservation``."""
+        self._looks_left -= 1
+        seen, self._seen = self._seen, obs[:, _LOOKED].copy()
+        if seen is None or seen.shape != self._seen.shape or reset.all():
+            return
+        why = not_the_envs(seen[~reset], self._seen[~reset], self.dt)
+        if why is not None:
+            import warnings
+
+            self._looks_left = 0
+            warnings.warn(f"{type(self).__name__}.predict: these observations cannot be the "
+                          f"env's ({why}); the controller's laws assume the env's raw "
+                          f"observations at every physics step (no NormalizeObservation or "
+                          f"other observation wrapper, one call per step), so its torques are "
+                          f"not the law's here", RuntimeWarning, stacklevel=3)
 
     # ------------------------------------------------------------------ hooks
     def _derived_params(self) -> dict[str, Any]:

@@ -15,7 +15,8 @@ from fara_gym.plants import DEFAULT_PLANT, PlantReading, get_plant
 from fara_gym.references import DERIVATIVE_MODES
 from fara_gym.spaces import OBS, OBS_DIM
 from fara_gym.validation import (ValidationError, check_bool, check_choice, check_keys,
-                                 check_number, check_optional_seed, check_vector3)
+                                 check_number, check_optional_seed, check_real_array,
+                                 check_vector3)
 
 # ``_info``'s layout: the (3,) fields of the core's info row come first, in INFO_ARRAYS'
 # order (checked here, so a reordered INFO cannot silently mislabel a field).
@@ -334,12 +335,7 @@ class FaraAT2Env(gym.Env):
     def _check_action(self, action: ArrayLike) -> NDArray:
         if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == (3,):
             return action  # the common case; finiteness is checked by the core's step
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"action must be a numeric array of shape (3,), got {action!r}") from None
-        if a.shape != (3,):
-            raise ValueError(f"action must have shape (3,), got shape {a.shape}")
+        a = check_real_array("action", action, (3,))  # complex, str, bool, object refused
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite (no NaN or inf), got {a}")
         return a

@@ -54,13 +54,22 @@ def check_bool(name: str, value: Any) -> bool:
     raise ValidationError(f"{name} must be True or False, got {value!r}")
 
 
+def _as_float(value: Any) -> float:
+    """``float(value)``, but an integer too large for a float (10**400) is +-inf (then
+    refused as not finite, with the field's range) instead of an ``OverflowError``."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
+
+
 def check_number(name: str, value: Any, low: float | None = None, high: float | None = None,
                  low_open: bool = False, high_open: bool = False) -> float:
     """A finite real number in the given range (``low_open``: ``low`` itself excluded)."""
     valid = "" if low is None and high is None else f" in {_range_text(low, high, low_open, high_open)}"
     if not is_number(value):
-        raise ValidationError(f"{name} must be a number{valid}, got {value!r}")
-    x = float(value)
+        raise ValidationError(f"{name} must be a number{valid}, got {value!r:.120}")
+    x = _as_float(value)
     if (not math.isfinite(x) or (low is not None and (x <= low if low_open else x < low))
             or (high is not None and (x >= high if high_open else x > high))):
         raise ValidationError(f"{name} must be a finite number{valid}, got {value!r}")
@@ -128,7 +137,7 @@ def check_vector3(name: str, value: Any, low: float | None = None, high: float |
     for x in items:
         if not is_number(x):
             raise ValidationError(f"{what}, got {value!r} (element {x!r} is not a number)")
-    arr = np.array([float(x) for x in items], dtype=np.float64)
+    arr = np.array([_as_float(x) for x in items], dtype=np.float64)
     bad = ~np.isfinite(arr)
     if low is not None:
         bad |= arr <= low if low_open else arr < low
@@ -137,6 +146,51 @@ def check_vector3(name: str, value: Any, low: float | None = None, high: float |
     if bad.any():
         raise ValidationError(f"{what}, got {value!r}")
     return arr
+
+
+def check_real_array(name: str, value: Any, shape: tuple[int, ...], what: str = "") -> NDArray:
+    """``value`` as a C-contiguous float64 array of ``shape``: real numbers only — a
+    complex (its imaginary part would be dropped), string, bool or object array is refused,
+    as is any other shape. Finiteness is the caller's to check."""
+    text = "x".join(map(str, shape))
+    valid = what or f"a real numeric array of shape ({text.replace('x', ', ')}{',' if len(shape) == 1 else ''})"
+    if isinstance(value, (str, bytes, Mapping)):
+        raise ValidationError(f"{name} must be {valid}, got {value!r:.120}")
+    try:
+        a = np.asarray(value)
+    except (TypeError, ValueError, OverflowError):
+        raise ValidationError(f"{name} must be {valid}, got {value!r:.120}") from None
+    if a.dtype.kind not in "iuf":
+        text = " ".join(repr(value).split())
+        raise ValidationError(f"{name} must be {valid}, got an array of dtype {a.dtype}: {text:.120}")
+    if a.shape != tuple(shape):
+        raise ValidationError(f"{name} must be {valid}, got shape {a.shape}")
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def check_observations(name: str, value: Any, width: int) -> NDArray:
+    """One observation (width,) or a batch (n, width) of real numbers, all finite, as a
+    C-contiguous float64 array of the same shape; ``ValidationError`` naming ``name``, the
+    expected shape and what was given (a string, a mapping, a complex or object array,
+    another length, NaN)."""
+    valid = f"a real array of shape ({width},) or (n_envs, {width})"
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        a = np.ascontiguousarray(value)
+    else:
+        if isinstance(value, (str, bytes, Mapping)):
+            raise ValidationError(f"{name} must be {valid}, got {type(value).__name__} {value!r:.80}")
+        try:
+            a = np.asarray(value)
+        except (TypeError, ValueError, OverflowError):
+            raise ValidationError(f"{name} must be {valid}, got {' '.join(repr(value).split()):.80}") from None
+        if a.dtype.kind not in "iuf":
+            raise ValidationError(f"{name} must be {valid}, got an array of dtype {a.dtype}")
+        a = np.ascontiguousarray(a, dtype=np.float64)
+    if a.ndim not in (1, 2) or a.shape[-1] != width:
+        raise ValidationError(f"{name} must be {valid}, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValidationError(f"{name} contains NaN or inf")
+    return a
 
 
 def check_choice(name: str, value: Any, choices: Iterable[Any]) -> Any:
@@ -192,12 +246,33 @@ def check_output_dir(name: str, path: Any) -> Path:
     if not os.access(probe, os.W_OK | os.X_OK):
         raise ValidationError(f"{name} {str(p)!r} {what}")
     # os.access trusts permission bits; a read-only mount, a pseudo file system or (for
-    # root) nothing at all may still refuse. Create and delete one empty file to know.
+    # root) nothing at all may still refuse, and a full disk takes an empty file. Write
+    # and delete real bytes to know.
     try:
-        fd, tmp = tempfile.mkstemp(dir=probe, prefix=".fara-gym-probe-")
+        write_probe(probe)
     except OSError as exc:
         raise ValidationError(f"{name} {str(p)!r} {what} ({exc.strerror})") from None
-    os.close(fd)
-    os.unlink(tmp)
     return p
+
+
+PROBE_BYTES = 64 * 1024  # a full disk refuses this much; an empty file it would take
+
+
+def write_probe(folder: str | Path, nbytes: int = PROBE_BYTES) -> None:
+    """Write, sync and delete ``nbytes`` in ``folder``; ``OSError`` (naming ``folder``)
+    if the file system refuses: read-only, full, or not a folder at all."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".probe.", suffix=".tmp")
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(folder)) from None
+    try:
+        view = memoryview(bytes(nbytes))
+        while view:
+            view = view[os.write(fd, view):]
+        os.fsync(fd)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(folder)) from None
+    finally:
+        os.close(fd)
+        Path(tmp).unlink(missing_ok=True)
 

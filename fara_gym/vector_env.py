@@ -22,7 +22,7 @@ from fara_gym.env import FaraAT2Env
 from fara_gym.kernels import INFO, outcome_kernel
 from fara_gym.spaces import OBS_DIM
 from fara_gym.validation import (SEED_MAX, ValidationError, check_int, check_keys, check_length,
-                                 check_optional_seed, check_seed, check_vector3)
+                                 check_optional_seed, check_real_array, check_seed, check_vector3)
 
 _STEP_KEYS = tuple(name for name, width in INFO.fields if width == 3) + (
     "reward_tracking", "reward_velocity", "reward_torque_rate", "action_clipped",
@@ -106,12 +106,7 @@ class FaraAT2VectorEnv(VectorEnv):
             raise ValueError(f"render_mode must be None for the vector env (render one arm "
                              f"with FaraAT2Env), got {render_mode!r}")
         if arm_options is not None:
-            if isinstance(arm_options, Mapping) or len(arm_options) != num_envs:
-                raise ValueError(f"arm_options must be a sequence of {num_envs} mappings "
-                                 f"(one per arm), got {arm_options!r}")
-            for i, o in enumerate(arm_options):
-                if not isinstance(o, Mapping):
-                    raise ValueError(f"arm_options[{i}] must be a mapping of env options, got {o!r}")
+            arm_options = _check_arm_options(arm_options, num_envs)
         self.num_envs = int(num_envs)
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.autoreset_mode = mode
@@ -164,6 +159,7 @@ class FaraAT2VectorEnv(VectorEnv):
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[NDArray, dict[str, Any]]:
+        self._check_open("reset")
         n = self.num_envs
         if seed is None:
             seeds: list[int | None] = [None] * n
@@ -183,11 +179,12 @@ class FaraAT2VectorEnv(VectorEnv):
         if options is not None:
             check_keys("reset options", options, ("reset_mask", "initial_position"))
             if "initial_position" in options:  # (3,) for every arm or (N, 3), this episode
-                q0 = np.asarray(options["initial_position"], dtype=np.float64)
-                rows = np.broadcast_to(q0, (n, 3)) if q0.shape == (3,) else q0
-                if rows.shape != (n, 3):
-                    raise ValueError(f"reset options initial_position must have shape (3,) or "
-                                     f"({n}, 3), got {q0.shape}")
+                value, what = options["initial_position"], f"real numbers of shape (3,) or ({n}, 3) (a row per arm)"
+                one = len(value) == 3 if isinstance(value, (list, tuple, np.ndarray)) else False
+                one = one and np.ndim(value[0]) == 0
+                q0 = check_real_array("reset options initial_position", value,
+                                      (3,) if one else (n, 3), what)
+                rows = np.broadcast_to(q0, (n, 3))
                 starts = [arm.check_start(check_vector3(f"reset options initial_position[{i}]",
                                                          rows[i]),
                                            f"reset options initial_position[{i}]")
@@ -224,6 +221,7 @@ class FaraAT2VectorEnv(VectorEnv):
         return self._batch.obs.copy(), {"time": time, "_time": mask.copy()}
 
     def step(self, actions: ArrayLike):
+        self._check_open("step")
         if not self._started:
             raise RuntimeError("call reset() before step()")
         a = self._check_actions(actions)
@@ -283,6 +281,7 @@ class FaraAT2VectorEnv(VectorEnv):
         """
         if self.autoreset_mode != AutoresetMode.DISABLED:
             raise RuntimeError("substep() needs autoreset_mode=DISABLED (it resets no arm)")
+        self._check_open("substep")
         if not self._started:
             raise RuntimeError("call reset() before step()")
         a = self._check_actions(actions)
@@ -410,14 +409,34 @@ class FaraAT2VectorEnv(VectorEnv):
         if (type(actions) is np.ndarray and actions.dtype == np.float64
                 and actions.shape == (n, 3) and actions.flags.c_contiguous):
             return actions  # the common case; finiteness is checked by the core's step
-        try:
-            a = np.ascontiguousarray(actions, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"actions must be a numeric array of shape ({n}, 3), "
-                             f"got {actions!r}") from None
-        if a.shape != (n, 3):
-            raise ValueError(f"actions must have shape ({n}, 3), got shape {a.shape}")
-        return a
+        return check_real_array("actions", actions, (n, 3))  # complex, str, object refused
+
+    def _check_open(self, what: str) -> None:
+        if self.closed:
+            raise RuntimeError(f"FaraAT2VectorEnv.{what}() after close(): the simulator is "
+                               f"disconnected; make a new env")
+
+    def __getstate__(self) -> dict[str, Any]:
+        raise TypeError("a FaraAT2VectorEnv cannot be copied or pickled (its arms share one "
+                        "PyBullet world); build a new one with the same arguments, or copy "
+                        "a single FaraAT2Env")
 
     def close_extras(self, **kwargs: Any) -> None:
         self._batch.close()
+
+
+def _check_arm_options(arm_options: Any, num_envs: int) -> list[dict[str, Any]]:
+    """``arm_options`` (any iterable of one mapping per arm) as a list of dicts; each
+    mapping's keys must be ``FaraAT2Env`` options (``render_mode`` is not per arm)."""
+    if isinstance(arm_options, (Mapping, str, bytes)) or not isinstance(arm_options, Iterable):
+        raise ValidationError(f"arm_options must be a sequence of {num_envs} mappings (one per "
+                              f"arm), got {type(arm_options).__name__} {arm_options!r:.80}")
+    items = list(arm_options)
+    if len(items) != num_envs:
+        raise ValidationError(f"arm_options must be a sequence of {num_envs} mappings (one per "
+                              f"arm), got {len(items)}")
+    for i, o in enumerate(items):
+        if not isinstance(o, Mapping):
+            raise ValidationError(f"arm_options[{i}] must be a mapping of env options, got {o!r}")
+        check_keys(f"arm_options[{i}]", o, _EPISODE_KEYS)
+    return [dict(o) for o in items]
