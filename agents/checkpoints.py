@@ -93,6 +93,22 @@ def save(folder: Path, steps: int, model: Any, venv_norm: Any, identity: dict,
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
+    try:
+        _write(tmp, steps, model, venv_norm, identity, rng)
+    except BaseException:  # a full disk, say: no torn temporary left behind
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if final.exists():  # a checkpoint of the same step from an earlier attempt
+        _discard(final)
+    os.rename(tmp, final)
+    _fsync_dir(folder)
+    prune(folder)
+    return final
+
+
+def _write(tmp: Path, steps: int, model: Any, venv_norm: Any, identity: dict,
+           rng: dict | None) -> None:
+    """A checkpoint's files into ``tmp``, the manifest last."""
     model.save(str(tmp / "model.zip"))
     files = ["model.zip"]
     if hasattr(model, "replay_buffer") and getattr(model, "replay_buffer", None) is not None:
@@ -116,12 +132,6 @@ def save(folder: Path, steps: int, model: Any, venv_norm: Any, identity: dict,
             os.fsync(fh.fileno())
     write_json(tmp / MANIFEST, manifest)
     _fsync_dir(tmp)
-    if final.exists():  # a checkpoint of the same step from an earlier attempt
-        _discard(final)
-    os.rename(tmp, final)
-    _fsync_dir(folder)
-    prune(folder)
-    return final
 
 
 def prune(folder: Path, keep: int = KEEP) -> None:

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 
 from agents.scenarios import scenario_kwargs
-from fara_gym.experiments.io import (atomic_write, folder_lock, remove_stale_temporaries,
-                                     write_json, write_text)
+from fara_gym.experiments.io import (atomic_write, file_digests, staged, write_json, write_text,
+                                     writing)
 from fara_gym.experiments.metrics import tracking_metrics
 from fara_gym.protocols import PolicyPredictor
 
@@ -126,6 +126,9 @@ def _env_options(scenario: str, env_kwargs: dict[str, Any], duration_s: float,
     return options
 
 
+OUTPUTS = ("evaluation.md", "evaluation.png", "evaluation.json")
+
+
 def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes: int, out: str | Path,
              duration_s: float = 30.0, seed: int = 0, initial_noise: float = 0.0,
              progress: bool = True, env_kwargs: dict[str, Any] | None = None,
@@ -137,11 +140,38 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
     time (``fara_gym.video.RealTimeVideo``; the 'video' extra). ``plant``: a name of
     ``fara_gym.plants.PLANTS`` (default: the env's default, or ``env_kwargs["plant"]``);
     recorded in evaluation.json.
-    """
-    from fara_gym.env import FaraAT2Env
-    from fara_gym.plants import DEFAULT_PLANT, get_plant
 
+    The folder is locked before any work (a second writer is refused at once) and its
+    files are published together, evaluation.json last with the others' SHA-256
+    (``fara_gym.experiments.io.staged``): a kill leaves the previous evaluation or this one.
+    """
+    env_kwargs = _check_arguments(controllers, agents, episodes, out, duration_s, seed,
+                                  initial_noise, env_kwargs, plant)
+    labels = list(controllers) + agent_labels(agents, taken=list(controllers))
+    videos = [f"videos/{_file_label(label)}.mp4" for label in labels] if video else []
+    with writing(out, "evaluation", OUTPUTS + tuple(videos), ("videos",) if video else ()) as out:
+        kwargs = _env_options(scenario, env_kwargs, duration_s, initial_noise)
+        if video:
+            from fara_gym.video import check_video_support
+
+            check_video_support()
+        # Every candidate (and every agent folder's files) loaded before the first episode.
+        candidates = list(build_candidates(controllers, agents))
+        with staged(out, last="evaluation.json") as stage:
+            results = _run_all(candidates, kwargs, episodes, seed, progress,
+                               stage / "videos" if video else None, video_fps)
+            results = {"scenario": scenario, "plant": _plant_name(kwargs), "episodes": episodes,
+                       "duration_s": duration_s, "seed": seed, "initial_noise": initial_noise,
+                       **({"env_kwargs": env_kwargs} if env_kwargs else {}), "candidates": results}
+            _write_outputs(stage, out, results, videos)
+    return results
+
+
+def _check_arguments(controllers, agents, episodes, out, duration_s, seed, initial_noise,
+                     env_kwargs, plant) -> dict[str, Any]:
+    """``evaluate``'s checks that need no simulator; returns the env options given."""
     from fara_gym.env import MAX_TIME_S
+    from fara_gym.plants import get_plant
     from fara_gym.validation import check_int, check_number, check_output_dir, check_seed
 
     env_kwargs = dict(env_kwargs or {})
@@ -156,20 +186,24 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
     check_int("--episodes", episodes, 1, 10_000)
     check_seed("--seed + --episodes - 1 (the last episode's seed)", seed + episodes - 1)
     check_number("--initial-noise", initial_noise, 0.0, np.pi)
-    out = check_output_dir("--out", out)
+    check_output_dir("--out", out)
     if not controllers and not agents:
         raise ValueError("nothing to evaluate: give --controllers and/or --agent")
-    kwargs = _env_options(scenario, env_kwargs, duration_s, initial_noise)
-    if video:
-        from fara_gym.video import check_video_support
+    return env_kwargs
 
-        check_video_support()
-    # Every candidate (and every agent folder's files) loaded before the first episode.
-    candidates = list(build_candidates(controllers, agents))
-    results: dict[str, Any] = {"scenario": scenario, "plant": get_plant(kwargs.get("plant", DEFAULT_PLANT)).name, "episodes": episodes, "duration_s": duration_s,
-                               "seed": seed, "initial_noise": initial_noise, "candidates": {}}
-    if env_kwargs:
-        results["env_kwargs"] = env_kwargs
+
+def _plant_name(kwargs: dict[str, Any]) -> str:
+    from fara_gym.plants import DEFAULT_PLANT, get_plant
+
+    return get_plant(kwargs.get("plant", DEFAULT_PLANT)).name
+
+
+def _run_all(candidates: list, kwargs: dict[str, Any], episodes: int, seed: int, progress: bool,
+             video_dir: Path | None, video_fps: float) -> dict[str, Any]:
+    """{label: aggregate} of every candidate on episodes seed..seed+episodes−1; the first
+    episode of each recorded into ``video_dir`` if given."""
+    from fara_gym.env import FaraAT2Env
+
     bar = None
     if progress:
         try:
@@ -177,14 +211,15 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
             bar = tqdm(total=len(candidates) * episodes, desc="evaluate", unit="episode")
         except ImportError:
             pass
+    out: dict[str, Any] = {}
     for label, build in candidates:
         per_episode = []
         for i in range(episodes):
-            if video and i == 0:
+            if video_dir is not None and i == 0:
                 from fara_gym.video import RealTimeVideo
 
                 base = RealTimeVideo(FaraAT2Env(**kwargs, render_mode="rgb_array"),
-                                     Path(out) / "videos" / f"{_file_label(label)}.mp4", fps=video_fps)
+                                     video_dir / f"{_file_label(label)}.mp4", fps=video_fps)
             else:
                 base = FaraAT2Env(**kwargs)
             env, policy = build(base)
@@ -194,19 +229,25 @@ def evaluate(scenario: str, controllers: list[str], agents: list[str], episodes:
                 env.close()
             if bar is not None:
                 bar.update()
-        results["candidates"][label] = _aggregate(per_episode)
+        out[label] = _aggregate(per_episode)
     if bar is not None:
         bar.close()
-    # Locked: removing a killed run's temporaries must not touch a live writer's.
-    with folder_lock(out, "evaluation"):
-        remove_stale_temporaries(out)
-        write_text(out / "evaluation.md", markdown(results))
-        try:
-            _plot(results, out / "evaluation.png")
-        except ImportError:
-            pass
-        write_json(out / "evaluation.json", results)  # last: it describes the files above
-    return results
+    return out
+
+
+def _write_outputs(stage: Any, out: Path, results: dict, videos: list[str]) -> None:
+    """evaluation.md, the figure, then evaluation.json naming the others' SHA-256, into
+    the stage; an earlier run's figure or videos that this run did not make are removed."""
+    write_text(stage / "evaluation.md", markdown(results))
+    try:
+        _plot(results, stage / "evaluation.png")
+    except ImportError:
+        pass
+    made = ["evaluation.md", *(n for n in ("evaluation.png", *videos) if (stage / n).is_file())]
+    old_videos = [f"videos/{p.name}" for p in (out / "videos").glob("*.mp4")] if (out / "videos").is_dir() else []
+    stage.remove += [n for n in ("evaluation.png", *old_videos) if n not in made]
+    results["files"] = file_digests(stage.path, made)
+    write_json(stage / "evaluation.json", results)  # last: it describes the files above
 
 
 def _file_label(label: str) -> str:

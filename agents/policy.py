@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from agents.config import ALGOS, ENV_IDS, RESIDUAL_ONLY, ResidualConfig, algo_class, split_env_kwargs
 from agents.envs import make_agent_env
-from agents.train import load_config
+from agents.train import final_mismatch, load_config
 from agents.wrappers import wrap_agent_env
 
 
@@ -112,6 +112,11 @@ class AgentPolicy:
                                  f"{type(normalizer).__name__}, not SB3's VecNormalize")
             self.normalizer = normalizer
             self.normalizer.training = False
+        mismatch = final_mismatch(folder, self.config) if zoo is None else []
+        if mismatch:  # each file loads, but not all are of the save config.json describes
+            raise ValueError(f"{folder}: {', '.join(mismatch)} differ from the SHA-256 its "
+                             f"config.json names (files of two saves, or changed since); "
+                             f"fara-gym train --resume --out {folder} repairs an interrupted run")
         self.internals: dict[str, NDArray] = {}
 
     @property
@@ -135,7 +140,9 @@ class AgentPolicy:
 
     def predict(self, observation: NDArray, state: Any = None, episode_start: NDArray | None = None,
                 deterministic: bool = True):
-        obs = np.asarray(observation, dtype=np.float64)
+        from fara_gym.validation import check_observations
+
+        obs = check_observations("observation", observation, self.model.observation_space.shape[-1])
         # SB3's normalisation, (obs − mean)/sqrt(var + eps) clipped, in float64, then float32.
         obs = self.normalizer.normalize_obs(obs) if self.normalizer is not None else obs.astype(np.float32)
         action, _ = self.model.predict(obs, deterministic=deterministic)

@@ -21,7 +21,7 @@ import numpy as np
 
 from agents.evaluate import build_candidates, run_episode
 from agents.suites import Episode, suite
-from fara_gym.experiments.io import write_json, write_text
+from fara_gym.experiments.io import file_digests, staged, write_json, write_text, writing
 
 BASELINE = "A4"
 HARM_TOLERANCE = 0.05  # relative: worse than A4 by more than 5 % counts as harm
@@ -200,24 +200,31 @@ def markdown(report: dict[str, Any]) -> str:
 def evaluate_suite(name: str, controllers: list[str], agents: list[str], out: str | Path,
                    duration_s: float = 30.0, progress: bool = True) -> dict[str, Any]:
     """Run A4 (always, the harm baseline), ``controllers`` and ``agents`` on suite ``name``;
-    write evaluation.json and evaluation.md to ``out``; return the report."""
+    write evaluation.json and evaluation.md to ``out``; return the report. The folder is
+    locked before any work and both files are published together, evaluation.json last
+    (``fara_gym.experiments.io.staged``)."""
+    from fara_gym.validation import check_output_dir
+
     episodes = suite(name)
     if not (duration_s > 1.5):
         raise ValueError(f"duration must be > 1.5 s (the steady-state window starts there), got {duration_s}")
+    check_output_dir("--out", out)
     controllers = [BASELINE] + [c for c in controllers if c != BASELINE]
-    candidates = list(build_candidates(controllers, agents))
-    labels = [label for label, _ in candidates]
-    if len(set(labels)) != len(labels):
-        raise ValueError(f"candidate labels must be unique, got {labels}")
-    results = run_suite(episodes, candidates, duration_s, progress)
-    from fara_gym.plants import DEFAULT_PLANT
+    with writing(out, "evaluation", ("evaluation.json", "evaluation.md")) as out:
+        candidates = list(build_candidates(controllers, agents))
+        labels = [label for label, _ in candidates]
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"candidate labels must be unique, got {labels}")
+        results = run_suite(episodes, candidates, duration_s, progress)
+        from fara_gym.plants import DEFAULT_PLANT
 
-    report = {"suite": name, "plant": DEFAULT_PLANT, "duration_s": duration_s,
-              "episodes": [{"name": e.name, "seed": e.seed, "options": e.options, "hard": e.hard}
-                           for e in episodes],
-              "results": results}
-    report["summary"] = summary(results, episodes)
-    out = Path(out)
-    write_json(out / "evaluation.json", report)
-    write_text(out / "evaluation.md", markdown(report))
+        report = {"suite": name, "plant": DEFAULT_PLANT, "duration_s": duration_s,
+                  "episodes": [{"name": e.name, "seed": e.seed, "options": e.options, "hard": e.hard}
+                               for e in episodes],
+                  "results": results}
+        report["summary"] = summary(results, episodes)
+        with staged(out, last="evaluation.json") as stage:
+            write_text(stage / "evaluation.md", markdown(report))
+            stage.remove.append("evaluation.png")  # a plain evaluation's figure: not this run's
+            write_json(stage / "evaluation.json", {**report, "files": file_digests(stage.path, ["evaluation.md"])})
     return report

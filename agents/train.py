@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import copy
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -47,8 +46,12 @@ def load_hyperparams(algo: str, mode: str, path: str | Path | None = None,
         data = yaml.safe_load(path.read_text())
     except OSError as exc:
         raise ValueError(f"cannot read hyperparameter file {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"hyperparameter file {path} is not a YAML text file (byte {exc.start} "
+                         f"is not UTF-8 text)") from None
     except yaml.YAMLError as exc:
-        raise ValueError(f"hyperparameter file {path} is not valid YAML: {exc}") from None
+        what = " ".join(str(exc).split())
+        raise ValueError(f"hyperparameter file {path} is not valid YAML: {what}") from None
     env_id = MODES[mode]
     if not isinstance(data, dict) or env_id not in data or not isinstance(data[env_id], dict):
         found = sorted(data) if isinstance(data, dict) else []
@@ -136,117 +139,109 @@ def resolve_policy(name: str) -> Any:
         raise ValueError(f"policy {name!r} is not an importable class") from None
 
 
+FINAL_FILES = ("model.zip", "vecnormalize.pkl")  # published with config.json, which names their hashes
+
+
 def _final_model_steps(out: Path) -> int | None:
-    """Agent steps of the finished run in ``out`` (its ``model.zip``), or None."""
+    """Agent steps of the finished run in ``out`` (its ``model.zip``), or None. A folder
+    whose config.json names other hashes than its files (files of two saves) has no
+    finished run: ``--resume`` continues from its newest checkpoint instead."""
     if not (out / "model.zip").is_file():
         return None
     try:
-        return int(json.loads((out / "config.json").read_text())["trained_timesteps"])
+        config = json.loads((out / "config.json").read_text())
+        steps = int(config["trained_timesteps"])
     except (OSError, KeyError, ValueError, TypeError):
         return None  # read from the model after loading
+    return None if final_mismatch(out, config) else steps
 
 
-def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Path,
-          scenario: str | None = None, hyperparams: str | Path | None = None,
-          overrides: list[str] | None = None, eval_freq: int = 5000, eval_episodes: int = 1,
-          checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True,
-          log=print, snapshot_steps: tuple[int, ...] = (), n_envs: int | None = None,
-          batched: bool = True) -> Path | None:
-    """Train one agent; return the output folder (None if there was nothing to train).
+def final_mismatch(folder: Path, config: dict) -> list[str]:
+    """The files of ``folder`` that differ from the hashes its config.json names (none
+    named: a folder of an older version, nothing to compare)."""
+    from fara_gym.experiments.io import sha256
 
-    ``snapshot_steps``: agent steps at which the agent is also saved as ``out/budget_<n>/``
-    (``_snapshots``), for a learning curve from one run.
+    named = config.get("files") if isinstance(config, dict) else None
+    if not isinstance(named, dict):
+        return []
+    return [n for n, h in named.items()
+            if not (folder / n).is_file() or sha256((folder / n).read_bytes()) != h]
 
-    ``timesteps`` (default: the file's ``n_timesteps``) is the total number of agent steps:
-    on ``resume`` training continues up to it, and a folder that already has that many
-    steps is reported (through ``log``) and left untouched. Every input is validated
-    before any work.
-    """
+
+def _check_arguments(mode: str, timesteps: Any, seed: Any, snapshot_steps: tuple) -> None:
+    from fara_gym.validation import check_seed
+
+    from agents.config import MAX_TIMESTEPS
+    from fara_gym.validation import check_int
+
     check_choice("mode", mode, MODES)
-    if timesteps is not None and not (isinstance(timesteps, int) and timesteps > 0):
-        raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
-    from agents import checkpoints as ckpt
-    from fara_gym.validation import check_output_dir, check_seed
-
+    if timesteps is not None:
+        check_int("timesteps", timesteps, 1, MAX_TIMESTEPS)
     check_seed("--seed", seed)
     if not all(isinstance(n, (int, np.integer)) and n > 0 for n in snapshot_steps):
         raise ValueError(f"snapshot_steps must be positive agent steps, got {snapshot_steps!r}")
-    cfg = load_hyperparams(algo, mode, hyperparams,
-                           [*(overrides or []), *([f"n_envs={n_envs}"] if n_envs is not None else [])])
-    scenario = scenario or cfg.env_kwargs.get("scenario", "paper")
-    names = scenario_names(scenario)
-    timesteps = timesteps or cfg.n_timesteps
-    out = check_output_dir("--out", out)
-    ckpt_dir = out / "checkpoints"
-    # The resolved block as config.json records it (the scenario given on the command line
-    # included); what a resumed run must share with the run it continues.
-    block = copy.deepcopy(cfg.to_block())
-    if scenario != cfg.env_kwargs.get("scenario"):
-        block["env_kwargs"] = {**block["env_kwargs"], "scenario": scenario}
-    identity = {"mode": mode, "algo": algo, "scenario": scenario, "seed": seed,
-                "hyperparams": block}
-    latest = ckpt.latest(ckpt_dir) if resume else None
-    final_steps = _final_model_steps(out) if resume else None
-    if resume:
-        bad = ckpt.damaged(ckpt_dir) if latest is None else []
-        if latest is None and (bad or not (out / "model.zip").is_file()):
-            # Damaged checkpoints are not skipped for the final model: that would continue
-            # an off-policy run with an empty replay buffer without being asked to.
-            raise ValueError(f"--resume: no checkpoint in {ckpt_dir} is complete"
-                             + (f" (damaged: {', '.join(bad)}; remove them to continue from "
-                                f"model.zip with an empty replay buffer)" if bad else
-                                f", and {out} has no model.zip to continue from"))
-        if latest is not None:
-            ckpt.check_resume(latest[1]["identity"], identity, out)
-        else:
-            ckpt.check_resume(_saved_identity(out), identity, out)
-        finished = final_steps is not None and final_steps >= timesteps
-        if latest is not None and not finished:
-            if latest[1]["steps"] > timesteps:
-                raise ValueError(f"--timesteps {timesteps} is the run's total and lies below its "
-                                 f"checkpoint at {latest[1]['steps']} steps; give at least that")
-            if algo != "ppo" and "replay_buffer.pkl" not in latest[1]["files"]:
-                raise ValueError(f"--resume: {latest[0]} has no replay buffer; an off-policy run "
-                                 f"would restart its buffer empty")
-    elif (out / "model.zip").exists() or ckpt.latest(ckpt_dir) is not None:
-        raise ValueError(f"{out} already holds a training run; choose another --out or pass --resume")
-    # Build one env per scenario now: env and wrapper options are validated before training.
-    kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
-    for name in names:
-        make_agent_env(mode, scenario=name, **kwargs).close()
-    policy = resolve_policy(cfg.policy)
-    _env_wrapper(cfg.env_wrapper)  # an unimportable wrapper fails here, before any work
 
-    import torch
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
+
+def _resume_state(out: Path, resume: bool, identity: dict, timesteps: int, algo: str):
+    """(newest complete checkpoint or None, finished steps or None); refuses a resume that
+    would not continue the same run, and a fresh run into a folder that holds one."""
+    from agents import checkpoints as ckpt
+
+    ckpt_dir = out / "checkpoints"
+    if not resume:
+        if (out / "model.zip").exists() or ckpt.latest(ckpt_dir) is not None:
+            raise ValueError(f"{out} already holds a training run; choose another --out or pass --resume")
+        return None, None
+    latest, final_steps = ckpt.latest(ckpt_dir), _final_model_steps(out)
+    bad = ckpt.damaged(ckpt_dir) if latest is None else []
+    if latest is None and (bad or not (out / "model.zip").is_file()):
+        # Damaged checkpoints are not skipped for the final model: that would continue
+        # an off-policy run with an empty replay buffer without being asked to.
+        raise ValueError(f"--resume: no checkpoint in {ckpt_dir} is complete"
+                         + (f" (damaged: {', '.join(bad)}; remove them to continue from "
+                            f"model.zip with an empty replay buffer)" if bad else
+                            f", and {out} has no model.zip to continue from"))
+    if latest is None:
+        mismatch = final_mismatch(out, load_config(out))
+        if mismatch:
+            raise ValueError(f"--resume: {', '.join(mismatch)} in {out} differ from what its "
+                             f"config.json names (files of two saves) and no checkpoint is "
+                             f"complete; start a new run with another --out")
+    ckpt.check_resume(latest[1]["identity"] if latest else _saved_identity(out), identity, out)
+    finished = final_steps is not None and final_steps >= timesteps
+    if latest is not None and not finished:
+        if latest[1]["steps"] > timesteps:
+            raise ValueError(f"--timesteps {timesteps} is the run's total and lies below its "
+                             f"checkpoint at {latest[1]['steps']} steps; give at least that")
+        if algo != "ppo" and "replay_buffer.pkl" not in latest[1]["files"]:
+            raise ValueError(f"--resume: {latest[0]} has no replay buffer; an off-policy run "
+                             f"would restart its buffer empty")
+    return latest, final_steps
+
+
+def _source(out: Path, latest, resume: bool, final_steps: int | None, algo: str, log) -> dict | None:
+    """Where a resumed run continues from: the newest complete checkpoint; a run shorter
+    than --checkpoint-freq has none, and continues from its final model.zip (without its
+    replay buffer, which only checkpoints keep: said)."""
+    if latest is not None:
+        return {"model": latest[0] / "model.zip", "steps": latest[1]["steps"],
+                "vecnormalize": latest[0] / "vecnormalize.pkl",
+                "replay_buffer": latest[0] / "replay_buffer.pkl" if algo != "ppo" else None}
+    if not resume:
+        return None
+    if algo != "ppo":
+        log(f"fara-gym train: {out} has no checkpoint; continuing from its model.zip with "
+            f"an empty replay buffer (checkpoints keep the buffer)")
+    return {"model": out / "model.zip", "steps": final_steps,
+            "vecnormalize": out / "vecnormalize.pkl", "replay_buffer": None}
+
+
+def _build(cls, policy, cfg: TrainConfig, scenario: str, names: list[str], seed: int,
+           batched: bool, source: dict | None, out: Path, log):
+    """(model, training venv, eval venv, normalised?) for a fresh or a resumed run."""
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
     from stable_baselines3.common.vec_env import VecNormalize
 
-    torch.set_num_threads(1)  # small nets: threads cost more than they give; 2 runs share 2 cores
-    cls = algo_class(algo)
-    if resume and (out / "model.zip").is_file() and final_steps is None:
-        final_steps = int(cls.load(str(out / "model.zip"), device="cpu").num_timesteps)
-    if final_steps is not None and final_steps >= timesteps:
-        log(f"fara-gym train: {out} already has {final_steps} agent steps >= --timesteps "
-            f"{timesteps} (a total, not an increment); nothing to train, nothing rewritten")
-        return None
-    # Continue from the newest complete checkpoint; a run shorter than --checkpoint-freq
-    # has none, and continues from its final model.zip (without its replay buffer, which
-    # only checkpoints keep: said below).
-    source = None
-    if latest is not None:
-        source = {"model": latest[0] / "model.zip", "steps": latest[1]["steps"],
-                  "vecnormalize": latest[0] / "vecnormalize.pkl",
-                  "replay_buffer": latest[0] / "replay_buffer.pkl" if algo != "ppo" else None}
-    elif resume:
-        source = {"model": out / "model.zip", "steps": final_steps,
-                  "vecnormalize": out / "vecnormalize.pkl", "replay_buffer": None}
-        if algo != "ppo":
-            log(f"fara-gym train: {out} has no checkpoint; continuing from its model.zip with "
-                f"an empty replay buffer (checkpoints keep the buffer)")
-
-    config = {"mode": mode, "algo": algo, "env_id": MODES[mode], "timesteps": timesteps,
-              "seed": seed, "scenario": scenario, "hyperparams": block}
     venv = build_vec_env(scenario, cfg, seed, cfg.n_envs, batched, log=log)
     eval_env = build_vec_env(names[-1], cfg, seed + 1000, 1)
     normalize = cfg.normalize is not False
@@ -266,22 +261,99 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
     if source is not None:
         model = cls.load(str(source["model"]), env=venv, tensorboard_log=str(out / "tb"))
         buffer = source["replay_buffer"]
-        if buffer is not None and algo != "ppo" and buffer.is_file():
+        if buffer is not None and cls.__name__.lower() != "ppo" and buffer.is_file():
             model.load_replay_buffer(str(buffer))
-    else:
-        try:
-            model = cls(policy, venv, seed=seed, verbose=0, tensorboard_log=str(out / "tb"), **hp)
-        except (TypeError, ValueError, AssertionError) as exc:  # SB3 on a bad key or value
-            venv.close(), eval_env.close()
-            raise ValueError(f"hyperparameters rejected by {cls.__name__}: {exc}") from None
+        return model, venv, eval_env, normalize
+    try:
+        model = cls(policy, venv, seed=seed, verbose=0, tensorboard_log=str(out / "tb"), **hp)
+    except (TypeError, ValueError, AssertionError) as exc:  # SB3 on a bad key or value
+        venv.close(), eval_env.close()
+        raise ValueError(f"hyperparameters rejected by {cls.__name__}: {exc}") from None
+    return model, venv, eval_env, normalize
+
+
+def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Path,
+          scenario: str | None = None, hyperparams: str | Path | None = None,
+          overrides: list[str] | None = None, eval_freq: int = 5000, eval_episodes: int = 1,
+          checkpoint_freq: int = 5000, resume: bool = False, progress_bar: bool = True,
+          log=print, snapshot_steps: tuple[int, ...] = (), n_envs: int | None = None,
+          batched: bool = True) -> Path | None:
+    """Train one agent; return the output folder (None if there was nothing to train).
+
+    ``snapshot_steps``: agent steps at which the agent is also saved as ``out/budget_<n>/``
+    (``_snapshots``), for a learning curve from one run.
+
+    ``timesteps`` (default: the file's ``n_timesteps``) is the total number of agent steps:
+    on ``resume`` training continues up to it, and a folder that already has that many
+    steps is reported (through ``log``) and left untouched. Every input is validated
+    before any work; the folder is locked before it is read (a second writer is refused
+    at once), and the final model.zip, vecnormalize.pkl and config.json (naming the
+    others' SHA-256) are published together (``fara_gym.experiments.io.staged``).
+    """
+    from fara_gym.experiments.io import writing
+    from fara_gym.validation import check_output_dir
+
+    _check_arguments(mode, timesteps, seed, snapshot_steps)
+    cfg = load_hyperparams(algo, mode, hyperparams,
+                           [*(overrides or []), *([f"n_envs={n_envs}"] if n_envs is not None else [])])
+    scenario = scenario or cfg.env_kwargs.get("scenario", "paper")
+    timesteps = timesteps or cfg.n_timesteps
+    check_output_dir("--out", out)
+    # The resolved block as config.json records it (the scenario given on the command line
+    # included); what a resumed run must share with the run it continues.
+    block = copy.deepcopy(cfg.to_block())
+    if scenario != cfg.env_kwargs.get("scenario"):
+        block["env_kwargs"] = {**block["env_kwargs"], "scenario": scenario}
+    identity = {"mode": mode, "algo": algo, "scenario": scenario, "seed": seed,
+                "hyperparams": block}
+    config = {"mode": mode, "algo": algo, "env_id": MODES[mode], "timesteps": timesteps,
+              "seed": seed, "scenario": scenario, "hyperparams": block}
+    with writing(out, "training run", (*FINAL_FILES, "config.json"),
+                 ("checkpoints", "eval", "tb")) as out:
+        latest, final_steps = _resume_state(out, resume, identity, timesteps, algo)
+        return _train_locked(cfg, config, identity, out, latest, final_steps, resume, eval_freq,
+                             eval_episodes, checkpoint_freq, progress_bar, log, snapshot_steps,
+                             batched)
+
+
+def _train_locked(cfg: TrainConfig, config: dict, identity: dict, out: Path, latest,
+                  final_steps: int | None, resume: bool, eval_freq: int, eval_episodes: int,
+                  checkpoint_freq: int, progress_bar: bool, log, snapshot_steps: tuple,
+                  batched: bool) -> Path | None:
+    """``train`` inside its locked folder: validate the envs, build, learn, publish."""
+    from agents import checkpoints as ckpt
+
+    mode, algo, timesteps, scenario = config["mode"], config["algo"], config["timesteps"], config["scenario"]
+    names = scenario_names(scenario)
+    # Build one env per scenario now: env and wrapper options are validated before training.
+    kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
+    for name in names:
+        make_agent_env(mode, scenario=name, **kwargs).close()
+    policy = resolve_policy(cfg.policy)
+    _env_wrapper(cfg.env_wrapper)  # an unimportable wrapper fails here, before any work
+
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
+
+    torch.set_num_threads(1)  # small nets: threads cost more than they give; 2 runs share 2 cores
+    cls = algo_class(algo)
+    if resume and latest is None and (out / "model.zip").is_file() and final_steps is None:
+        final_steps = int(cls.load(str(out / "model.zip"), device="cpu").num_timesteps)
+    if final_steps is not None and final_steps >= timesteps:
+        log(f"fara-gym train: {out} already has {final_steps} agent steps >= --timesteps "
+            f"{timesteps} (a total, not an increment); nothing to train, nothing rewritten")
+        return None
+    source = _source(out, latest, resume, final_steps, algo, log)
+    model, venv, eval_env, normalize = _build(cls, policy, cfg, scenario, names, config["seed"],
+                                              batched, source, out, log)
     # Files only now, when every input has been accepted.
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt.remove_torn(ckpt_dir)
-    for stale in out.glob(".tmp_*"):  # _save_atomically's temporaries from a killed run
+    ckpt.remove_torn(out / "checkpoints")
+    for stale in out.glob(".tmp_*"):  # an older version's temporaries from a killed run
         stale.unlink()
-    write_json(out / "config.json", config)
+    if not (out / "config.json").is_file():
+        write_json(out / "config.json", config)  # the run's identity until its final save
     callbacks = CallbackList([
-        ckpt.callback(BaseCallback, ckpt_dir, checkpoint_freq, identity,
+        ckpt.callback(BaseCallback, out / "checkpoints", checkpoint_freq, identity,
                       start=source["steps"] if source else 0),
         EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // cfg.n_envs, 1),
                      log_path=str(out / "eval"), deterministic=True, verbose=0),
@@ -294,11 +366,27 @@ def train(mode: str, algo: str, timesteps: int | None, seed: int, out: str | Pat
         ckpt.restore(latest[0], model)
     model.learn(timesteps - done, callback=callbacks, progress_bar=progress_bar,
                 reset_num_timesteps=source is None, tb_log_name=f"{algo}_{mode}")
-    _save_atomically(model, venv if normalize else None, out)
-    write_json(out / "config.json", {**config, "trained_timesteps": int(model.num_timesteps)})
+    _publish(model, venv if normalize else None, out,
+             {**config, "trained_timesteps": int(model.num_timesteps)})
     venv.close()
     eval_env.close()
     return out
+
+
+def _publish(model: Any, venv: Any, out: Path, config: dict) -> None:
+    """model.zip, vecnormalize.pkl and, last, config.json naming their SHA-256, published
+    together: a kill leaves the previous final save or this one, never one of each."""
+    from fara_gym.experiments.io import file_digests, staged
+
+    with staged(out, last="config.json") as stage:
+        model.save(str(stage / "model.zip"))
+        made = ["model.zip"]
+        if venv is not None:
+            venv.save(str(stage / "vecnormalize.pkl"))
+            made.append("vecnormalize.pkl")
+        else:
+            stage.remove.append("vecnormalize.pkl")
+        write_json(stage / "config.json", {**config, "files": file_digests(stage.path, made)})
 
 
 def _snapshots(base: type, out: Path, steps: tuple[int, ...], config: dict) -> Any:
@@ -316,8 +404,8 @@ def _snapshots(base: type, out: Path, steps: tuple[int, ...], config: dict) -> A
                 dest = out / f"budget_{n}"
                 if not (dest / "config.json").is_file():
                     dest.mkdir(parents=True, exist_ok=True)
-                    _save_atomically(self.model, self.model.get_vec_normalize_env(), dest)
-                    write_json(dest / "config.json", {**config, "timesteps": n})
+                    _publish(self.model, self.model.get_vec_normalize_env(), dest,
+                             {**config, "timesteps": n})
             return True
 
     return Snapshots(verbose=0)
@@ -327,18 +415,6 @@ def _saved_identity(out: Path) -> dict:
     """The identity (``agents.checkpoints.IDENTITY``) of the run whose config.json is in ``out``."""
     config = load_config(out)
     return {k: config.get(k) for k in ("mode", "algo", "scenario", "seed", "hyperparams")}
-
-
-def _save_atomically(model: Any, venv: Any, out: Path) -> None:
-    # SB3 writes in place; save beside the target and rename, so a kill leaves the old
-    # model or the new one, never a torn file.
-    tmp = out / ".tmp_model.zip"
-    model.save(str(tmp))
-    os.replace(tmp, out / "model.zip")
-    if venv is not None:
-        tmpv = out / ".tmp_vecnormalize.pkl"
-        venv.save(str(tmpv))
-        os.replace(tmpv, out / "vecnormalize.pkl")
 
 
 def load_config(folder: str | Path) -> dict:

@@ -132,7 +132,9 @@ def build_parser() -> OneLineParser:
     tr = sub.add_parser("train", help="train a Stable-Baselines3 agent (needs the 'rl' extra)")
     tr.add_argument("--mode", choices=tuple(MODES), default="residual")
     tr.add_argument("--algo", choices=ALGOS, default="sac")
-    tr.add_argument("--timesteps", type=_flag(int, _int_check("--timesteps", 1)), default=None,
+    from agents.config import MAX_TIMESTEPS
+
+    tr.add_argument("--timesteps", type=_flag(int, _int_check("--timesteps", 1, MAX_TIMESTEPS)), default=None,
                     help="the run's total agent steps (default: the file's n_timesteps). With "
                          "--resume, training continues up to this total (at least the "
                          "checkpoint's); a folder that already has it is reported and left "
@@ -147,8 +149,8 @@ def build_parser() -> OneLineParser:
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a hyperparameter (dotted keys for nested ones, e.g. "
                          "env_kwargs.scale=20); repeatable")
-    tr.add_argument("--eval-freq", type=_flag(int, _int_check("--eval-freq", 1)), default=5000)
-    tr.add_argument("--checkpoint-freq", type=_flag(int, _int_check("--checkpoint-freq", 1)),
+    tr.add_argument("--eval-freq", type=_flag(int, _int_check("--eval-freq", 1, MAX_TIMESTEPS)), default=5000)
+    tr.add_argument("--checkpoint-freq", type=_flag(int, _int_check("--checkpoint-freq", 1, MAX_TIMESTEPS)),
                     default=5000)
     tr.add_argument("--resume", action="store_true",
                     help="continue from the newest complete checkpoint in --out, or from its "
@@ -322,7 +324,7 @@ def _run(args: argparse.Namespace) -> int:
     raise AssertionError(f"unhandled command {args.command!r}")  # argparse restricts it
 
 
-def _error_line(exc: BaseException) -> str | None:
+def _error_line(exc: BaseException, where: str | None = None) -> str | None:
     """The one-line message for an expected failure, or None for a bug (traceback)."""
     if isinstance(exc, ModuleNotFoundError) and exc.name:
         top = exc.name.split(".")[0]
@@ -333,16 +335,18 @@ def _error_line(exc: BaseException) -> str | None:
         return None
     if isinstance(exc, ValueError):
         return str(exc)
-    if isinstance(exc, OSError) and exc.filename is not None:
-        return f"{exc.strerror or exc}: {exc.filename}"
+    if isinstance(exc, OSError):  # with or without a file name: the folder written
+        from fara_gym.experiments.io import os_error_line
+
+        return os_error_line(exc, where)
     return None
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; expected failures print one line to stderr and return 2.
 
-    Bad input (``ValueError``), a missing optional extra and file-system errors on a named
-    path are expected and print ``fara-gym CMD: error: ...``; anything else is a bug and
+    Bad input (``ValueError``), a missing optional extra and any file-system error
+    (``OSError``: the path and the system's reason) are expected and print ``fara-gym CMD: error: ...``; anything else is a bug and
     keeps its traceback. ``--debug`` (or ``FARA_GYM_DEBUG=1``) shows the traceback always.
     """
     parser = build_parser()
@@ -362,9 +366,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fara-gym {args.command}: interrupted (finished runs are kept)", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 - sorted into expected and bug below
-        line = _error_line(exc)
+        line = _error_line(exc, getattr(args, "out", None))
         if debug or line is None:
             raise
+        line = " ".join(line.split())  # one line, whatever the message held
         print(f"fara-gym {args.command}: error: {line}", file=sys.stderr)
         return 2
 

@@ -42,6 +42,7 @@ from typing import Callable
 
 import numpy as np
 
+from fara_gym.experiments.io import script_main, staged, write_text, writing
 from fara_gym.experiments.report import PAPER_CHATTERING, PAPER_RMSE_STEADY, PAPER_RMSE_TRANSIENT
 from fara_gym.plants import ALL_FLIPS, AS_PRINTED, PlantReading
 
@@ -304,15 +305,18 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             ap.error(f"--sensitivity: {exc}")
         args.sensitivity = tuple(sorted(flips))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    pool = Pool(args.jobs)
-    try:
-        return _study(args, out, pool)
-    finally:
-        # an executor left to the interpreter's exit hooks raised "Bad file descriptor"
-        # there after every run (Python 3.11): close it while the pipes are still open
-        pool.close()
+    outputs = ("sensitivity.json",) if args.sensitivity is not None else (
+        "plant_identification.json", "plant_identification.csv", "plant_identification.png")
+    # Locked before the pool starts; the files published together, the .json last.
+    with writing(args.out, "plant identification", outputs) as out, \
+            staged(out, last=outputs[0]) as stage:
+        pool = Pool(args.jobs)
+        try:
+            return _study(args, stage.path, pool)
+        finally:
+            # an executor left to the interpreter's exit hooks raised "Bad file descriptor"
+            # there after every run (Python 3.11): close it while the pipes are still open
+            pool.close()
 
 
 def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
@@ -321,7 +325,7 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
     if args.sensitivity is not None:  # the reading's sorted flips, checked by main
         doc = sensitivity(pool, args.sensitivity)
         doc["wall_time_s"] = time.perf_counter() - start
-        (out / "sensitivity.json").write_text(json.dumps(doc, indent=1))
+        write_text(out / "sensitivity.json", json.dumps(doc, indent=1))
         print(sensitivity_markdown(doc))
         return 0
     score = lambda tr: log_error(tr, PAPER_TR)  # noqa: E731
@@ -396,7 +400,7 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
                              if fn == "steady"},
            "stage5": stage5, "n_transient_readings": len(ranked),
            "n_steady_readings": sum(fn == "steady" for fn, _ in pool.cache), "wall_time_s": wall}
-    (out / "plant_identification.json").write_text(json.dumps(doc, indent=1))
+    write_text(out / "plant_identification.json", json.dumps(doc, indent=1))
     with open(out / "plant_identification.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["rank", "flips", "score"] + [f"{m}_J{j}" for m in METHODS for j in (1, 2, 3)])
@@ -405,7 +409,7 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
                        + [f"{x:.5g}" for x in np.ravel(pool.cache[("transient", k)])])
     _figure(doc, out / "plant_identification.png")
     print(markdown(doc))
-    print(f"\n{len(ranked)} + {doc['n_steady_readings']} readings scored in {wall:.0f} s; files in {out}", file=sys.stderr)
+    print(f"\n{len(ranked)} + {doc['n_steady_readings']} readings scored in {wall:.0f} s; files in {args.out}", file=sys.stderr)
     return 0
 
 
@@ -519,4 +523,4 @@ def sensitivity_markdown(doc: dict) -> str:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(script_main("plant_identification", main))

@@ -14,6 +14,7 @@ Writes ``coupling.json`` and ``coupling.md`` to --out.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +39,7 @@ def main() -> None:
     from agents.scenarios import scenario_kwargs
     from controllers import AFxTSMC
     from fara_gym.env import FaraAT2Env
-    from fara_gym.experiments.io import write_json, write_text
+    from fara_gym.experiments.io import staged, write_json, write_text, writing
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("agents", nargs="+", help="trained agent folders (residual mode)")
@@ -50,7 +51,13 @@ def main() -> None:
     kwargs = scenario_kwargs(args.scenario)
     if args.plant is not None:  # e.g. the agent's own: "as_printed" for the pretrained one
         kwargs["plant"] = args.plant
+    with writing(args.out, "coupling study", ("coupling.json", "coupling.md")) as out, \
+            staged(out, last="coupling.json") as stage:
+        _study(args, kwargs, stage, AFxTSMC, FaraAT2Env, write_json, write_text)
 
+
+def _study(args, kwargs, stage, AFxTSMC, FaraAT2Env, write_json, write_text) -> None:
+    """The agents' residuals through each space and mask; coupling.md, then coupling.json."""
     env = FaraAT2Env(**kwargs, episode_length_s=args.duration)
     base = run_episode(env, AFxTSMC.from_env(env), 0)
     env.close()
@@ -74,8 +81,7 @@ def main() -> None:
                 print(f"{agent.name:>14} {space:>9} {mask_name:>10}  transient "
                       + " ".join(f"{x:+6.1f}%" for x in rel["rmse_transient"]) + "   steady "
                       + " ".join(f"{x:+7.1f}%" for x in rel["rmse_steady"]), flush=True)
-    out = Path(args.out)
-    write_json(out / "coupling.json", {"scenario": args.scenario, "duration_s": args.duration,
+    write_json(stage / "coupling.json", {"scenario": args.scenario, "duration_s": args.duration,
                                        "afxtsmc": {k: base[k] for k in ("rmse_transient", "rmse_steady")},
                                        "rows": rows})
     lines = [f"Scenario `{args.scenario}`, one {args.duration:g} s episode: RMSE relative to AFxTSMC "
@@ -85,8 +91,10 @@ def main() -> None:
     for r in rows:
         cells = [", ".join(f"{x:+.1f}%" for x in r["relative_pct"][k]) for k in ("rmse_transient", "rmse_steady")]
         lines.append(f"| {r['agent']} | {r['trained_space']} | {r['space']} | {r['mask']} | {cells[0]} | {cells[1]} |")
-    write_text(out / "coupling.md", "\n".join(lines) + "\n")
+    write_text(stage / "coupling.md", "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
-    main()
+    from fara_gym.experiments.io import script_main
+
+    sys.exit(script_main("rl_coupling", main))

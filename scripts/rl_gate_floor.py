@@ -18,7 +18,7 @@ import numpy as np
 
 from agents.suite_eval import GATE_FLOOR_MULTIPLE, GATE_FLOOR_PERCENTILE, gate_floor_rule, run_suite
 from agents.suites import suite
-from fara_gym.experiments.io import write_json
+from fara_gym.experiments.io import script_main, write_json, writing
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,17 +31,22 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from controllers import AFxTSMC
 
+    with writing(args.out, "gate floor study", ("gate_floor.json",)) as out:
+        return _study(out, args.duration, AFxTSMC)
+
+
+def _study(out, duration: float, AFxTSMC) -> int:
     episodes = suite("design")
-    res = run_suite(episodes, [("A4", lambda env: (env, AFxTSMC.from_env(env)))], args.duration)["A4"]
+    res = run_suite(episodes, [("A4", lambda env: (env, AFxTSMC.from_env(env)))], duration)["A4"]
     m = np.array([res[e.name]["max_abs_error_steady"] for e in episodes])
     for q in (50, 75, 90, 100):
         print(f"p{q:>3} of A4's max |e| after 1.5 s [rad]: " + ", ".join(f"{x:.3g}" for x in np.percentile(m, q, axis=0)))
     floors = gate_floor_rule(m)
     print(f"gate_floor = {GATE_FLOOR_MULTIPLE:g} x p{GATE_FLOOR_PERCENTILE:g}: " + ", ".join(f"{x:.2g}" for x in floors))
-    write_json(f"{args.out}/gate_floor.json", {"episodes": len(episodes), "duration_s": args.duration,
+    write_json(out / "gate_floor.json", {"episodes": len(episodes), "duration_s": duration,
                                               "gate_floor": floors.tolist(), "results": res})
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(script_main("rl_gate_floor", main))

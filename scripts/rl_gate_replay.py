@@ -20,7 +20,7 @@ import sys
 from agents.policy import AgentPolicy
 from agents.suite_eval import BASELINE, run_suite, summary
 from agents.suites import suite
-from fara_gym.experiments.io import write_json
+from fara_gym.experiments.io import script_main, write_json, writing
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,6 +42,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from controllers import AFxTSMC
 
+    with writing(args.out, "gate replay", ("replay.json",)) as out:
+        return _replay(args, out, episodes, variants, AFxTSMC)
+
+
+def _replay(args, out, episodes, variants, AFxTSMC) -> int:
     cands = [(BASELINE, lambda env: (env, AFxTSMC.from_env(env)))]
     for folder in args.agents:
         agent = AgentPolicy(folder)
@@ -56,9 +61,9 @@ def main(argv: list[str] | None = None) -> int:
         hard = r.get("hard", {}).get("rel_steady_worst_joint", float("nan"))
         print(f"{label}: harm {100 * h['fraction']:.0f}% {h['harmed']} worst {100 * h['worst']:+.0f}% "
               f"({h['worst_at']}); hard rel. {100 * hard:+.0f}%")
-    write_json(f"{args.out}/replay.json", {"suite": args.suite, "variants": variants, "results": res})
+    write_json(out / "replay.json", {"suite": args.suite, "variants": variants, "results": res})
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(script_main("rl_gate_replay", main))

@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -45,7 +46,7 @@ from agents.suite_eval import BASELINE, HARM_METRICS, HARM_TOLERANCE, harm, rela
 from agents.suites import SUITES, Episode, sample_suite, suite
 from agents.train import load_hyperparams
 from agents.wrappers import wrap_agent_env
-from fara_gym.experiments.io import write_json, write_text
+from fara_gym.experiments.io import script_main, staged, write_json, write_text, writing
 from fara_gym.cli import OneLineParser
 from fara_gym.env import MAX_TIME_S
 from fara_gym.validation import (ValidationError, check_choice, check_int, check_number,
@@ -187,6 +188,13 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    with writing(args.out, "harm floor study", ("harm_floor.json", "harm_floor.md")) as out:
+        return _study(args, out, torques, joint, duration)
+
+
+def _study(args: argparse.Namespace, out: Path, torques: list[float], joint: int,
+           duration: float) -> int:
+    """The episodes, the candidates on them, harm_floor.json and .md published together."""
     if args.sample is None:
         name, drawn = args.suite or "design", suite(args.suite or "design")
     else:
@@ -202,16 +210,21 @@ def main(argv: list[str] | None = None) -> int:
         results = {BASELINE: {e.name: a4[e.name] for e in episodes}, **results}
     # No episode left (A4 inside the floors on every drawn one): nothing to score.
     summary = report(results, episodes) if episodes else {}
-    write_json(f"{args.out}/harm_floor.json", {
+    with staged(out, last="harm_floor.json") as stage:
+        _write(stage, name, duration, joint, torques, drawn, episodes, results, summary, args)
+    return 0
+
+
+def _write(stage, name, duration, joint, torques, drawn, episodes, results, summary, args) -> None:
+    text = markdown(name if args.sample is not None else f"{name} suite", summary, len(episodes))
+    write_text(stage / "harm_floor.md", text)
+    print(text)
+    write_json(stage / "harm_floor.json", {
         "suite": name, "duration_s": duration, "joint": joint, "torques": torques,
         "drawn": len(drawn), "gate_open_only": args.gate_open_only,
         "episodes": [{"name": e.name, "seed": e.seed, "options": e.options, "hard": e.hard} for e in episodes],
         "results": results, "summary": summary})
-    text = markdown(name if args.sample is not None else f"{name} suite", summary, len(episodes))
-    write_text(f"{args.out}/harm_floor.md", text)
-    print(text)
-    return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(script_main("rl_harm_floor", main))

@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from fara_gym.experiments.io import atomic_write, write_json
+from fara_gym.experiments.io import atomic_write, staged, write_json, writing
 
 BATCHES = (1, 8, 64, 256)
 
@@ -508,7 +508,24 @@ def machine() -> dict[str, Any]:
 
 def run(out: str | Path = "bench", quick: bool = False, reproduce: bool = True) -> dict:
     """Measure everything; print the table; write bench.json, bench_batch.png (controller
-    cost per env against batch size) and bench_world.png (per-arm cost against N)."""
+    cost per env against batch size) and bench_world.png (per-arm cost against N). The
+    folder is locked before the first measurement and the three files are published
+    together, bench.json last (``fara_gym.experiments.io.writing``, ``staged``)."""
+    with writing(out, "benchmark", ("bench.json", "bench_batch.png", "bench_world.png")) as out:
+        results = measure(quick, reproduce)
+        print(table(results))
+        with staged(out, last="bench.json") as stage:
+            try:
+                plot_batches(results, stage / "bench_batch.png")
+                plot_worlds(results, stage / "bench_world.png")
+            except ImportError:
+                stage.remove += ["bench_batch.png", "bench_world.png"]
+            write_json(stage / "bench.json", results)
+    return results
+
+
+def measure(quick: bool = False, reproduce: bool = True) -> dict:
+    """Every measurement of ``run``, as the bench.json document."""
     n, repeats = (2000, 3) if quick else (5000, 5)
     load_at_start = os.getloadavg()[0]
     floor = bench_floor(n, repeats)
@@ -533,14 +550,6 @@ def run(out: str | Path = "bench", quick: bool = False, reproduce: bool = True) 
     results["reproduce"] = bench_reproduce() if reproduce else None
     # The machine is shared: the load it carried, for reading the absolute numbers.
     results["machine"]["load_1min"].append(os.getloadavg()[0])
-    out = Path(out)
-    write_json(out / "bench.json", results)
-    print(table(results))
-    try:
-        plot_batches(results, out / "bench_batch.png")
-        plot_worlds(results, out / "bench_world.png")
-    except ImportError:
-        pass
     return results
 
 

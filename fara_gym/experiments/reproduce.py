@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from fara_gym.experiments.io import (folder_lock, json_digest, remove_stale_temporaries,
-                                     sha256, write_bytes, write_json, write_text)
+from fara_gym.experiments.io import (json_digest, remove_stale_temporaries, sha256, staged,
+                                     write_bytes, write_json, write_text, writing)
 from fara_gym.experiments.metrics import observer_metrics, tracking_metrics
 from fara_gym.experiments.rollout import decimate, rollout
 from fara_gym.plants import DEFAULT_PLANT, PLANTS
@@ -57,7 +57,7 @@ COST = {"example1": 2.4, "A3": 1.5, "A1": 1.35, "A2": 1.3, "A4": 1.0, "A4_fast_o
         "A3_paper": 0.5}
 SETTLING_BAND = 0.5  # rad/s²: |D̂ − D| band for the observers' settling time (see docs)
 PLOT_EVERY = 10  # keep every 10th sample (10 ms) in the saved traces
-SCHEMA = 2  # 2: records hold the trace's hash and their own
+SCHEMA = 3  # 2: records hold the trace's hash and their own; 3: that hash omits wall time
 # --duration bounds: the steady-state window of Table 2 starts at 1.5 s, and 0.5 s of it
 # is the least over which its RMSE means something; 300 s keeps a run's full-rate trace
 # (~240 B per step) below 100 MB in each worker.
@@ -130,12 +130,18 @@ def run_one(name: str, duration_s: float, seed: int, out_dir: str,
     np.savez_compressed(buf, **small)
     data = buf.getvalue()
     record["trace"] = {"file": f"{name}.npz", "sha256": sha256(data), "bytes": len(data)}
-    record["record_sha256"] = json_digest(record)
+    record["record_sha256"] = record_digest(record)
     _clear(runs / f"{name}.npz")
     write_bytes(runs / f"{name}.npz", data)
     _clear(runs / f"{name}.json")
     write_json(runs / f"{name}.json", record)  # last: its presence marks the run finished
     return record
+
+
+def record_digest(record: dict) -> str:
+    """SHA-256 of a run record's content but its wall time (and its own hash): two runs
+    with the same numbers have the same digest, and so do results.json and tables.md."""
+    return json_digest({k: v for k, v in record.items() if k not in ("record_sha256", "wall_time_s")})
 
 
 def _clear(path: Path) -> None:
@@ -167,8 +173,7 @@ def verify_run(name: str, duration_s: float, seed: int, out_dir: Path,
     missing = [k for k in RECORD_FIELDS if k not in record]
     if missing:
         return None, None, f"{path.name} lacks {', '.join(missing)}"
-    body = {k: v for k, v in record.items() if k != "record_sha256"}
-    if json_digest(body) != record["record_sha256"]:
+    if record_digest(record) != record["record_sha256"]:
         return None, None, f"{path.name} was changed after it was written (its hash does not match)"
     if record["key"] != run_key(name, duration_s, seed, plant):
         return None, None, (f"{path.name} has other settings ({_key_text(record['key'])}) "
@@ -281,16 +286,22 @@ def reproduce(out_dir: str | Path = "results", duration_s: float = 30.0,
         raise ValueError(f"--plant must be one of {tuple(PLANTS)}, got {plant!r}")
     out = validate(out_dir, duration_s, experiments, seed, jobs)
     names = [n for e in experiments for n in EXPERIMENTS[e]]
-    with folder_lock(out, "reproduction"):
-        for folder in (out, out / "runs"):
-            for name in remove_stale_temporaries(folder):
-                _note(f"removed {name}, left by an interrupted write")
-        return _reproduce_locked(out, names, duration_s, seed, jobs, force, figures, plant)
+    from fara_gym.experiments.figures import FIGURE_FILES
+
+    with writing(out, "reproduction", ("tables.md", "results.json", *FIGURE_FILES), ("runs",)):
+        for name in remove_stale_temporaries(out / "runs"):
+            _note(f"removed {name}, left by an interrupted write")
+        with staged(out, last="results.json") as stage:
+            return _reproduce_locked(out, names, duration_s, seed, jobs, force, figures, plant,
+                                     stage)
 
 
 def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
                       jobs: int | None, force: bool, figures: bool,
-                      plant: str = DEFAULT_PLANT) -> dict:
+                      plant: str = DEFAULT_PLANT, stage: Any = None) -> dict:
+    """The runs into ``out/runs``; tables, figures and results into ``stage`` (published
+    together by ``reproduce``, results.json last)."""
+    dest = stage.path if stage is not None else out
     records: dict[str, dict] = {}
     if not force:
         for n in names:
@@ -344,7 +355,7 @@ def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
                         for r in needs:
                             if r not in traces:
                                 traces[r] = checked(r)
-                        drawn[fig] = pool.submit(_draw_figure, str(out), fig,
+                        drawn[fig] = pool.submit(_draw_figure, str(dest), fig,
                                                  {r: traces[r] for r in needs})
 
             submit_ready()
@@ -362,21 +373,27 @@ def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
         if fig not in drawn:  # sequential runs, or every run reused: drawn here
             from fara_gym.experiments.figures import draw_one
 
-            drawn[fig] = draw_one(out, fig, {r: traces[r] for r in needs})
+            drawn[fig] = draw_one(dest, fig, {r: traces[r] for r in needs})
+    from fara_gym.experiments.figures import FIGURE_FILES
+
     results = assemble({n: records[n] for n in names}, duration_s, seed,
                        time.perf_counter() - start, plant)
     from fara_gym.experiments.report import tables_markdown
 
-    write_text(out / "tables.md", tables_markdown(results))
+    write_text(dest / "tables.md", tables_markdown(results))
     if figures and not figure_error:
-        from fara_gym.experiments.figures import FIGURE_FILES
-
         results["figures"] = [drawn[f] for f in FIGURE_FILES if drawn.get(f)]
         # A figure of an earlier reproduction that this one did not draw would show
         # other runs beside these results: remove it.
-        for stale in set(FIGURE_FILES) - set(results["figures"]):
-            (out / stale).unlink(missing_ok=True)
-    write_json(out / "results.json", results)  # last: it describes the files above
+        stale = sorted(set(FIGURE_FILES) - set(results["figures"]))
+    else:
+        stale = sorted(FIGURE_FILES)
+    if stage is not None:
+        stage.remove += stale
+    else:
+        for name in stale:
+            (out / name).unlink(missing_ok=True)
+    write_json(dest / "results.json", results)  # last: it describes the files above
     return results
 
 

@@ -49,7 +49,7 @@ def test_shipped_files_are_zoo_format_and_load(algo):
     ("env_kwargs.bogus=1", "unknown env_kwargs key"),
     ("env_kwargs.hide_residual=1", "hide_residual must be True or False"),
     ("env_kwargs.hide_residual='False'", "hide_residual must be True or False"),
-    ("env_kwargs.action_repeat=0", r"action_repeat must be an integer in \[1, inf\), got 0"),
+    ("env_kwargs.action_repeat=0", r"action_repeat must be an integer in \[1, 100000\], got 0"),
     ("env_kwargs.base=A9", "base must be one of"),
     ("env_kwargs.residual_space=jerk", "residual_space must be one of"),
     ("env_kwargs.scale=[1, 2]", "scale must be a number or 3 numbers"),

@@ -46,9 +46,9 @@ def test_the_configurations_use_the_one_module(module):
 
 # Each error names the field, the value given and the valid range or choices.
 RESIDUAL_CASES = [
-    ({"action_repeat": 0}, r"action_repeat must be an integer in \[1, inf\), got 0"),
-    ({"action_repeat": 2.0}, r"action_repeat must be an integer in \[1, inf\), got 2.0"),
-    ({"action_repeat": True}, r"action_repeat must be an integer in \[1, inf\), got True"),
+    ({"action_repeat": 0}, r"action_repeat must be an integer in \[1, 100000\], got 0"),
+    ({"action_repeat": 2.0}, r"action_repeat must be an integer in \[1, 100000\], got 2.0"),
+    ({"action_repeat": True}, r"action_repeat must be an integer in \[1, 100000\], got True"),
     ({"scale": 0.0}, r"scale must be a finite number in \(0, inf\), got 0.0"),
     ({"scale": math.nan}, r"scale must be a finite number in \(0, inf\), got nan"),
     ({"scale": [1.0, -2.0, 3.0]}, r"scale must be a number or 3 numbers in \(0, inf\), got \[1.0, -2.0, 3.0\]"),
@@ -91,7 +91,7 @@ def test_residual_config_keeps_what_was_given_for_config_json():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"n_timesteps": 0}, r"n_timesteps must be an integer in \[1, inf\), got 0"),
+    ({"n_timesteps": 0}, r"n_timesteps must be an integer in \[1, 1000000000\], got 0"),
     ({"n_envs": "2"}, r"n_envs must be an integer in \[1, inf\), got '2'"),
     ({"noise_std": -0.1}, r"noise_std must be a finite number in \[0, inf\), got -0.1"),
     ({"algo": "dqn"}, r"algo must be one of 'sac', 'td3', 'ppo', got 'dqn'"),
