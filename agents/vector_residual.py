@@ -186,6 +186,9 @@ class ResidualVectorEnv(VectorEnv):
         self._by_key = {key: self._by_key[key] if key in self._by_key
                         else self._base_factory(arms[idx[0]]) for key, idx in groups.items()}
         self._bases = list(self._by_key.values())
+        for base in self._bases:  # arms whose episode ended are carried along (see _base_torque)
+            if hasattr(base, "watch_inputs"):
+                base.watch_inputs = False
 
     def get_attr(self, name: str) -> tuple[Any, ...]:
         """``name`` of every arm (``torque_limit``, ``nominal_model``, ``dt``, …)."""

@@ -162,6 +162,9 @@ class ControllerPolicy(ABC):
     """
 
     config_class: type | None = None  # the subclass's frozen config dataclass
+    # predict warns once on observations that cannot be the env's (``_look``); a caller
+    # that feeds slots of ended episodes by design (agents.vector_residual) turns it off.
+    watch_inputs: bool = True
     # The laws' record of the config (``controllers.laws.record_type``); when set, the base
     # builds ``self.params`` (what the numpy path's laws read) and ``self._struct`` (the
     # compiled step's copy) from the config and ``_derived_params()``.
@@ -266,7 +269,7 @@ class ControllerPolicy(ABC):
                 reset = start | (time == 0.0) | (time < self._time)
             self._time = time.copy()
         tau = self._compute_torque(obs, reset)  # compute_torque's check holds: n == n_envs
-        if self._looks_left:
+        if self._looks_left and self.watch_inputs:
             self._look(obs, reset)
         action = tau / self.torque_limit  # fara_gym.spaces.torque_to_action, tau is float64
         return (action[0] if single else action), None
