@@ -178,17 +178,8 @@ class FaraAT2VectorEnv(VectorEnv):
         starts: list[NDArray | None] = [None] * n
         if options is not None:
             check_keys("reset options", options, ("reset_mask", "initial_position"))
-            if "initial_position" in options:  # (3,) for every arm or (N, 3), this episode
-                value, what = options["initial_position"], f"real numbers of shape (3,) or ({n}, 3) (a row per arm)"
-                one = len(value) == 3 if isinstance(value, (list, tuple, np.ndarray)) else False
-                one = one and np.ndim(value[0]) == 0
-                q0 = check_real_array("reset options initial_position", value,
-                                      (3,) if one else (n, 3), what)
-                rows = np.broadcast_to(q0, (n, 3))
-                starts = [arm.check_start(check_vector3(f"reset options initial_position[{i}]",
-                                                         rows[i]),
-                                           f"reset options initial_position[{i}]")
-                          for i, arm in enumerate(self.arms)]
+            if "initial_position" in options:
+                starts = self._starts(options["initial_position"])
         if options is not None and "reset_mask" in options:
             mask = options["reset_mask"]
             if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,)
@@ -219,6 +210,20 @@ class FaraAT2VectorEnv(VectorEnv):
         self._pending = bool(self.autoreset_mode == AutoresetMode.NEXT_STEP and self._autoreset.any())
         time = np.where(mask, 0.0, self.time)
         return self._batch.obs.copy(), {"time": time, "_time": mask.copy()}
+
+    def _starts(self, value: Any) -> list[NDArray]:
+        """reset(options={"initial_position": value}): (3,) for every arm or (N, 3), this
+        episode's starts, each checked as the single env checks it."""
+        n, name = self.num_envs, "reset options initial_position"
+        try:
+            one = not isinstance(value, (str, bytes, Mapping)) and np.shape(value) == (3,)
+        except ValueError:  # ragged: refused below, by name
+            one = False
+        rows = np.broadcast_to(check_real_array(
+            name, value, (3,) if one else (n, 3), f"real numbers of shape (3,) or ({n}, 3) (a row per arm)"),
+            (n, 3))
+        return [arm.check_start(check_vector3(f"{name}[{i}]", rows[i]), f"{name}[{i}]")
+                for i, arm in enumerate(self.arms)]
 
     def step(self, actions: ArrayLike):
         self._check_open("step")
