@@ -17,7 +17,7 @@ under which this machine computes as another CPU would:
 
 Each run gets a fresh numba cache. The numbers of every run (both plant readings, every
 metric of every method, as results.json has them) go into one JSON file (default ``docs/data/cross_cpu.json``);
-``tests/experiments/test_reproduction_claims.py`` holds the docs' numbers against every
+``tests/fara_app/test_reproduction_claims.py`` holds the docs' numbers against every
 target in it, and ``docs/reproduction.md`` shows the spread.
 
 Usage: python scripts/cross_cpu.py [--out docs/data/cross_cpu.json] [--duration 30]
@@ -34,7 +34,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from fara_gym.experiments.report import SECTIONS
+from fara_app.report import SECTIONS
 
 HWCAPS = "glibc.cpu.hwcaps=-AVX2_Usable,-FMA_Usable,-AVX2,-FMA"
 TARGETS: dict[str, dict[str, str]] = {
@@ -68,7 +68,7 @@ def run_target(name: str, plant: str, duration: float, work: Path) -> dict:
     """``fara-gym reproduce`` (no figures, one process) under target ``name``."""
     out = work / f"{name}-{plant}"
     env = {**os.environ, **TARGETS[name], "NUMBA_CACHE_DIR": str(work / f"numba-{name}")}
-    cmd = [sys.executable, "-m", "fara_gym", "reproduce", "--no-figures", "--jobs", "1",
+    cmd = [sys.executable, "-m", "fara_app", "reproduce", "--no-figures", "--jobs", "1",
            "--plant", plant, "--duration", str(duration), "--out", str(out)]
     subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
     return _numbers(json.loads((out / "results.json").read_text()))

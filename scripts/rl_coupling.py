@@ -19,6 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.evaluate import run_episode
+from agents.scenarios import scenario_kwargs
+from controllers import AFxTSMC
+from fara_gym.env import FaraAT2Env
+from fara_gym.experiments.io import script_main, staged, write_json, write_text, writing
+
 MASKS = {"all": (1.0, 1.0, 1.0), "J3 only": (0.0, 0.0, 1.0), "J1+J2 only": (1.0, 1.0, 0.0)}
 
 
@@ -34,12 +40,7 @@ class MaskedPolicy:
 
 
 def main() -> None:
-    from agents.evaluate import run_episode
     from agents.policy import AgentPolicy
-    from agents.scenarios import scenario_kwargs
-    from controllers import AFxTSMC
-    from fara_gym.env import FaraAT2Env
-    from fara_gym.experiments.io import staged, write_json, write_text, writing
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("agents", nargs="+", help="trained agent folders (residual mode)")
@@ -53,10 +54,10 @@ def main() -> None:
         kwargs["plant"] = args.plant
     with writing(args.out, "coupling study", ("coupling.json", "coupling.md")) as out, \
             staged(out, last="coupling.json") as stage:
-        _study(args, kwargs, stage, AFxTSMC, FaraAT2Env, write_json, write_text)
+        _study(args, kwargs, stage, AFxTSMC, FaraAT2Env, AgentPolicy, run_episode)
 
 
-def _study(args, kwargs, stage, AFxTSMC, FaraAT2Env, write_json, write_text) -> None:
+def _study(args, kwargs, stage, AFxTSMC, FaraAT2Env, AgentPolicy, run_episode) -> None:
     """The agents' residuals through each space and mask; coupling.md, then coupling.json."""
     env = FaraAT2Env(**kwargs, episode_length_s=args.duration)
     base = run_episode(env, AFxTSMC.from_env(env), 0)
@@ -95,6 +96,4 @@ def _study(args, kwargs, stage, AFxTSMC, FaraAT2Env, write_json, write_text) -> 
 
 
 if __name__ == "__main__":
-    from fara_gym.experiments.io import script_main
-
     sys.exit(script_main("rl_coupling", main))

@@ -18,6 +18,7 @@ import numpy as np
 
 from agents.suite_eval import GATE_FLOOR_MULTIPLE, GATE_FLOOR_PERCENTILE, gate_floor_rule, run_suite
 from agents.suites import suite
+from controllers import AFxTSMC
 from fara_gym.experiments.io import script_main, write_json, writing
 
 
@@ -29,13 +30,11 @@ def main(argv: list[str] | None = None) -> int:
     if not args.duration > 1.5:
         print(f"error: --duration must be > 1.5 s, got {args.duration:g}", file=sys.stderr)
         return 2
-    from controllers import AFxTSMC
-
     with writing(args.out, "gate floor study", ("gate_floor.json",)) as out:
-        return _study(out, args.duration, AFxTSMC)
+        return _study(out, args.duration)
 
 
-def _study(out, duration: float, AFxTSMC) -> int:
+def _study(out, duration: float) -> int:
     episodes = suite("design")
     res = run_suite(episodes, [("A4", lambda env: (env, AFxTSMC.from_env(env)))], duration)["A4"]
     m = np.array([res[e.name]["max_abs_error_steady"] for e in episodes])

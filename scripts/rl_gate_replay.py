@@ -20,6 +20,7 @@ import sys
 from agents.policy import AgentPolicy
 from agents.suite_eval import BASELINE, run_suite, summary
 from agents.suites import suite
+from controllers import AFxTSMC
 from fara_gym.experiments.io import script_main, write_json, writing
 
 
@@ -40,13 +41,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, json.JSONDecodeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from controllers import AFxTSMC
-
     with writing(args.out, "gate replay", ("replay.json",)) as out:
-        return _replay(args, out, episodes, variants, AFxTSMC)
+        return _replay(args, out, episodes, variants)
 
 
-def _replay(args, out, episodes, variants, AFxTSMC) -> int:
+def _replay(args, out, episodes, variants) -> int:
     cands = [(BASELINE, lambda env: (env, AFxTSMC.from_env(env)))]
     for folder in args.agents:
         agent = AgentPolicy(folder)

@@ -20,7 +20,7 @@ from agents import evaluate as evaluate_module  # noqa: E402
 from agents.evaluate import evaluate  # noqa: E402
 from agents.policy import AgentPolicy  # noqa: E402
 from agents.train import final_mismatch, train  # noqa: E402
-from fara_gym.cli import main  # noqa: E402
+from fara_app.cli import main  # noqa: E402
 from fara_gym.experiments.io import folder_lock, sha256  # noqa: E402
 
 FAST = ["env_kwargs.episode_length_s=0.3", "learning_starts=50", "policy_kwargs.net_arch=[16, 16]"]

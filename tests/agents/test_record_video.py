@@ -12,7 +12,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("moviepy")
 
-from fara_gym.cli import main  # noqa: E402
+from fara_app.cli import main  # noqa: E402
 
 PRETRAINED = Path(__file__).resolve().parents[2] / "agents" / "pretrained" / "residual_sac"
 

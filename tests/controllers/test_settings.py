@@ -53,7 +53,7 @@ def test_an_unwritable_cache_folder_costs_a_warning_not_the_run(default, tmp_pat
 
 
 def test_fara_gym_debug_shows_the_traceback(tmp_path):
-    argv = [sys.executable, "-m", "fara_gym", "evaluate", "--controllers", "A4", "--duration", "0.05",
+    argv = [sys.executable, "-m", "fara_app", "evaluate", "--controllers", "A4", "--duration", "0.05",
             "--out", str(tmp_path / "ev")]
     (tmp_path / "ev").mkdir()
     (tmp_path / "ev" / "evaluation.json").mkdir()  # an obstacle: a ValueError before any work

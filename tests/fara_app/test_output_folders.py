@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from fara_gym.cli import main
-from fara_gym.experiments import reproduce as rep
+from fara_app.cli import main
+from fara_app import reproduce as rep
 from fara_gym.experiments.io import folder_lock, staged, writing
 
 VARIANTS = ("variants",)  # two runs of 2 s: A3_paper and A4_fast_observer
@@ -112,7 +112,7 @@ with io.writing({str(folder)!r}, "test") as out, io.staged(out, last="z.json") a
 @pytest.mark.parametrize("argv", [["reproduce", "--experiments", "variants", "--duration", "2"],
                                   ["bench", "--quick"]], ids=["reproduce", "bench"])
 def test_a_second_writer_is_refused_before_any_work(argv, tmp_path, capsys, monkeypatch):
-    from fara_gym.experiments import bench
+    from fara_app import bench
 
     monkeypatch.setattr(rep, "run_one", _no_run)
     monkeypatch.setattr(bench, "measure", _no_run)
@@ -175,7 +175,7 @@ def _fill(disk: Path, leave: int) -> None:
                                   ["bench", "--quick"]], ids=["reproduce", "evaluate", "bench"])
 def test_a_full_disk_is_found_by_the_probe_before_the_work(argv, small_disk, capsys, monkeypatch):
     from agents import evaluate as ev
-    from fara_gym.experiments import bench
+    from fara_app import bench
 
     monkeypatch.setattr(rep, "run_one", _no_run)
     monkeypatch.setattr(bench, "measure", _no_run)
@@ -215,7 +215,7 @@ def test_a_disk_that_fills_during_the_work_is_one_line_and_leaves_no_temporary(s
     ("the parent is a file", lambda o: o.parent.joinpath("p").write_text("x"), ["reproduce"]),
 ])
 def test_an_obstacle_is_found_before_any_simulation(case, make, argv, tmp_path, capsys, monkeypatch):
-    from fara_gym.experiments import bench
+    from fara_app import bench
 
     monkeypatch.setattr(rep, "run_one", _no_run)
     monkeypatch.setattr(bench, "measure", _no_run)
