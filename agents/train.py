@@ -28,7 +28,7 @@ import yaml
 
 from agents.config import ALGOS, MODES, TrainConfig, algo_class, apply_overrides
 from fara_gym.validation import check_choice
-from agents.envs import make_agent_env
+from agents.envs import build_agent_env, make_agent_env
 from agents.scenarios import scenario_names
 from fara_gym.experiments.io import write_json
 
@@ -97,7 +97,6 @@ def build_vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int, batch
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     names = scenario_names(scenario)
-    kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
     if n_envs > 1 and batched and not cfg.env_wrapper:
         # N arms in one PyBullet world, the base controller batched over them.
         from agents.sb3_vec import make_vec_env
@@ -115,7 +114,7 @@ def build_vec_env(scenario: str, cfg: TrainConfig, seed: int, n_envs: int, batch
     def thunk(i):
         def make():
             env = Monitor(RecordResetRng.wrap(
-                make_agent_env(cfg.mode, scenario=names[i % len(names)], **kwargs)))
+                build_agent_env(cfg.mode, names[i % len(names)], cfg.residual, cfg.env_options)))
             return wrapper(env) if wrapper else env
         return make
 
@@ -326,9 +325,8 @@ def _train_locked(cfg: TrainConfig, config: dict, identity: dict, out: Path, lat
     mode, algo, timesteps, scenario = config["mode"], config["algo"], config["timesteps"], config["scenario"]
     names = scenario_names(scenario)
     # Build one env per scenario now: env and wrapper options are validated before training.
-    kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "scenario"}
     for name in names:
-        make_agent_env(mode, scenario=name, **kwargs).close()
+        build_agent_env(mode, name, cfg.residual, cfg.env_options).close()
     policy = resolve_policy(cfg.policy)
     _env_wrapper(cfg.env_wrapper)  # an unimportable wrapper fails here, before any work
 
