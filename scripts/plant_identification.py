@@ -45,6 +45,7 @@ import numpy as np
 import controllers
 from fara_app.report import PAPER_CHATTERING, PAPER_RMSE_STEADY, PAPER_RMSE_TRANSIENT
 from fara_gym.env import FaraAT2Env
+from fara_gym.experiments.io import script_main, staged, write_text, writing
 from fara_gym.experiments.metrics import chattering, observer_metrics, rmse, tracking_metrics
 from fara_gym.experiments.rollout import rollout
 from fara_gym.plants import ALL_FLIPS, AS_PRINTED, DEFAULT_PLANT, PLANTS, PlantReading
@@ -297,15 +298,18 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             ap.error(f"--sensitivity: {exc}")
         args.sensitivity = tuple(sorted(flips))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    pool = Pool(args.jobs)
-    try:
-        return _study(args, out, pool)
-    finally:
-        # an executor left to the interpreter's exit hooks raised "Bad file descriptor"
-        # there after every run (Python 3.11): close it while the pipes are still open
-        pool.close()
+    outputs = ("sensitivity.json",) if args.sensitivity is not None else (
+        "plant_identification.json", "plant_identification.csv", "plant_identification.png")
+    # Locked before the pool starts; the files published together, the .json last.
+    with writing(args.out, "plant identification", outputs) as out, \
+            staged(out, last=outputs[0]) as stage:
+        pool = Pool(args.jobs)
+        try:
+            return _study(args, stage.path, pool)
+        finally:
+            # an executor left to the interpreter's exit hooks raised "Bad file descriptor"
+            # there after every run (Python 3.11): close it while the pipes are still open
+            pool.close()
 
 
 def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
@@ -365,14 +369,14 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
            "stage5": stage5, "n_transient_readings": len(ranked),
            "n_steady_readings": sum(fn == "steady" for fn, _ in pool.cache), "wall_time_s": wall}
     _write_study(out, doc, ranked, pool)
-    print(f"\n{len(ranked)} + {doc['n_steady_readings']} readings scored in {wall:.0f} s; files in {out}", file=sys.stderr)
+    print(f"\n{len(ranked)} + {doc['n_steady_readings']} readings scored in {wall:.0f} s; files in {args.out}", file=sys.stderr)
     return 0
 
 
 def _sensitivity_only(pool: "Pool", flips: tuple[str, ...], out: Path, start: float) -> int:
     doc = sensitivity(pool, flips)
     doc["wall_time_s"] = time.perf_counter() - start
-    (out / "sensitivity.json").write_text(json.dumps(doc, indent=1))
+    write_text(out / "sensitivity.json", json.dumps(doc, indent=1))
     print(sensitivity_markdown(doc))
     return 0
 
@@ -412,7 +416,7 @@ def _finalists_in_full(pool: "Pool", finalists: list) -> list[dict]:
 
 def _write_study(out: Path, doc: dict, ranked: list, pool: "Pool") -> None:
     """plant_identification.json, .csv and .png, and the report on stdout."""
-    (out / "plant_identification.json").write_text(json.dumps(doc, indent=1))
+    write_text(out / "plant_identification.json", json.dumps(doc, indent=1))
     with open(out / "plant_identification.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["rank", "flips", "score"] + [f"{m}_J{j}" for m in METHODS for j in (1, 2, 3)])
@@ -533,4 +537,4 @@ def sensitivity_markdown(doc: dict) -> str:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(script_main("plant_identification", main))

@@ -99,7 +99,7 @@ def test_the_cold_start_runs_a_fresh_process_on_an_empty_cache(tmp_path):
                          "cpu_s_in_process"}
     assert cold["steps"] == 3 and cold["backend"] == "numpy"
     assert all(cold[k] >= 0 for k in ("wall_s", "cpu_s", "import_s", "make_s", "steps_s"))
-    assert bench.run.__code__.co_names.count("bench_cold_start") == 1  # a row of every run
+    assert bench.measure.__code__.co_names.count("bench_cold_start") == 1  # a row of every run
     probe = ("import os; empty = sorted(os.listdir(os.environ['NUMBA_CACHE_DIR']))\n"
              "from fara_gym.cache import numba_cache_dir\n"
              f"open({str(seen)!r}, 'w').write(f\"{{os.environ['NUMBA_CACHE_DIR']}}\\n"
