@@ -55,7 +55,7 @@ SETTLE_BAND = 0.5  # rad/s², the reproduction's settling band
 TASK_FLIPS = tuple(f for f in ALL_FLIPS if f.startswith(("p0", "ref")))
 # CoM y is 0.001–2.9 mm against 5–157 mm for x and z: stage 1 shows its flips move nothing.
 PLANT_FLIPS = tuple(f for f in ALL_FLIPS if f.startswith("dist") or f[:3] == "com" and f[-1] != "y")
-# The study (stages 1-5, docs/plant_identification/) ran with A4's ρ_res = 1e-3, the default
+# The study (stages 1-5, docs/data/plant_identification/) ran with A4's ρ_res = 1e-3, the default
 # before the sweep that comes after the plant choice; pinned so the command reproduces it.
 STUDY_RHO_RES = 1e-3
 TIE = 0.01  # transient-score differences below this are not resolved (see stage 3)

@@ -1,5 +1,5 @@
 """The `fresh` suite's numbers quoted in docs/rl_results.md, recomputed from the stored
-harm metrics of every run (docs/rl_fresh_suite.json) with the study's own harm rule."""
+harm metrics of every run (docs/data/rl_fresh_suite.json) with the study's own harm rule."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from agents.suite_eval import BASELINE, harm
 from agents.suites import suite
 
 ROOT = Path(__file__).resolve().parents[2]
-STORED = json.loads((ROOT / "docs" / "rl_fresh_suite.json").read_text())
+STORED = json.loads((ROOT / "docs" / "data" / "rl_fresh_suite.json").read_text())
 DOC = (ROOT / "docs" / "rl_results.md").read_text()
-README = (ROOT / "README.md").read_text()
+AGENTS = (ROOT / "docs" / "agents.md").read_text()  # the RL headline
 RESULTS = STORED["residual"]["results"]
 PURE = STORED["pure"]["results"]
 FAMILIES = {"default": "residual_", "restoring only": "residual_restoring_"}
@@ -72,7 +72,7 @@ def test_the_aggregates_in_the_prose():
         assert f"harm {np.mean(fractions):.0%} [{min(fractions):.0%}, {max(fractions):.0%}]" == text
         assert text in DOC
         low, high = text[text.index("[") + 1:-1].split(", ")
-        assert f"{text.split()[1]} [{low[:-1]}–{high}]" in README  # "23% [17–33%]"
+        assert f"{text.split()[1]} [{low[:-1]}–{high}]" in AGENTS  # "23% [17–33%]"
     means = []
     for design, text in (("default", "+5.6% [−24.5%, +78.4%]"), ("restoring only", "−5.0% [−22.2%, 0%]")):
         medians = [float(np.median(list(_hard_changes(RESULTS[_label(FAMILIES[design], s)]).values())))
@@ -82,7 +82,7 @@ def test_the_aggregates_in_the_prose():
         assert f"{np.mean(medians):+.1%}".replace("-", "−") + f" [{lo}, {hi}]" == text
         assert text in DOC
         means.append(f"{np.mean(medians):+.1%}".replace("-", "−"))
-    assert f"hard half {means[0]} and {means[1]} (mean by seed)" in README
+    assert f"hard half {means[0]} and {means[1]} (mean by seed)" in AGENTS
     # "one easy episode ... moves joint 1's steady-state RMSE by −3.7% … +4.1%"
     base = RESULTS[BASELINE]["offset_random_b"]["rmse_steady"][0]
     moves = [RESULTS[k]["offset_random_b"]["rmse_steady"][0] / base - 1 for k in RESULTS if k != BASELINE]
@@ -124,7 +124,7 @@ def test_the_pure_rows_are_the_stored_runs(row):
 def test_the_remaining_numbers_of_the_prose():
     # The section's other numbers, each from the stored runs (a doc edited by hand could
     # change any of them and the tests above would still pass).
-    section = DOC[DOC.index("## A second held-out draw"):DOC.index("## The bars of the issue")]
+    section = DOC[DOC.index("## A second held-out draw"):DOC.index("## The bars, measured")]
     prose = " ".join(section.split())  # the doc wraps lines anywhere
     base = RESULTS[BASELINE]
     e1 = f"{base['offset_random_b']['max_abs_error_steady'][0]:.1e}".replace("e-0", "e-")

@@ -1,6 +1,6 @@
 """The reproduction report's numbers are the stored results', and those are this code's.
 
-docs/reproduction_results.json (default plant) and docs/reproduction_results_as_printed.json
+docs/data/reproduction_results.json (default plant) and docs/data/reproduction_results_as_printed.json
 are results.json of ``fara-gym reproduce`` (regenerate: see docs/reproduction.md), made on
 one CPU; docs/data/cross_cpu.json holds the same reproduction computed as four other CPUs
 would (scripts/cross_cpu.py). The checks:
@@ -29,8 +29,8 @@ from fara_gym.plants import DEFAULT_PLANT
 from recorded import assert_recorded
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
-STORED = {DEFAULT_PLANT: DOCS / "reproduction_results.json",
-          "as_printed": DOCS / "reproduction_results_as_printed.json"}
+STORED = {DEFAULT_PLANT: DOCS / "data" / "reproduction_results.json",
+          "as_printed": DOCS / "data" / "reproduction_results_as_printed.json"}
 CROSS_CPU = DOCS / "data" / "cross_cpu.json"
 REPORT = DOCS / "reproduction.md"
 METHODS = ("A1", "A2", "A3", "A4")
@@ -79,9 +79,9 @@ def test_stored_results_are_this_codes_output(tmp_path, plant):
                         why=f"10x the spread across CPU targets ({rtol / 10:.1e} relative)")
 
 
-SENS = DOCS / "plant_identification" / "sensitivity.json"
-FULL = DOCS / "plant_identification" / "identified_full.json"
-STUDY = DOCS / "plant_identification" / "plant_identification.json"
+SENS = DOCS / "data" / "plant_identification" / "sensitivity.json"
+FULL = DOCS / "data" / "plant_identification" / "identified_full.json"
+STUDY = DOCS / "data" / "plant_identification" / "plant_identification.json"
 PAPER_TR = {"A1": [5.56e-2, 1.07e-1, 4.12e-2], "A2": [6.72e-2, 1.29e-1, 4.59e-2],
             "A3": [6.53e-2, 1.15e-1, 4.56e-2], "A4": [5.55e-2, 1.08e-1, 4.34e-2]}
 PAPER_SS = {"A2": [1.34e-5, 9.67e-5, 7.17e-4], "A3": [5.36e-4, 7.47e-4, 7.37e-4], "A4": [1.43e-7, 9.5e-8, 1.09e-6]}
@@ -219,33 +219,39 @@ def test_stored_results_were_made_with_todays_defaults():
 
 
 README = DOCS.parent / "README.md"
+CONTROLLERS = DOCS / "controllers.md"
 
 
 @pytest.mark.parametrize("target", ["stored", *json.loads(CROSS_CPU.read_text())["runs"][DEFAULT_PLANT]])
 def test_readme_reproduction_section_is_the_stored_results(target):
-    # The README's reproduction section: its Example 2 table rows and the numbers of the
-    # paragraph under them, from the same stored file as the report, and the same from
-    # every CPU target's numbers.
+    # The README's reproduction section: its Table 2 rows (both halves) and the numbers of
+    # the paragraph under them, from the same stored file as the report, and the same from
+    # every CPU target's numbers. Table 3 and the other quoted claims are the report's
+    # (checked above).
     res, ap = _targets(DEFAULT_PLANT)[target], _targets("as_printed")[target]
     text = README.read_text()
-    section = text[text.index("## Reproduction of the paper"):text.index("## RL agents")]
+    start = text.index("## Reproduction of the paper")
+    section = text[start:text.index("\n## ", start + 1)]
     rows = [line for line in tables_markdown(res, _digits(DEFAULT_PLANT)).split("## Variants")[0].splitlines()
             if line.startswith("| A") and line.split(" | ")[0] in ("| A1", "| A2", "| A3", "| A4")]
-    assert len(rows) == 16 and sum(r in section for r in rows) == 12  # Tables 2 (both) and 3; not overshoot
+    table2 = rows[:8]  # transient, then steady state; Table 3 and the overshoot follow
+    assert len(rows) == 16 and all(r in section for r in table2)
+    assert not any(r in section for r in rows[8:])  # Table 3 lives in the report
     q = quoted_numbers(res, ap)
     tr = np.array([_m(res, m, "rmse_transient")[1] / PAPER_TR[m][1] for m in ("A1", "A2", "A4")])
     flat = " ".join(section.split())
     for quoted in (q["A4 lowest by"].split("×")[0] + "× below the next best, A2", q["A4 steady"] + " rad",
-                   q["A4 J3 margin"].replace("joint 3 is ", "").replace(" the bar", " it"),
-                   q["chattering margin"].replace("sits ", "").replace("the rule's", "that rule's"),
-                   f"at least {q['A1/A2 chatter over A4']} more than A4",
-                   f"settles on every joint ({q['observer3 settling']} s)",
                    f"{tr.min():.1f}–{tr.max():.1f}× the paper's for A1, A2 and A4"):
         assert quoted in flat, quoted
+
+
+def test_controllers_page_quotes_the_stored_results():
+    # docs/controllers.md's table: A4's ρ_res and the A3 row (W̄ = 4 on both readings).
     from controllers import AFxTSMCConfig
 
+    res, ap = _stored(DEFAULT_PLANT), _stored("as_printed")
+    text = CONTROLLERS.read_text()
     assert f"ρ_res = {_g(AFxTSMCConfig().rho_res, 1)} (by the rule" in text
-    # the A3 row of the controllers table: W̄ = 4 on both readings
     assert ap["variants"]["A3_paper"]["terminated"] and not res["variants"]["A3_paper"]["terminated"]
     assert (f"leaves {res['variants']['A3_paper']['rmse_steady'][2]:.1g} rad of joint-3 error on the default "
             f"plant and diverges at {ap['variants']['A3_paper']['simulated_s']:.0f} s on the printed one") in text
@@ -274,7 +280,7 @@ def test_report_inertia_numbers_are_the_models():
                    f"λ_max(W) up to {ev[:, -1].max():.1f} kg·m²"):
         assert quoted in text, quoted
     assert (f"along the reference is {2 * ev[:, 0].min():.1f} on the default plant and "
-            f"{2 * ev_ap[:, 0].min():.1f} on the printed reading") in README.read_text()
+            f"{2 * ev_ap[:, 0].min():.1f} on the printed reading") in CONTROLLERS.read_text()
 
 
 def test_report_claims_hold_on_the_stored_results():

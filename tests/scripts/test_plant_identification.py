@@ -1,5 +1,5 @@
 """The identification script's scoring and selection rules, and the registry agreeing with
-the stored study (docs/plant_identification/plant_identification.json)."""
+the stored study (docs/data/plant_identification/plant_identification.json)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 from fara_gym.plants import DEFAULT_PLANT, PLANTS
 
 ROOT = Path(__file__).resolve().parents[2]
-STUDY = ROOT / "docs" / "plant_identification" / "plant_identification.json"
+STUDY = ROOT / "docs" / "data" / "plant_identification" / "plant_identification.json"
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +64,8 @@ def test_registry_default_is_the_studys_adopted_reading():
 
 
 REPORT = ROOT / "docs" / "plant_identification.md"
-SENS = ROOT / "docs" / "plant_identification" / "sensitivity.json"
-FULL = ROOT / "docs" / "plant_identification" / "identified_full.json"
+SENS = ROOT / "docs" / "data" / "plant_identification" / "sensitivity.json"
+FULL = ROOT / "docs" / "data" / "plant_identification" / "identified_full.json"
 
 
 def test_report_tables_are_the_stored_studys(pi):

@@ -1,5 +1,5 @@
-"""The harm-floor numbers quoted in docs/rl_results.md and the README, recomputed from the
-stored summaries of ``scripts/rl_harm_floor.py`` (docs/rl_harm_floor.json)."""
+"""The harm-floor numbers quoted in docs/rl_results.md and docs/agents.md, recomputed from the
+stored summaries of ``scripts/rl_harm_floor.py`` (docs/data/rl_harm_floor.json)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-STORED = json.loads((ROOT / "docs" / "rl_harm_floor.json").read_text())
+STORED = json.loads((ROOT / "docs" / "data" / "rl_harm_floor.json").read_text())
 DOC = (ROOT / "docs" / "rl_results.md").read_text()
-README = (ROOT / "README.md").read_text()
+AGENTS = (ROOT / "docs" / "agents.md").read_text()  # the RL headline
 
 
 def _row(suite: str, gated: bool, torque: str) -> dict:
@@ -48,7 +48,7 @@ def test_the_prose_counts_are_the_stored_ones():
     assert len(both) == 8  # "8 of the 40 ... 7 worse, 2 better, one episode both ways"
     big = _row("design", False, "0.001")
     assert len(set(big["harm"]["harmed"]) | set(big["better"])) == 28
-    assert "on 2 of 9" in README and "on 7 of 40 training episodes" in README
+    assert "on 2 of 9" in AGENTS and "on 7 of 40 training episodes" in AGENTS
     assert "8 of the 40 training" in DOC and "moves 28 of them" in DOC
 
 
@@ -101,7 +101,7 @@ def test_fresh_opens_the_gate_on_five_episodes():
     yaml = pytest.importorskip("yaml")
     block = yaml.safe_load((ROOT / "agents" / "hyperparams" / "sac.yml").read_text())["FaraAT2Residual-v0"]
     floor = block["env_kwargs"]["gate_floor"]
-    a4 = json.loads((ROOT / "docs" / "rl_fresh_suite.json").read_text())["residual"]["results"]["A4"]
+    a4 = json.loads((ROOT / "docs" / "data" / "rl_fresh_suite.json").read_text())["residual"]["results"]["A4"]
     opened = [n for n, m in a4.items() if any(v > f for v, f in zip(m["max_abs_error_steady"], floor))]
     assert len(opened) == 5 and "(5 on `fresh`): 20 runs (25)" in DOC
 
@@ -109,8 +109,8 @@ def test_fresh_opens_the_gate_on_five_episodes():
 def test_the_readme_quotes_the_sample():
     rates = [SAMPLE["summary"][k]["fraction"] for k in SAMPLE_ROWS.values()]
     assert f"{100 * min(rates):.0f}–{max(rates):.0%}" == "14–20%"
-    assert "count\nas harm on 14–20%" in README and "100 training episodes" in README
-    assert "with a probability of ~5%" in README  # (1 − 0.14)²⁰ = 4.9%, tested above
+    assert "count\nas harm on 14–20%" in AGENTS and "100 training episodes" in AGENTS
+    assert "with a probability of ~5%" in AGENTS  # (1 − 0.14)²⁰ = 4.9%, tested above
 
 
 def test_the_second_draw_is_the_stored_one():
