@@ -438,6 +438,24 @@ def _name(flips) -> str:
     return " + ".join(flips) or "as printed"
 
 
+def _wrap(paragraph: str, width: int = 90) -> str:
+    """A prose paragraph of the report wrapped at ``width`` columns, words kept whole and a
+    " + " of a reading's name never at a line's start (Markdown would read a list item)."""
+    words: list[str] = []
+    for word in paragraph.split(" "):
+        if word == "+" and words:
+            words[-1] += " +"
+        else:
+            words.append(word)
+    lines = [words[0]]
+    for word in words[1:]:
+        if len(lines[-1]) + 1 + len(word) > width:
+            lines.append(word)
+        else:
+            lines[-1] += " " + word
+    return "\n".join(lines)
+
+
 def markdown(doc: dict) -> str:
     f = lambda x: f"{x:.3g}"  # noqa: E731
     lines = ["### Stages 1-3: top task readings by the transient score", "",
@@ -446,10 +464,10 @@ def markdown(doc: dict) -> str:
     for i, r in enumerate(doc["ranked"][:10], 1):
         cells = [", ".join(map(f, row)) for row in r["transient"]]
         lines.append(f"| {i} | {_name(r['flips'])} | {r['score']:.4f} | " + " | ".join(cells) + " |")
-    lines += ["", f"As printed: {doc['as_printed_score']:.4f}. Paper: "
-              + "; ".join(", ".join(map(f, row)) for row in doc["paper_transient"]) + ". "
-              f"Tied within {doc['tie']}: {'; '.join(map(_name, doc['tied']))}. Chosen task reading: "
-              f"{_name(doc['task'])}.", "",
+    lines += ["", _wrap(f"As printed: {doc['as_printed_score']:.4f}. Paper: "
+                        + "; ".join(", ".join(map(f, row)) for row in doc["paper_transient"]) + ". "
+                        f"Tied within {doc['tie']}: {'; '.join(map(_name, doc['tied']))}. "
+                        f"Chosen task reading: {_name(doc['task'])}."), "",
               "### Single flips of the transient score: from the printed reading (stage 1) and from the optimum", "",
               "| character | Δ from printed | Δ from the transient optimum |", "|---|---|---|"]
     for k in ALL_FLIPS:
@@ -458,10 +476,11 @@ def markdown(doc: dict) -> str:
                      f"{'' if m is None else f'{m:+.4f}'} |")
     lines += ["", f"### Stage 4: steady-state score (12 numbers, 30 s), coordinate descent from "
               f"{_name(doc['task'])} (score {doc['stage4_start_score']:.3f})", "",
-              "Path: " + (", ".join(f"{p['flip']} → {p['score']:.3f}" for p in doc["stage4_path"]) or "none")
-              + f". Descent optimum: {_name(doc['chosen'])} ({doc['chosen_steady_score']:.3f}). "
-              f"Adopted by the resolution rule (stop at the first step gaining < {doc['tie']}): "
-              f"**{_name(doc.get('adopted', doc['chosen']))}**.", "",
+              _wrap("Path: " + (", ".join(f"{p['flip']} → {p['score']:.3f}" for p in doc["stage4_path"])
+                                or "none")
+                    + f". Descent optimum: {_name(doc['chosen'])} ({doc['chosen_steady_score']:.3f}). "
+                    f"Adopted by the resolution rule (stop at the first step gaining < {doc['tie']}): "
+                    f"**{_name(doc.get('adopted', doc['chosen']))}**."), "",
               "| character | Δ steady score from the chosen reading |", "|---|---|"]
     for k, v in sorted(doc["stage4_margins"].items(), key=lambda kv: kv[1]):
         lines.append(f"| {k} | {v:+.3f} |")
