@@ -34,7 +34,7 @@ def test_every_target_changes_only_environment_settings_the_libraries_read():
 
 @pytest.mark.slow  # two 2 s reproductions in subprocesses, and one in process
 def test_the_host_target_is_this_machines_reproduction(tmp_path, monkeypatch):
-    from fara_gym.experiments.reproduce import reproduce
+    from fara_app.reproduce import reproduce
 
     cross = _load()
     monkeypatch.setattr(cross, "TARGETS", {k: cross.TARGETS[k] for k in ("host", "libm_generic")})

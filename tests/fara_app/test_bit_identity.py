@@ -8,11 +8,11 @@ default (the plant reading, A4's ρ_res) does not masquerade as a change of the 
 numbers. What is compared: every metric of every run, per backend (numba, numpy), within
 ``RTOL`` (the file was computed on one CPU; see the constant). That the code gives the
 same numbers bit for bit before and after a change is a same-machine property: run
-``PYTHONPATH=tests python tests/experiments/test_bit_identity.py --record`` on the old tree and on the new
+``PYTHONPATH=tests python tests/fara_app/test_bit_identity.py --record`` on the old tree and on the new
 one, on one machine, and compare the two files.
 
 Record (only when a change of numbers is intended and explained), from the tree whose
-numbers are the reference: ``PYTHONPATH=tests python tests/experiments/test_bit_identity.py --record``.
+numbers are the reference: ``PYTHONPATH=tests python tests/fara_app/test_bit_identity.py --record``.
 """
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ def _pinned_a4(monkeypatch):
 
 
 def reproduce_pins(tmp: Path) -> dict:
-    from fara_gym.experiments.reproduce import reproduce
+    from fara_app.reproduce import reproduce
 
     results = reproduce(tmp / "repro", duration_s=REPRO_DURATION_S, experiments=("example1", "example2"),
                         jobs=1, figures=False, plant=PLANT)
@@ -179,5 +179,5 @@ def test_the_pins_cover_what_they_claim():
 
 if __name__ == "__main__":
     if sys.argv[1:] != ["--record"]:
-        sys.exit("usage: python tests/experiments/test_bit_identity.py --record")
+        sys.exit("usage: python tests/fara_app/test_bit_identity.py --record")
     _record()
