@@ -47,8 +47,8 @@ class Design:
     curve: str = ""
 
 
-# The earlier pure PPO designs ran before ppo.yml's pure block normalised its rewards; they
-# keep the setting they were run with, so a rerun repeats them.
+# The pure PPO designs without reward normalisation (ppo.yml's pure block normalises
+# rewards); they keep the setting they were run with, so a rerun repeats them.
 _RAW_REWARD = ("normalize.norm_reward=false",)
 
 DESIGNS: dict[str, Design] = {
@@ -56,7 +56,7 @@ DESIGNS: dict[str, Design] = {
     # training distribution), trained on the training distribution; budgets on a log scale.
     "residual": Design("residual", "sac", (2_000, 5_000, 10_000, 20_000), 1_000, curve="residual SAC"),
     # Pure PPO (agents/hyperparams/ppo.yml), seeds 1-4 to 100k; seed 0 to 600k = 10x the
-    # earlier study's 60k (pure_ppo_long: the same configuration, its first budgets on the
+    # sweep's 60k (pure_ppo_long: the same configuration, its first budgets on the
     # same curve).
     "pure_ppo": Design("pure", "ppo", (20_000, 100_000), 20_000, overrides=_RAW_REWARD, curve="pure PPO"),
     "pure_ppo_long": Design("pure", "ppo", (20_000, 100_000, 200_000, 600_000), 20_000, overrides=_RAW_REWARD,
@@ -78,19 +78,18 @@ DESIGNS: dict[str, Design] = {
     "pure_ppo_std": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000, 400_000), 10_000,
                            overrides=("policy_kwargs.log_std_init=-2.0",) + _RAW_REWARD,
                            curve="pure PPO, log_std_init -2 (after the study)"),
-    # Added in the next round, not in the default grid: reward normalisation
-    # (VecNormalize's norm_reward, the RL Zoo's usual setting for PPO on continuous control),
-    # the one factor of the pure block nobody had varied. Without it PPO's returns are
-    # O(10^3-10^4) (a 3 rad error costs ~10 per physics step, the termination penalty 10^4)
-    # and its value targets swamp the policy's gradient; seed 0 on to 600k (10x the earlier
-    # 60k) as for the default.
+    # Reward normalisation (VecNormalize's norm_reward, the RL Zoo's usual setting for PPO
+    # on continuous control), the one factor of the pure block the sweep left alone. Without
+    # it PPO's returns are O(10^3-10^4) (a 3 rad error costs ~10 per physics step, the
+    # termination penalty 10^4) and its value targets swamp the policy's gradient; seed 0 on
+    # to 600k (10x the sweep's 60k) as for the default.
     "pure_ppo_normrew": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000), 10_000,
                                overrides=("normalize.norm_reward=true",),
                                curve="pure PPO, reward normalised"),
     "pure_ppo_normrew_long": Design("pure", "ppo", (20_000, 50_000, 100_000, 200_000, 400_000, 600_000), 10_000,
                                     overrides=("normalize.norm_reward=true",),
                                     curve="pure PPO, reward normalised"),
-    # The pure sweep again, with normalised rewards (next round, one seed each to 200k):
+    # The pure sweep again, with normalised rewards (one seed each to 200k):
     # half the action scale, the residual's log-error reward, the residual's initial std.
     "pure_ppo_normrew_halfscale": Design("pure", "ppo", (50_000, 100_000, 200_000), 10_000,
                                          overrides=("normalize.norm_reward=true",
@@ -102,17 +101,17 @@ DESIGNS: dict[str, Design] = {
     "pure_ppo_normrew_std": Design("pure", "ppo", (50_000, 100_000, 200_000), 10_000,
                                    overrides=("normalize.norm_reward=true", "policy_kwargs.log_std_init=-2.0"),
                                    curve="pure PPO, reward normalised, log_std_init -2"),
-    # The same on 16 batched arms (suite:train runs on the one-world stack since this
-    # round): n_envs 16 makes each rollout 16 x 512 steps, so it is its own configuration;
-    # budgets to 3M (50x the earlier 60k), one seed.
+    # The same on 16 batched arms (suite:train runs on the one-world stack):
+    # n_envs 16 makes each rollout 16 x 512 steps, so it is its own configuration;
+    # budgets to 3M (50x the sweep's 60k), one seed.
     "pure_ppo_normrew_16arms": Design("pure", "ppo", (200_000, 1_000_000, 3_000_000), 200_000,
                                       overrides=("normalize.norm_reward=true", "n_envs=16"),
                                       curve="pure PPO, reward normalised, 16 batched arms"),
     # Pure SAC (agents/hyperparams/sac.yml's pure block) at the residual's budgets.
     "pure_sac": Design("pure", "sac", (5_000, 20_000), 5_000, curve="pure SAC"),
-    # Added in the round after (not in the default grid): pure SAC with the reward
-    # normalisation that made pure PPO hold the arm, two seeds to 50k (2.5x the earlier
-    # 20k, at which pure SAC with raw rewards left the workspace on every test episode).
+    # Not in the default grid: pure SAC with the reward normalisation that made pure PPO
+    # hold the arm, two seeds to 50k (2.5x pure_sac's 20k, at which pure SAC with raw
+    # rewards left the workspace on every test episode).
     "pure_sac_normrew": Design("pure", "sac", (5_000, 20_000, 50_000), 5_000,
                                overrides=("normalize.norm_reward=true",),
                                curve="pure SAC, reward normalised"),
@@ -122,15 +121,16 @@ DESIGNS: dict[str, Design] = {
     "residual_restoring": Design("residual", "sac", (2_000, 5_000, 10_000), 1_000,
                                  overrides=("env_kwargs.restoring_only=true",),
                                  curve="residual SAC, restoring only (post hoc)"),
-    # The earlier round's designs (5e-3 rad floor), kept so its runs can be gathered.
+    # A design of the study on the printed plant reading (5e-3 rad floor), kept so its runs
+    # can be gathered.
     "residual_nofilter": Design("residual", "sac", (3_000, 10_000, 20_000), 1_000,
                                 overrides=("env_kwargs.residual_filter_s=0.0",),
                                 curve="residual SAC, no filter"),
 }
 
 # The documented study: (design, seeds), the longest trial first. The reward-normalised
-# pure PPO (the pure block's default since the next round) was added in that round: seed 0
-# to 600k, seeds 1-4 to 200k on the same curve, and the 16-arm run to 3M.
+# pure PPO (the pure block's default): seed 0 to 600k, seeds 1-4 to 200k on the same curve,
+# and the 16-arm run to 3M.
 DEFAULT_GRID: tuple[tuple[str, tuple[int, ...]], ...] = (
     ("pure_ppo_normrew_16arms", (0,)),
     ("pure_ppo_long", (0,)),

@@ -6,7 +6,7 @@ controller): RMSE 0–1.5 s (transient), RMSE 1.5 s–end (steady state), max |e
 chattering Σ|Δτ|, and whether the episode diverged (ended by the env's bounds).
 
 Harm: a candidate *harms* an episode when, on some joint, one of the ``HARM_METRICS``
-(steady-state RMSE and max |e| after 1.5 s: the bar of issue 16) is worse than AFxTSMC's by
+(steady-state RMSE and max |e| after 1.5 s: the harm bar) is worse than AFxTSMC's by
 more than ``HARM_TOLERANCE`` (5 %), or when it diverges where AFxTSMC did not. The same
 table over all four metrics (``ALL_METRICS``) is reported beside it, so a transient or
 chattering cost is visible too.

@@ -11,7 +11,7 @@ reference and the initial offset from the env's generator). Three suites:
   disturbance ×2). Held out by construction: reset seeds ≥ ``TEST_SEED_BASE`` (training
   draws below it), payloads 5 and 10 kg (training uses 0, 2.5, 7.5, 12.5), mismatch 0.4
   and disturbance scale 0 and 2 (training: 0.15/0.3 and 0.5/1/1.5).
-- ``paper``: the paper's setup alone (the training episode of the earlier study).
+- ``paper``: the paper's setup alone.
 - ``design``: a larger fixed sample of the training distribution (``DESIGN_SAMPLE``
   episodes, its own generator seed), on which A4 alone fixes the residual's gate floors
   (``scripts/rl_gate_floor.py``): design constants come from training episodes only.
@@ -99,8 +99,8 @@ FRESH_SEED_OFFSET = 100  # the ``fresh`` suite's seeds: TEST_SEED_BASE + 100 + i
 
 
 def _fresh_suite() -> list[Episode]:
-    """A second held-out draw, made after every design of the previous rounds had been fixed
-    and evaluated on ``test`` (so no choice was made on it): ``test``'s twelve kinds of
+    """A second held-out draw, made after every design of ``agents.study.DESIGNS`` had been
+    fixed and evaluated on ``test`` (so no choice was made on it): ``test``'s twelve kinds of
     episode with fresh reset seeds, random references throughout (a paper-reference episode
     with a new seed would repeat ``test``'s), and option values neither training nor
     ``test`` uses (payload 6 and 11 kg, mismatch 0.45, disturbance ×2.25)."""

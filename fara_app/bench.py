@@ -140,7 +140,7 @@ def bench_worlds(n: int, repeats: int, sizes: tuple[int, ...] = WORLD_SIZES) -> 
             act, _ = policy.predict(state["obs"], episode_start=going_on)
             state["obs"] = loop_env.step(act)[0]
 
-        # The layout of every earlier round, and of a world whose arms changed plant.
+        # One multibody per arm: the layout of a world whose arms changed plant.
         per_body = BulletWorld(0.001, [None] * size, one_body_per_arm=True)
         fns = {"floor_s": _floor_step(world), "vector_s": lambda: venv.step(action),
                "vector_afxtsmc_s": closed_loop, "per_body_floor_s": _floor_step(per_body)}

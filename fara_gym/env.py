@@ -101,7 +101,7 @@ class FaraAT2Env(gym.Env):
     ## Arguments
     plant: which reading of the paper's lost minus signs the robot and task follow, a
         name of ``fara_gym.plants.PLANTS`` (default ``DEFAULT_PLANT``; ``"as_printed"``
-        is the reading used before issue 11) or a ``PlantReading``. It fixes the CoMs
+        takes every printed number as positive) or a ``PlantReading``. It fixes the CoMs
         (model and PyBullet plant), the default ``initial_position``, the ``"paper"``
         reference and the disturbance torques.
     reference: ``"paper"`` or ``"random"`` (a seeded sum of cosines per joint, new at

@@ -32,7 +32,7 @@ from fara_gym.model import ArmParameters
 from fara_gym.references import SinusoidReference
 
 # Printed magnitudes (section 4.1). CoMs in metres, written as decimal literals so that the
-# as-printed reading reproduces the old URDF's floats bit for bit ("98.3 mm" -> 0.0983).
+# CoMs of every reading equal the URDF's decimal numbers bit for bit ("98.3 mm" -> 0.0983).
 PRINTED_COM_M = ((0.0983, 0.0029, 0.0854), (0.0055, 0.000001, 0.1569), (0.0546, 0.00001, 0.0805))
 PRINTED_P0 = (0.2, 0.1, 0.15)  # rad
 REFERENCE_AMPLITUDE = (0.5, 0.3, 0.2)  # rad: "0.5 cos(t/2) 0.5", "0.3 cos(t) 0.3", "0.2 cos(t) 0.2"
@@ -111,7 +111,7 @@ class PlantReading:
         a = np.asarray(self.reference_cos_sign, dtype=np.float64) * np.asarray(REFERENCE_AMPLITUDE)
         c = np.asarray(self.reference_const_sign, dtype=np.float64) * np.asarray(REFERENCE_AMPLITUDE)
         # SinusoidReference adds offset − a cos(0): offset = p_d(0) = a + c. For the printed
-        # reading offset = 0, which is the old paper_reference() bit for bit.
+        # reading offset = 0: p_d(0) = 0.
         return SinusoidReference(amplitude=a[:, None], frequency=np.asarray(REFERENCE_FREQUENCY)[:, None],
                                  phase=np.zeros((3, 1)), offset=a + c)
 
@@ -184,8 +184,7 @@ def file_arm() -> ArmParameters:
 
 
 AS_PRINTED = PlantReading(
-    "as_printed", note="every printed number taken as positive, missing operators read as '−' "
-                       "(the plant of this project before issue 11)")
+    "as_printed", note="every printed number taken as positive, missing operators read as '−'")
 
 IDENTIFIED = AS_PRINTED.with_flips(("com3.z", "p0.2", "p0.3", "ref2.cos"), name="identified")
 IDENTIFIED = replace(IDENTIFIED, note=(

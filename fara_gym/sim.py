@@ -300,8 +300,7 @@ def _write_states(states, out: NDArray) -> None:
 
     Two ``np.fromiter`` over ``map(itemgetter)``, the positions then the velocities, each
     written into its three columns: the same float64 values as one pass over (q, q̇)
-    pairs and a transpose, ~10 µs less per step of 64 arms (measured, 23 → 13 µs above
-    the getJointStates calls themselves)."""
+    pairs and a transpose, at a lower cost."""
     n = 3 * out.shape[0]
     out[:, :N_JOINTS] = np.fromiter(map(_Q, chain.from_iterable(states)), np.float64, n).reshape(-1, N_JOINTS)
     out[:, N_JOINTS:] = np.fromiter(map(_QD, chain.from_iterable(states)), np.float64, n).reshape(-1, N_JOINTS)
@@ -466,7 +465,7 @@ class BulletWorld:
             out[0] = (s0[0], s1[0], s2[0], s0[1], s1[1], s2[1])
             return
         # Every per-arm call through map (C-level loops, no Python bytecode per arm):
-        # ~24 µs less per step of 16 arms than a for loop (measured, 73 → 49 µs).
+        # cheaper than a for loop.
         bodies = self.bodies
         deque(map(control, bodies, repeat(joints), repeat(_TORQUE), repeat(unused),
                   repeat(unused), tau.tolist(), repeat(unused), repeat(unused), repeat(c)), 0)

@@ -155,7 +155,7 @@ def claims(rec: dict) -> dict:
     }
 
 
-# rad, the sweep of the issue: 1e-3 down to 1e-9 on the 1-2-5 series (19 values). The first
+# rad: 1e-3 down to 1e-9 on the 1-2-5 series (19 values). A first
 # sweep used the seven decades only; the rule's optimum lay between two of them (1e-6 passed
 # the chattering bound, 1e-7 did not), so the grid was refined; the rule was not changed.
 RHO_RES = (1e-3,) + tuple(float(f"{m}e{e}") for e in range(-4, -10, -1) for m in (5, 2, 1))

@@ -8,7 +8,7 @@ Each ``--variant NAME=JSON`` replaces fields of the agent's ``ResidualConfig`` (
 network, mapped through another gate). Prints, per agent and variant, the harm fraction,
 the harmed episodes and the hard half's median change on A4's worst joint; writes
 ``replay.json`` to --out. docs/rl_results.md uses it on the ``train`` suite only: the
-iteration the issue allows (training-distribution episodes, never the test suite).
+iteration the study allows (training-distribution episodes, never the test suite).
 """
 
 from __future__ import annotations

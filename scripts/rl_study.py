@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""The RL study of docs/rl_results.md on Ray Tune, from one command (replaces rl_study.sh).
+"""The RL study of docs/rl_results.md on Ray Tune, from one command.
 
     python scripts/rl_study.py                      # the documented grid, Ray in this process
     python scripts/rl_study.py --address auto       # on a running Ray cluster (shared --out)
