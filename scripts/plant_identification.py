@@ -60,7 +60,7 @@ SETTLE_BAND = 0.5  # rad/s², the reproduction's settling band
 TASK_FLIPS = tuple(f for f in ALL_FLIPS if f.startswith(("p0", "ref")))
 # CoM y is 0.001–2.9 mm against 5–157 mm for x and z: stage 1 shows its flips move nothing.
 PLANT_FLIPS = tuple(f for f in ALL_FLIPS if f.startswith("dist") or f[:3] == "com" and f[-1] != "y")
-# The study (stages 1-5, docs/plant_identification/) ran with A4's ρ_res = 1e-3, the default
+# The study (stages 1-5, docs/data/plant_identification/) ran with A4's ρ_res = 1e-3, the default
 # before the sweep that comes after the plant choice; pinned so the command reproduces it.
 STUDY_RHO_RES = 1e-3
 TIE = 0.01  # transient-score differences below this are not resolved (see stage 3)
@@ -156,7 +156,7 @@ def claims(rec: dict) -> dict:
     }
 
 
-# rad, the sweep of the issue: 1e-3 down to 1e-9 on the 1-2-5 series (19 values). The first
+# rad: 1e-3 down to 1e-9 on the 1-2-5 series (19 values). A first
 # sweep used the seven decades only; the rule's optimum lay between two of them (1e-6 passed
 # the chattering bound, 1e-7 did not), so the grid was refined; the rule was not changed.
 RHO_RES = (1e-3,) + tuple(float(f"{m}e{e}") for e in range(-4, -10, -1) for m in (5, 2, 1))
@@ -456,6 +456,24 @@ def _name(flips) -> str:
     return " + ".join(flips) or "as printed"
 
 
+def _wrap(paragraph: str, width: int = 90) -> str:
+    """A prose paragraph of the report wrapped at ``width`` columns, words kept whole and a
+    " + " of a reading's name never at a line's start (Markdown would read a list item)."""
+    words: list[str] = []
+    for word in paragraph.split(" "):
+        if word == "+" and words:
+            words[-1] += " +"
+        else:
+            words.append(word)
+    lines = [words[0]]
+    for word in words[1:]:
+        if len(lines[-1]) + 1 + len(word) > width:
+            lines.append(word)
+        else:
+            lines[-1] += " " + word
+    return "\n".join(lines)
+
+
 def markdown(doc: dict) -> str:
     f = lambda x: f"{x:.3g}"  # noqa: E731
     lines = ["### Stages 1-3: top task readings by the transient score", "",
@@ -464,10 +482,10 @@ def markdown(doc: dict) -> str:
     for i, r in enumerate(doc["ranked"][:10], 1):
         cells = [", ".join(map(f, row)) for row in r["transient"]]
         lines.append(f"| {i} | {_name(r['flips'])} | {r['score']:.4f} | " + " | ".join(cells) + " |")
-    lines += ["", f"As printed: {doc['as_printed_score']:.4f}. Paper: "
-              + "; ".join(", ".join(map(f, row)) for row in doc["paper_transient"]) + ". "
-              f"Tied within {doc['tie']}: {'; '.join(map(_name, doc['tied']))}. Chosen task reading: "
-              f"{_name(doc['task'])}.", "",
+    lines += ["", _wrap(f"As printed: {doc['as_printed_score']:.4f}. Paper: "
+                        + "; ".join(", ".join(map(f, row)) for row in doc["paper_transient"]) + ". "
+                        f"Tied within {doc['tie']}: {'; '.join(map(_name, doc['tied']))}. "
+                        f"Chosen task reading: {_name(doc['task'])}."), "",
               "### Single flips of the transient score: from the printed reading (stage 1) and from the optimum", "",
               "| character | Δ from printed | Δ from the transient optimum |", "|---|---|---|"]
     for k in ALL_FLIPS:
@@ -476,10 +494,11 @@ def markdown(doc: dict) -> str:
                      f"{'' if m is None else f'{m:+.4f}'} |")
     lines += ["", f"### Stage 4: steady-state score (12 numbers, 30 s), coordinate descent from "
               f"{_name(doc['task'])} (score {doc['stage4_start_score']:.3f})", "",
-              "Path: " + (", ".join(f"{p['flip']} → {p['score']:.3f}" for p in doc["stage4_path"]) or "none")
-              + f". Descent optimum: {_name(doc['chosen'])} ({doc['chosen_steady_score']:.3f}). "
-              f"Adopted by the resolution rule (stop at the first step gaining < {doc['tie']}): "
-              f"**{_name(doc.get('adopted', doc['chosen']))}**.", "",
+              _wrap("Path: " + (", ".join(f"{p['flip']} → {p['score']:.3f}" for p in doc["stage4_path"])
+                                or "none")
+                    + f". Descent optimum: {_name(doc['chosen'])} ({doc['chosen_steady_score']:.3f}). "
+                    f"Adopted by the resolution rule (stop at the first step gaining < {doc['tie']}): "
+                    f"**{_name(doc.get('adopted', doc['chosen']))}**."), "",
               "| character | Δ steady score from the chosen reading |", "|---|---|"]
     for k, v in sorted(doc["stage4_margins"].items(), key=lambda kv: kv[1]):
         lines.append(f"| {k} | {v:+.3f} |")
