@@ -27,21 +27,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from fara_gym.kernels import HAVE_NUMBA, dynamics_one, njit, solve3_one
+from fara_gym.kernels import clip_unit, dynamics_one, jitable, njit, select, solve3_one
 from fara_gym.spaces import OBS
-
-if HAVE_NUMBA:  # pragma: no cover - depends on the install
-    from numba import types as _nb_types
-    from numba.extending import overload as _overload
-    from numba.extending import register_jitable
-
-    def jitable(fn):
-        """Plain Python for numpy; inlined into the compiled step, where it runs per element
-        (inlined, the loop-invariant parameter arithmetic is hoisted out of the loop)."""
-        return register_jitable(inline="always")(fn)
-else:  # pragma: no cover
-    def jitable(fn):
-        return fn
 
 
 # ---------------------------------------------------------------------- parameter records
@@ -88,21 +75,6 @@ def spow(x, a):
 def floored_abs(x, floor):
     """max(|x|, floor): keeps negative powers of |x| finite (the guard of A1 and A4)."""
     return np.maximum(np.abs(x), floor)
-
-
-def select(cond, a, b):
-    """``np.where(cond, a, b)``: the element-wise choice of a branch. Compiled code calls
-    the laws one element at a time (no temporary arrays), where numba's ``np.where`` of
-    scalars would return a 0-d array, so its compiled form picks the scalar directly."""
-    return np.where(cond, a, b)
-
-
-if HAVE_NUMBA:  # pragma: no cover - compiled
-    @_overload(select)
-    def _select_compiled(cond, a, b):
-        if isinstance(cond, _nb_types.Boolean):
-            return lambda cond, a, b: a if cond else b
-        return lambda cond, a, b: np.where(cond, a, b)
 
 
 # ---------------------------------------------------------------------- observers
@@ -178,19 +150,6 @@ def ntsmc_law(e1, e2, qdd_ref, p):
 def computed_torque_law(e1, e2, qdd_ref, p):
     """CT: a = p̈_d − K_d ė1 − K_p e1 (..., 3) [rad/s²]; p: ``ComputedTorqueParams``."""
     return qdd_ref - p.kd * e2 - p.kp * e1
-
-
-def clip_unit(x):
-    """``np.clip(x, -1, 1)``; compiled, the scalar form (numba's np.clip takes arrays only)."""
-    return np.clip(x, -1.0, 1.0)
-
-
-if HAVE_NUMBA:  # pragma: no cover - compiled
-    @_overload(clip_unit)
-    def _clip_unit_compiled(x):
-        if isinstance(x, _nb_types.Float):
-            return lambda x: min(max(x, -1.0), 1.0)
-        return lambda x: np.clip(x, -1.0, 1.0)
 
 
 @jitable
@@ -332,14 +291,13 @@ def afxtsmc_step(obs, reset, cw, cg, scale, p_struct, g_struct, dt, v1, v2, d_ha
     place; out (7, n, 3): τ, s, Υ, θ̂ used, D̂, u_eq, u_r.
     """
     p, g = p_struct[0], g_struct[0]
-    phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
     w, h, nominal = np.empty((3, 3)), np.empty(3), np.empty(3)
     s_gain, a_eq, a_r = np.empty(3), np.empty(3), np.empty(3)
     for b in range(obs.shape[0]):
         q = obs[b, _Q:_Q + 3]
         qd = obs[b, _QD:_QD + 3]
         tau_prev = obs[b, _TORQUE:_TORQUE + 3]
-        dynamics_one(q, qd, cw, cg, scale, phi, d2, d3, w, h)
+        dynamics_one(q, qd, cw, cg, scale, w, h)
         solve3_one(w_prev[b], tau_prev[0] - h_prev[b, 0], tau_prev[1] - h_prev[b, 1],
                    tau_prev[2] - h_prev[b, 2], nominal)
         for i in range(3):
@@ -409,10 +367,9 @@ def _sliding_inputs(obs):  # pragma: no cover - compiled
 def _sliding_outputs(obs, cw, cg, scale, s, a_eq, a_r, out):  # pragma: no cover - compiled
     """A1's and A2's common tail: out (4, n, 3) = s, u_eq = ĥ + Ŵ a_eq, u_r = Ŵ a_r, τ,
     from the flat (3n,) law outputs and the nominal model of each environment."""
-    phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
     w, h = np.empty((3, 3)), np.empty(3)
     for b in range(obs.shape[0]):
-        dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, phi, d2, d3, w, h)
+        dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, w, h)
         for i in range(3):
             out[0, b, i] = s[3 * b + i]
         _model_torques(w, h, a_eq[3 * b:3 * b + 3], a_r[3 * b:3 * b + 3], out, b, 1, 2, 3)
@@ -443,10 +400,9 @@ def ntsmc_step(obs, cw, cg, scale, p_struct, out):  # pragma: no cover - compile
 def computed_torque_step(obs, cw, cg, scale, p_struct, out):  # pragma: no cover - compiled
     """CT for a batch: obs (n, 19); out (1, n, 3): τ."""
     p = p_struct[0]
-    phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
     w, h, a = np.empty((3, 3)), np.empty(3), np.empty(3)
     for b in range(obs.shape[0]):
-        dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, phi, d2, d3, w, h)
+        dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, w, h)
         for i in range(3):
             a[i] = computed_torque_law(obs[b, _Q + i] - obs[b, _Q_REF + i],
                                        obs[b, _QD + i] - obs[b, _QD_REF + i], obs[b, _QDD_REF + i], p)
@@ -462,7 +418,6 @@ def atdc_step(obs, reset, cw, cg, scale, p_struct, dt, integral, gain, qd_prev, 
     update), u_eq, u_r, τ, N̂. The nominal model is evaluated only where N̂ needs ĥ (an
     episode's first step)."""
     p = p_struct[0]
-    phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
     w, h = np.empty((3, 3)), np.empty(3)
     for b in range(obs.shape[0]):
         if reset[b]:
@@ -470,7 +425,7 @@ def atdc_step(obs, reset, cw, cg, scale, p_struct, dt, integral, gain, qd_prev, 
             for i in range(3):
                 integral[b, i], gain[b, i] = 0.0, p.k0
         if not started[b]:
-            dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, phi, d2, d3, w, h)
+            dynamics_one(obs[b, _Q:_Q + 3], obs[b, _QD:_QD + 3], cw, cg, scale, w, h)
         norm2 = 0.0
         for i in range(3):
             e = -(obs[b, _Q + i] - obs[b, _Q_REF + i])
@@ -507,13 +462,12 @@ def smc_step(obs, reset, cw, cg, scale, p_struct, kinds, tosmo_structs, fxtdo_st
     (k, n, 3), w_prev (k, n, 3, 3), h_prev (k, n, 3) updated in place, as
     ``_Observer.step`` does; out (2 + k, n, 3): s, τ, then D̂ of each observer."""
     p = p_struct[0]
-    phi, d2, d3 = np.empty(13), np.empty(13), np.empty(13)
     w, h, a, nominal = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3)
     k_obs = kinds.shape[0]
     for b in range(obs.shape[0]):
         q = obs[b, _Q:_Q + 3]
         qd = obs[b, _QD:_QD + 3]
-        dynamics_one(q, qd, cw, cg, scale, phi, d2, d3, w, h)
+        dynamics_one(q, qd, cw, cg, scale, w, h)
         if k_obs > 0:
             # One solve for Ŵ⁻¹(u − ĥ) of the previous step, shared by every observer.
             solve3_one(w_prev[0, b], obs[b, _TORQUE] - h_prev[0, b, 0],

@@ -4,8 +4,9 @@
 for all N arms in one pass, the action check, friction, disturbance torques, the exact
 lumped disturbance D, the divergence checks, rewards and observations: one compiled call
 before PyBullet's step and one after (``fara_gym.kernels.pre_step_kernel`` /
-``post_step_kernel``), or their numpy references below (``FARA_GYM_BACKEND=numpy``, or
-numba not installed). PyBullet's per-body calls are the only per-arm Python work left.
+``post_step_kernel``), or the same laws called once on the whole batch by numpy
+(``pre_step_numpy``/``post_step_numpy`` below; ``FARA_GYM_BACKEND=numpy``, or numba not
+installed). PyBullet's per-body calls are the only per-arm Python work left.
 
 Both ``FaraAT2Env`` (a batch of one) and ``FaraAT2VectorEnv`` (a batch of N) step through
 this class, so arm i of a batch follows exactly the trajectory of a single env with the
@@ -21,7 +22,7 @@ from numpy.typing import NDArray
 
 from fara_gym import kernels
 from fara_gym.disturbances import COULOMB, VISCOUS
-from fara_gym.kernels import COEF, INFO, NON_FINITE, OK, PARAM, TOO_FAST
+from fara_gym.kernels import INFO, NON_FINITE, OK, PARAM, TOO_FAST
 from fara_gym.model import RobotModel
 from fara_gym.plants import PlantReading, file_arm
 from fara_gym.references import ReferenceTable, random_reference
@@ -93,128 +94,40 @@ def arm_coefficients(arm: ArmOptions) -> NDArray:
     return np.concatenate((cw, cg, cw_n, cg_n), axis=1)
 
 
-# ---------------------------------------------------------------------- numpy reference
-def _basis(q: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-    """φ, ∂φ/∂q2, ∂φ/∂q3 (n, 13) in the order of ``kernels.trig_basis_into``."""
-    from fara_gym.model import trig_basis  # the one definition of the basis
-
-    return trig_basis(q)
-
-
-def _solve3(w: NDArray, r: NDArray) -> NDArray:
-    """x = W⁻¹ r for (n, 3, 3) W and (n, 3) r by cofactors, as ``kernels.solve3_one``."""
-    a00, a01, a02 = w[:, 0, 0], w[:, 0, 1], w[:, 0, 2]
-    a10, a11, a12 = w[:, 1, 0], w[:, 1, 1], w[:, 1, 2]
-    a20, a21, a22 = w[:, 2, 0], w[:, 2, 1], w[:, 2, 2]
-    c00 = a11 * a22 - a12 * a21
-    c01 = a12 * a20 - a10 * a22
-    c02 = a10 * a21 - a11 * a20
-    inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-    r0, r1, r2 = r[:, 0], r[:, 1], r[:, 2]
-    with np.errstate(over="ignore", invalid="ignore"):  # as silent as the compiled solve
-        return np.stack(((c00 * r0 + (a02 * a21 - a01 * a22) * r1 + (a01 * a12 - a02 * a11) * r2) * inv,
-                         (c01 * r0 + (a00 * a22 - a02 * a20) * r1 + (a02 * a10 - a00 * a12) * r2) * inv,
-                         (c02 * r0 + (a01 * a20 - a00 * a21) * r1 + (a00 * a11 - a01 * a10) * r2) * inv),
-                        axis=-1)
-
-
-def _dynamics_rows(q: NDArray, qd: NDArray, cw: NDArray, cg: NDArray,
-                   scale: NDArray) -> tuple[NDArray, NDArray]:
-    """W (n, 3, 3) and h (n, 3) per arm from per-arm coefficients, the arithmetic of
-    ``RobotModel._dynamics_numpy`` with a coefficient set per row."""
-    phi, d2, d3 = _basis(q)
-    n = q.shape[0]
-    w = np.einsum("nm,nmi->ni", phi, cw).reshape(n, 3, 3)
-    g = np.einsum("nm,nmi->ni", phi, cg)
-    dw2 = np.einsum("nm,nmi->ni", d2, cw).reshape(n, 3, 3)
-    dw3 = np.einsum("nm,nmi->ni", d3, cw).reshape(n, 3, 3)
-    v2 = (dw2 @ qd[..., None])[..., 0]
-    v3 = (dw3 @ qd[..., None])[..., 0]
-    quad = np.stack((np.zeros(n), np.sum(qd * v2, axis=-1), np.sum(qd * v3, axis=-1)), axis=-1)
-    h = v2 * qd[:, 1:2] + v3 * qd[:, 2:3] - 0.5 * quad + g
-    return scale[:, None, None] * w, scale[:, None] * h
-
-
+# ---------------------------------------------------------------------- numpy path
+# The kernels' laws called once on the whole batch: the (n, k) arrays are passed
+# transposed, so a law's ``x[j]`` is the column of field j.
 def pre_step_numpy(action, k, p, coef, state, dt, coulomb, viscous,
                    tau_apply, info, clipped) -> int:
-    """The reference of ``kernels.pre_step_kernel`` (same arguments and outputs)."""
-    cw, cg = coef[:, :, COEF.slice("cw")], coef[:, :, COEF.slice("cg")]
-    cw_n, cg_n = coef[:, :, COEF.slice("cw_n")], coef[:, :, COEF.slice("cg_n")]
+    """``kernels.pre_step_kernel`` on numpy (same arguments and outputs)."""
     finite = np.isfinite(action).all(axis=1)
     if not finite.all():
         return int(np.argmin(finite))
-    clipped[:] = np.abs(action) > 1.0
-    tau = np.clip(action, -1.0, 1.0) * p[:, PARAM.slice("torque_limit")]
-    t = k * dt
-    a = p[:, PARAM.slice("disturbance_amplitude")]
-    base = np.stack((a[:, 0] * np.sin(t) + a[:, 1] * np.sin(2.0 * t),
-                     a[:, 2] * np.sin(t - np.pi) + a[:, 3] * np.cos(2.0 * t - np.pi / 2.0),
-                     a[:, 4] * np.sin(1.5 * t) + a[:, 5] * np.cos(2.0 * t - np.pi / 2.0)), axis=-1)
-    tau_d = np.where(p[:, PARAM.disturbance_on, None] != 0.0,
-                     p[:, PARAM.disturbance_scale, None] * base, 0.0)
-    qd = state[:, 3:6]
-    f_r = np.where(p[:, PARAM.friction_on, None] != 0.0, coulomb * np.sign(qd) + viscous * qd, 0.0)
-    resist = f_r + tau_d
-    q = state[:, 0:3]
-    same = p[:, PARAM.same_model] != 0.0
-    lumped = np.empty_like(tau)
-    if same.any():
-        c = 1.0 - 1.0 / p[same, PARAM.scale_ratio]
-        phi = _basis(q[same])[0]
-        w = p[same, PARAM.true_scale, None] * np.einsum("nm,nmi->ni", phi, cw[same])
-        lumped[same] = _solve3(w.reshape(-1, 3, 3), tau[same] * c[:, None] - resist[same])
-    other = ~same
-    if other.any():
-        w, h = _dynamics_rows(q[other], qd[other], cw[other], cg[other], p[other, PARAM.true_scale])
-        x = _solve3(w, tau[other] - h - resist[other])
-        w, h = _dynamics_rows(q[other], qd[other], cw_n[other], cg_n[other],
-                              p[other, PARAM.nominal_scale])
-        lumped[other] = x - _solve3(w, tau[other] - h)
-    info[:, INFO.slice("applied_torque")] = tau
-    info[:, INFO.slice("disturbance_torque")] = tau_d
-    info[:, INFO.slice("friction_torque")] = f_r
-    info[:, INFO.slice("lumped_disturbance")] = lumped
-    tau_apply[:] = tau - f_r - tau_d
+    pt = p.T
+    td = kernels.disturbance_torque(kernels.disturbance_terms(k * dt),
+                                    pt[PARAM.slice("disturbance_amplitude")], pt[PARAM.disturbance_scale])
+    (clipped[:], info[:, INFO.slice("applied_torque")], info[:, INFO.slice("disturbance_torque")],
+     info[:, INFO.slice("friction_torque")], tau_apply[:]) = kernels.joint_torques(
+        action, p[:, PARAM.slice("torque_limit")], np.stack(td, axis=-1),
+        p[:, PARAM.disturbance_on, None] != 0.0, p[:, PARAM.friction_on, None] != 0.0,
+        state[:, 3:6], coulomb, viscous)
+    resist = info[:, INFO.slice("friction_torque")] + info[:, INFO.slice("disturbance_torque")]
+    with np.errstate(all="ignore"):  # as silent as the compiled solve
+        d = kernels.lumped_disturbance(state.T[0:3], state.T[3:6],
+                                       info.T[INFO.slice("applied_torque")], resist.T, pt,
+                                       coef.transpose(1, 2, 0))
+    info[:, INFO.slice("lumped_disturbance")] = np.transpose(d)
     return -1
 
 
 def post_step_numpy(new, state, k, ref, ref_start, p, prev_tau, obs, info, code,
                     truncated, dt) -> None:
-    """The reference of ``kernels.post_step_kernel`` (same arguments and outputs)."""
+    """``kernels.post_step_kernel`` on numpy (same arguments and outputs)."""
     k += 1
-    finite = np.isfinite(new).all(axis=1)
-    vmax = np.abs(new[:, 3:6]).max(axis=1)
-    pmax = np.abs(new[:, 0:3]).max(axis=1)
-    vmax[~finite] = pmax[~finite] = np.nan
-    code[:] = np.where(~finite, NON_FINITE,
-                       np.where((vmax <= p[:, PARAM.max_velocity]) & (pmax <= p[:, PARAM.max_position]),
-                                OK, np.where(vmax > p[:, PARAM.max_velocity], TOO_FAST, kernels.TOO_FAR)))
-    info[:, INFO.max_abs_velocity] = vmax
-    info[:, INFO.max_abs_position] = pmax
-    time = k * dt
-    tau = info[:, INFO.slice("applied_torque")]
-    if finite.any():
-        idx = np.flatnonzero(finite)
-        state[idx] = new[idx]
-        obs[idx, OBS.q] = new[idx, 0:3]
-        obs[idx, OBS.qd] = new[idx, 3:6]
-        obs[idx, OBS.q_ref.start:OBS.qdd_ref.stop] = ref[idx, k[idx] - ref_start[idx]]
-        obs[idx, OBS.torque] = tau[idx]
-        obs[idx, OBS.time.start] = time[idx]
-    e = obs[:, OBS.q] - obs[:, OBS.q_ref]
-    ed = obs[:, OBS.qd] - obs[:, OBS.qd_ref]
-    rate = (tau - prev_tau) / p[:, PARAM.slice("torque_limit")]
-    prev_tau[:] = tau
-    # Sums of three squares left to right, as the kernel adds them.
-    sq = lambda x: (x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1]) + x[:, 2] * x[:, 2]  # noqa: E731
-    rt, rv, rr = -p[:, PARAM.w_pos] * sq(e), -p[:, PARAM.w_vel] * sq(ed), -p[:, PARAM.w_rate] * sq(rate)
-    info[:, INFO.slice("tracking_error")] = e
-    info[:, INFO.slice("velocity_error")] = ed
-    info[:, INFO.reward_tracking], info[:, INFO.reward_velocity] = rt, rv
-    info[:, INFO.reward_torque_rate] = rr
-    info[:, INFO.reward] = rt + rv + rr
-    info[:, INFO.time] = time
-    truncated[:] = time >= p[:, PARAM.episode_length_s] - 0.5 * dt
+    ref_rows = ref[np.arange(len(k)), k - ref_start].T
+    with np.errstate(invalid="ignore"):  # comparisons of a non-finite state's NaN maxima
+        code[:], truncated[:] = kernels.post_step_arm(new.T, ref_rows, k, p.T, dt, state.T,
+                                                      prev_tau.T, obs.T, info.T)
 
 
 # ---------------------------------------------------------------------- the core

@@ -21,13 +21,13 @@ What a reading fixes, and who uses it:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 
+from fara_gym.disturbances import disturbance_at
 from fara_gym.model import ArmParameters
 from fara_gym.references import SinusoidReference
 
@@ -89,7 +89,7 @@ class PlantReading:
                            _signs("reference_const_sign", self.reference_const_sign, (3,)))
         object.__setattr__(self, "disturbance_sign",
                            _signs("disturbance_sign", self.disturbance_sign, (3, 2)))
-        # Scalar copies for the env's per-step disturbance call (float math, no ufuncs).
+        # The six signed amplitudes a11 … a32 [N·m], as floats.
         amp = np.asarray(self.disturbance_sign) * np.asarray(DISTURBANCE_AMPLITUDE)
         object.__setattr__(self, "_amp", tuple(map(float, amp.ravel())))
 
@@ -116,16 +116,9 @@ class PlantReading:
                                  phase=np.zeros((3, 1)), offset=a + c)
 
     def disturbance(self, t: NDArray | float) -> NDArray:
-        """τ_d(t) (..., 3) [N·m] at times ``t`` (...,) [s]."""
-        a11, a12, a21, a22, a31, a32 = self._amp
-        if isinstance(t, float):  # the env's per-step call: scalar math is 5x faster than ufuncs
-            return np.array((a11 * math.sin(t) + a12 * math.sin(2.0 * t),
-                             a21 * math.sin(t - math.pi) + a22 * math.cos(2.0 * t - math.pi / 2.0),
-                             a31 * math.sin(1.5 * t) + a32 * math.cos(2.0 * t - math.pi / 2.0)))
-        t = np.asarray(t, dtype=np.float64)
-        return np.stack((a11 * np.sin(t) + a12 * np.sin(2.0 * t),
-                         a21 * np.sin(t - np.pi) + a22 * np.cos(2.0 * t - np.pi / 2.0),
-                         a31 * np.sin(1.5 * t) + a32 * np.cos(2.0 * t - np.pi / 2.0)), axis=-1)
+        """τ_d(t) (..., 3) [N·m] at times ``t`` (...,) [s]: ``kernels.disturbance_torque``
+        with this reading's amplitudes, the law the env's step applies."""
+        return disturbance_at(t, self._amp)
 
     def disturbance_amplitudes(self) -> NDArray:
         """(3, 2) signed amplitudes [N·m] of the two terms of each τ_d,i (what the batched

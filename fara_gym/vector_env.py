@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fara_gym.batch import ArmBatch
 from fara_gym.env import FaraAT2Env
-from fara_gym.kernels import INFO, outcome_kernel
+from fara_gym.kernels import INFO, arm_outcome, outcome_kernel
 from fara_gym.spaces import OBS_DIM
 from fara_gym.validation import (SEED_MAX, ValidationError, check_int, check_keys, check_length,
                                  check_optional_seed, check_seed, check_vector3)
@@ -321,10 +321,8 @@ class FaraAT2VectorEnv(VectorEnv):
     def _outcome(self) -> tuple[NDArray, NDArray, NDArray]:
         """terminated, truncated, reward (N,) of the core's latest step (fresh arrays)."""
         batch = self._batch
-        terminated = batch.code != 0
-        truncated = batch.truncated.copy()
-        if self.max_episode_steps is not None:
-            truncated |= batch.k >= self.max_episode_steps
+        limit = -1 if self.max_episode_steps is None else self.max_episode_steps
+        terminated, truncated = arm_outcome(batch.code, batch.truncated, batch.k, limit)
         return terminated, truncated, batch.info[:, INFO.reward].copy()
 
     def _step_info(self, terminated: NDArray, any_terminated: bool) -> dict[str, Any]:
