@@ -98,7 +98,7 @@ def _env_attr(env: Any, name: str) -> Any:
     if hasattr(env, "get_attr"):  # SB3 VecEnv or Gymnasium VectorEnv
         values = env.get_attr(name)
         return values[0]
-    return getattr(env.unwrapped, name)
+    return getattr(getattr(env, "unwrapped", env), name)  # an env, or an EnvConfig
 
 
 # The template methods: never overridden (checked when a subclass is defined).

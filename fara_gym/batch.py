@@ -15,16 +15,16 @@ same seed and options (tested bit for bit).
 
 from __future__ import annotations
 
-from typing import Any, Protocol, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from fara_gym import kernels
+from fara_gym.config import EnvConfig
 from fara_gym.disturbances import COULOMB, VISCOUS
 from fara_gym.kernels import INFO, NON_FINITE, OK, PARAM, TOO_FAST
-from fara_gym.model import RobotModel
-from fara_gym.plants import PlantReading, file_arm
+from fara_gym.plants import file_arm
 from fara_gym.references import ReferenceTable, random_reference
 from fara_gym.sim import BulletWorld
 from fara_gym.spaces import OBS, OBS_DIM
@@ -40,30 +40,7 @@ INFO_SCALARS = tuple((name, getattr(INFO, name)) for name in
 _INFO_VIEWS = tuple((name, (slice(None), at)) for name, at in INFO_ARRAYS + INFO_SCALARS)
 
 
-class ArmOptions(Protocol):
-    """What the core reads of one arm's validated options (``FaraAT2Env`` provides it)."""
-
-    reference_kind: str
-    reference_derivatives: str
-    initial_position: NDArray
-    initial_position_noise: float
-    disturbance: bool
-    disturbance_scale: float
-    friction: bool
-    payload_mass: float
-    torque_limit: NDArray
-    episode_length_s: float | None
-    w_pos: float
-    w_vel: float
-    w_rate: float
-    max_velocity: float
-    max_position: float
-    model: RobotModel
-    nominal_model: RobotModel
-    plant: PlantReading
-
-
-def arm_parameters(arm: ArmOptions) -> NDArray:
+def arm_parameters(arm: EnvConfig) -> NDArray:
     """One arm's row of the kernels' parameter array (PARAM.size,)."""
     p = np.zeros(PARAM.size)
     p[PARAM.slice("torque_limit")] = arm.torque_limit
@@ -82,12 +59,12 @@ def arm_parameters(arm: ArmOptions) -> NDArray:
     return p
 
 
-def _custom_arm(arm: ArmOptions) -> bool:
+def _custom_arm(arm: EnvConfig) -> bool:
     """True unless the arm is the packaged URDF's (no payload, the file's CoMs)."""
     return arm.payload_mass > 0 or not np.array_equal(arm.model.params.com, file_arm().com)
 
 
-def arm_coefficients(arm: ArmOptions) -> NDArray:
+def arm_coefficients(arm: EnvConfig) -> NDArray:
     """One arm's basis coefficients for the kernels (13, COEF.size)."""
     cw, cg = arm.model.basis_coefficients
     cw_n, cg_n = arm.nominal_model.basis_coefficients
@@ -135,7 +112,7 @@ class ArmBatch:
     """N arms, each with its own validated options, in one PyBullet world.
 
     Args:
-        arms: one ``ArmOptions`` per arm (a ``FaraAT2Env`` holds exactly these).
+        arms: one ``fara_gym.config.EnvConfig`` per arm.
         dt: physics step [s].
         gui: open PyBullet's window (single env with ``render_mode="human"``).
 
@@ -145,7 +122,7 @@ class ArmBatch:
     ``k`` (n,) steps since each arm's reset. They are the core's own buffers: callers copy.
     """
 
-    def __init__(self, arms: Sequence[ArmOptions], dt: float, gui: bool = False) -> None:
+    def __init__(self, arms: Sequence[EnvConfig], dt: float, gui: bool = False) -> None:
         self.arms = list(arms)
         self.n = n = len(self.arms)
         self.dt = float(dt)
@@ -205,7 +182,7 @@ class ArmBatch:
         self.code[i], self.truncated[i] = OK, False
         return o
 
-    def set_arm(self, i: int, arm: ArmOptions) -> None:
+    def set_arm(self, i: int, arm: EnvConfig) -> None:
         """Make arm ``i`` the arm of options ``arm`` from its next ``reset_arm`` on (a new
         plant, nominal model, disturbance scale or reference per episode): its rows of
         the kernels' parameters and coefficients, its reference and, if the plant's

@@ -9,13 +9,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fara_gym.batch import INFO_ARRAYS, INFO_SCALARS, ArmBatch
+from fara_gym.config import (DT, MAX_DISTURBANCE_SCALE, MAX_POSITION_BOUND,  # noqa: F401
+                             MAX_REFERENCE_ACCELERATION, MAX_TIME_S, MAX_TORQUE_LIMIT,
+                             MAX_VELOCITY_BOUND, MAX_WEIGHT, OPTION_NAMES, REFERENCES, EnvConfig)
 from fara_gym.kernels import INFO
-from fara_gym.model import ArmParameters, RobotModel
-from fara_gym.plants import DEFAULT_PLANT, PlantReading, get_plant
-from fara_gym.references import DERIVATIVE_MODES
-from fara_gym.spaces import OBS, OBS_DIM
-from fara_gym.validation import (ValidationError, check_bool, check_choice, check_keys,
-                                 check_number, check_optional_seed, check_vector3)
+from fara_gym.plants import DEFAULT_PLANT, PlantReading
+from fara_gym.spaces import OBS
+from fara_gym.validation import check_keys, check_optional_seed, check_vector3
 
 # ``_info``'s layout: the (3,) fields of the core's info row come first, in INFO_ARRAYS'
 # order (checked here, so a reordered INFO cannot silently mislabel a field).
@@ -24,32 +24,9 @@ assert all(sl == slice(3 * i, 3 * i + 3) for i, (_, sl) in enumerate(INFO_ARRAYS
 _INFO_SCALAR_COLUMNS = tuple((name, col - 3 * len(INFO_ARRAYS)) for name, col in INFO_SCALARS)
 _REWARD_COLUMN = INFO.reward - 3 * len(INFO_ARRAYS)
 
-REFERENCES = ("paper", "random")
-MAX_TIME_S = 1e5  # s: the observation bound on time (1e8 steps), far beyond any episode
-MAX_REFERENCE_ACCELERATION = 100.0  # rad/s²: the references here stay below ~3
-
-
-def _vector3(name: str, value: ArrayLike, low: float = -np.inf, high: float = np.inf,
-             strict_low: bool = False) -> NDArray:
-    return check_vector3(name, value, None if low == -np.inf else low,
-                         None if high == np.inf else high, low_open=strict_low)
-
-
-def _scalar(name: str, value: float, low: float, high: float = np.inf,
-            strict_low: bool = False) -> float:
-    return check_number(name, value, low, None if high == np.inf else high, low_open=strict_low)
-
-
-def _choice(name: str, value: str, choices: tuple[str, ...]) -> str:
-    return check_choice(name, value, choices)
-
-
-# Physical bounds of the options (fara_gym.validation checks them; see docs/reliability.md).
-MAX_TORQUE_LIMIT = 1e5  # N·m: 100× the default; beyond it a unit action means nothing physical
-MAX_DISTURBANCE_SCALE = 100.0  # × the paper's τ_d (the hardest scenario uses 2)
-MAX_WEIGHT = 1e6  # reward weights: larger ones only rescale the reward to overflow
-MAX_VELOCITY_BOUND = 1e4  # rad/s
-MAX_POSITION_BOUND = 1e3  # rad
+# What the env reads of its config by name (``env.torque_limit``, ``env.nominal_model``, …).
+_CONFIG_ATTRS = frozenset(OPTION_NAMES) - {"reference"} | {"reference_kind", "model",
+                                                             "nominal_model", "check_start"}
 RESET_OPTIONS = ("initial_position",)
 
 
@@ -98,10 +75,15 @@ class FaraAT2Env(gym.Env):
     PyBullet client and restore the episode's state (same next steps, bit for bit);
     ``render_mode="human"`` refuses (one GUI per process).
 
+    ## Config
+    The arguments but ``render_mode`` are validated into ``env.config``, a frozen
+    ``fara_gym.config.EnvConfig``; ``env.torque_limit``, ``env.model``,
+    ``env.nominal_model`` and every other option read from it.
+
     ## Arguments
     plant: which reading of the paper's lost minus signs the robot and task follow, a
         name of ``fara_gym.plants.PLANTS`` (default ``DEFAULT_PLANT``; ``"as_printed"``
-        is the reading used before issue 11) or a ``PlantReading``. It fixes the CoMs
+        takes every sign as printed) or a ``PlantReading``. It fixes the CoMs
         (model and PyBullet plant), the default ``initial_position``, the ``"paper"``
         reference and the disturbance torques.
     reference: ``"paper"`` or ``"random"`` (a seeded sum of cosines per joint, new at
@@ -127,7 +109,7 @@ class FaraAT2Env(gym.Env):
     # One frame per step of 1 ms: what Gymnasium's RecordVideo needs to play in real time
     # (fara_gym.video.RealTimeVideo renders every k-th step instead).
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 1000}
-    dt = 0.001  # s, the paper's fixed step
+    dt = DT  # s, the paper's fixed step
 
     def __init__(
         self,
@@ -150,52 +132,34 @@ class FaraAT2Env(gym.Env):
         render_mode: str | None = None,
         plant: str | PlantReading = DEFAULT_PLANT,
     ) -> None:
-        # What a copy or an unpickled env is rebuilt from (``__getstate__``).
-        self._init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
-        self.plant = get_plant(plant)
-        if initial_position is None:
-            initial_position = self.plant.initial_position()
-        self.reference_kind = _choice("reference", reference, REFERENCES)
-        self.reference_derivatives = _choice("reference_derivatives", reference_derivatives,
-                                             DERIVATIVE_MODES)
-        self.initial_position = _vector3("initial_position", initial_position)
-        self.initial_position_noise = _scalar("initial_position_noise", initial_position_noise, 0.0, np.pi)
-        self.disturbance = check_bool("disturbance", disturbance)
-        self.disturbance_scale = _scalar("disturbance_scale", disturbance_scale, 0.0,
-                                         MAX_DISTURBANCE_SCALE)
-        self.friction = check_bool("friction", friction)
-        # 1 − mismatch scales the controller's model: it must stay > 0, so 1 is excluded.
-        self.mismatch = check_number("mismatch", mismatch, 0.0, 1.0, high_open=True)
-        self.payload_mass = _scalar("payload_mass", payload_mass, 0.0, 1000.0)
-        self.torque_limit = _vector3("torque_limit", torque_limit, 0.0, MAX_TORQUE_LIMIT,
-                                     strict_low=True)
-        self.episode_length_s = None if episode_length_s is None else _scalar(
-            "episode_length_s", episode_length_s, 0.0, MAX_TIME_S, strict_low=True)
-        self.w_pos = _scalar("w_pos", w_pos, 0.0, MAX_WEIGHT)
-        self.w_vel = _scalar("w_vel", w_vel, 0.0, MAX_WEIGHT)
-        self.w_rate = _scalar("w_rate", w_rate, 0.0, MAX_WEIGHT)
-        self.max_velocity = _scalar("max_velocity", max_velocity, 0.0, MAX_VELOCITY_BOUND,
-                                    strict_low=True)
-        self.max_position = _scalar("max_position", max_position, 0.0, MAX_POSITION_BOUND,
-                                    strict_low=True)
-        self.check_start(self.initial_position, "initial_position")
+        config = EnvConfig(
+            reference=reference, reference_derivatives=reference_derivatives,
+            initial_position=initial_position, initial_position_noise=initial_position_noise,
+            disturbance=disturbance, disturbance_scale=disturbance_scale, friction=friction,
+            mismatch=mismatch, payload_mass=payload_mass, torque_limit=torque_limit,
+            episode_length_s=episode_length_s, w_pos=w_pos, w_vel=w_vel, w_rate=w_rate,
+            max_velocity=max_velocity, max_position=max_position, plant=plant)
+        self._setup(config, render_mode)
+
+    def _setup(self, config: EnvConfig, render_mode: str | None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of "
                              f"{self.metadata['render_modes']}, got {render_mode!r}")
+        self.config = config
         self.render_mode = render_mode
-
-        arm = self.plant.arm()
-        self.model = RobotModel(arm.with_payload(self.payload_mass) if self.payload_mass > 0 else arm)
-        self.nominal_model = (RobotModel(arm, scale=1.0 - self.mismatch) if self.payload_mass > 0
-                              else self.model.scaled(1.0 - self.mismatch))
-
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float64)
-        self.observation_space = gym.spaces.Box(*self._observation_bounds(), dtype=np.float64)
+        self.observation_space = gym.spaces.Box(*config.observation_bounds(), dtype=np.float64)
         self._attach(render_mode)
+
+    def __getattr__(self, name: str) -> Any:
+        config = self.__dict__.get("config")
+        if config is not None and name in _CONFIG_ATTRS:
+            return getattr(config, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def _attach(self, render_mode: str | None) -> None:
         """Build the simulator: this env is the batch of one of the shared core."""
-        self._batch = ArmBatch([self], self.dt, gui=render_mode == "human")
+        self._batch = ArmBatch([self.config], self.dt, gui=render_mode == "human")
         self._action = np.empty((1, 3))  # the core's action buffer
         # Views of the core's row for ``_info``: the (3,) fields as rows of one (k, 3) block
         # (one copy, unpacked into row views), the scalar columns read with one tolist().
@@ -212,9 +176,9 @@ class FaraAT2Env(gym.Env):
         if options is not None:
             check_keys("reset options", options, RESET_OPTIONS)
             if "initial_position" in options:
-                q0 = self.check_start(_vector3("reset options initial_position",
-                                                options["initial_position"]),
-                                       "reset options initial_position")
+                q0 = self.config.check_start(check_vector3("reset options initial_position",
+                                                           options["initial_position"]),
+                                             "reset options initial_position")
         super().reset(seed=seed)
         obs = self._batch.reset_arm(0, self.np_random, q0)
         return obs.copy(), {"time": 0.0}
@@ -264,7 +228,7 @@ class FaraAT2Env(gym.Env):
         if self.render_mode == "human":
             raise TypeError("a FaraAT2Env with render_mode='human' cannot be copied or pickled "
                             "(PyBullet allows one GUI per process); make a new env instead")
-        return {"init_kwargs": self._init_kwargs, "spec": self.spec,
+        return {"config": self.config, "render_mode": self.render_mode, "spec": self.spec,
                 "np_random": self._np_random, "np_random_seed": self._np_random_seed,
                 "arm": self._batch.arm_state(0),
                 "render_size": (self.render_width, self.render_height)}
@@ -272,7 +236,7 @@ class FaraAT2Env(gym.Env):
     def __setstate__(self, state: dict[str, Any]) -> None:
         import copy
 
-        self.__init__(**state["init_kwargs"])
+        self._setup(state["config"], state["render_mode"])
         self.spec = state["spec"]
         self._np_random = copy.deepcopy(state["np_random"])
         self._np_random_seed = state["np_random_seed"]
@@ -293,15 +257,6 @@ class FaraAT2Env(gym.Env):
             raise RuntimeError(f"FaraAT2Env.{what}() after close(): the simulator is "
                                f"disconnected; make a new env")
 
-    def check_start(self, q0: NDArray, name: str) -> NDArray:
-        """A start state inside the divergence bound: |q0| + noise ≤ max_position."""
-        reach = float(np.abs(q0).max()) + self.initial_position_noise
-        if reach > self.max_position:
-            raise ValidationError(
-                f"{name} {q0.tolist()} (+ initial_position_noise {self.initial_position_noise:g}) "
-                f"must lie within max_position = {self.max_position:g} rad, reaching {reach:g} rad")
-        return q0
-
     @property
     def time(self) -> float:
         """Simulated time of the current state [s]."""
@@ -317,19 +272,6 @@ class FaraAT2Env(gym.Env):
     def reference(self):
         """The reference of the current episode (``fara_gym.references.SinusoidReference``)."""
         return self._batch.references[0]
-
-    def _observation_bounds(self) -> tuple[NDArray, NDArray]:
-        # Finite where the env enforces a bound (q and q̇ end the episode beyond them; the
-        # references stay within a few rad; torques are clipped); time up to MAX_TIME_S.
-        high = np.empty(OBS_DIM)
-        high[OBS.q] = high[OBS.q_ref] = self.max_position
-        high[OBS.qd] = high[OBS.qd_ref] = self.max_velocity
-        high[OBS.qdd_ref] = MAX_REFERENCE_ACCELERATION
-        high[OBS.torque] = self.torque_limit
-        high[OBS.time] = MAX_TIME_S
-        low = -high
-        low[OBS.time] = 0.0
-        return low, high
 
     def _check_action(self, action: ArrayLike) -> NDArray:
         if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == (3,):

@@ -8,7 +8,6 @@ trajectory of ``FaraAT2Env(**o)`` reset with seed s, through resets and divergen
 
 from __future__ import annotations
 
-import inspect
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import gymnasium as gym
@@ -18,7 +17,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from numpy.typing import ArrayLike, NDArray
 
 from fara_gym.batch import ArmBatch
-from fara_gym.env import FaraAT2Env
+from fara_gym.config import DT, OPTION_NAMES, EnvConfig
 from fara_gym.kernels import INFO, arm_outcome, outcome_kernel
 from fara_gym.spaces import OBS_DIM
 from fara_gym.validation import (SEED_MAX, ValidationError, check_int, check_keys, check_length,
@@ -30,21 +29,7 @@ _STEP_KEYS = tuple(name for name, width in INFO.fields if width == 3) + (
 
 
 # What an episode_options hook may set: FaraAT2Env's options.
-_EPISODE_KEYS = tuple(sorted(set(inspect.signature(FaraAT2Env.__init__).parameters)
-                             - {"self", "render_mode"}))
-
-
-class _ArmOptions(FaraAT2Env):
-    """One arm's options, validated exactly as ``FaraAT2Env`` validates them, without a
-    simulator of its own (the vector env's world holds every arm)."""
-
-    reset_rng_state = None  # the arm generator's state at the start of its latest reset
-
-    def _attach(self, render_mode: str | None) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
+_EPISODE_KEYS = tuple(sorted(OPTION_NAMES))
 
 
 class FaraAT2VectorEnv(VectorEnv):
@@ -61,14 +46,15 @@ class FaraAT2VectorEnv(VectorEnv):
             hold what the episode ended with) or ``DISABLED`` (the caller resets with
             ``reset(options={"reset_mask": mask})``).
         arm_options: per-arm overrides, one mapping per arm (e.g. a scenario or a payload
-            per arm), on top of ``**options``.
+            per arm) on top of ``**options``, or an arm's ``fara_gym.config.EnvConfig``.
         episode_options: None, or a callable ``(i, rng) -> (options, seed)`` called at
             each reset of arm ``i`` before anything of that reset is drawn, with ``rng``
             the arm's generator (seeded by ``reset(seed=...)``): a new episode drawn per
             reset (e.g. ``agents.suites``' training distribution), as an env that is
             rebuilt at every reset would be. ``options`` (a mapping) are the arm's options
             for that episode on top of ``**options`` and ``arm_options[i]``, validated as
-            they are; they may change the plant (payload: the arm's body is reloaded), the
+            they are (or the episode's ``EnvConfig``); they may change the plant (payload:
+            the arm's body is reloaded), the
             nominal model, the disturbances, the reference and the start, not the
             observation bounds (``torque_limit``, ``max_position``, ``max_velocity``: the
             spaces are fixed when the env is built). ``seed`` (int or None): the episode
@@ -110,7 +96,7 @@ class FaraAT2VectorEnv(VectorEnv):
                 raise ValueError(f"arm_options must be a sequence of {num_envs} mappings "
                                  f"(one per arm), got {arm_options!r}")
             for i, o in enumerate(arm_options):
-                if not isinstance(o, Mapping):
+                if not isinstance(o, (Mapping, EnvConfig)):
                     raise ValueError(f"arm_options[{i}] must be a mapping of env options, got {o!r}")
         self.num_envs = int(num_envs)
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
@@ -121,17 +107,22 @@ class FaraAT2VectorEnv(VectorEnv):
             raise ValueError(f"episode_options must be None or a callable (i, rng) -> "
                              f"(options, seed), got {episode_options!r}")
         per_arm = arm_options or [{}] * self.num_envs
-        self.arms = [_ArmOptions(**{**options, **dict(o)}) for o in per_arm]
-        # What an arm's episode options are put on top of (episode_options).
-        self._arm_base = [{**options, **dict(o)} for o in per_arm]
+        # What an arm's episode options are put on top of (episode_options); an EnvConfig
+        # in arm_options is that arm's config as it is.
+        self._arm_base = [o.options() if isinstance(o, EnvConfig) else {**options, **dict(o)}
+                          for o in per_arm]
+        # One validated config per arm (``fara_gym.config.EnvConfig``).
+        self.arms = [o if isinstance(o, EnvConfig) else EnvConfig(**base)
+                     for o, base in zip(per_arm, self._arm_base)]
         self._episode_options = episode_options
-        self._batch = ArmBatch(self.arms, FaraAT2Env.dt)
-        self.dt = FaraAT2Env.dt
+        self._batch = ArmBatch(self.arms, DT)
+        self.dt = DT
+        # Each arm generator's state at the start of its latest reset.
+        self._reset_rng_states: list[dict | None] = [None] * self.num_envs
 
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(self.num_envs, 3), dtype=np.float64)
-        lows = np.stack([a.observation_space.low for a in self.arms])
-        highs = np.stack([a.observation_space.high for a in self.arms])
+        lows, highs = (np.stack(b) for b in zip(*(a.observation_bounds() for a in self.arms)))
         self.single_observation_space = gym.spaces.Box(lows.min(axis=0), highs.max(axis=0),
                                                        dtype=np.float64)
         self.observation_space = gym.spaces.Box(lows, highs, dtype=np.float64)
@@ -148,7 +139,13 @@ class FaraAT2VectorEnv(VectorEnv):
     # ------------------------------------------------------------------ properties
     def get_attr(self, name: str) -> tuple[Any, ...]:
         """``name`` of every arm's options, as ``SyncVectorEnv.get_attr`` returns it:
-        ``get_attr("nominal_model")``, ``get_attr("torque_limit")``, ``get_attr("dt")``."""
+        ``get_attr("nominal_model")``, ``get_attr("torque_limit")``, ``get_attr("dt")``;
+        ``get_attr("reset_rng_state")``: each arm generator's state at its latest reset;
+        ``get_attr("render_mode")``: None (the arms render nothing)."""
+        if name == "reset_rng_state":
+            return tuple(self._reset_rng_states)
+        if name == "render_mode":
+            return (None,) * self.num_envs
         return tuple(getattr(arm, name) for arm in self.arms)
 
     @property
@@ -361,28 +358,31 @@ class FaraAT2VectorEnv(VectorEnv):
         # Recorded so that a resumed training run can redo this reset exactly
         # (agents.checkpoints reads ``get_attr("reset_rng_state")``); with episode_options
         # it is the state the episode itself is drawn from.
-        self.arms[i].reset_rng_state = state
+        self._reset_rng_states[i] = state
         return self._batch.reset_arm(i, rng, q0)
 
     def _draw_episode(self, i: int, rng: np.random.Generator,
-                      q0: NDArray | None) -> tuple[dict, _ArmOptions, np.random.Generator]:
+                      q0: NDArray | None) -> tuple[dict, EnvConfig, np.random.Generator]:
         """Arm ``i``'s next episode (``episode_options``) drawn from ``rng`` and validated,
         nothing changed yet: (``rng``'s state before the draw, the episode's arm options,
         the generator the episode's reset draws from)."""
         state = rng.bit_generator.state
         drawn = self._episode_options(i, rng)
-        if not (isinstance(drawn, tuple) and len(drawn) == 2 and isinstance(drawn[0], Mapping)):
+        if not (isinstance(drawn, tuple) and len(drawn) == 2
+                and isinstance(drawn[0], (Mapping, EnvConfig))):
             raise ValueError(f"episode_options({i}, rng) must return (options mapping, seed or "
                              f"None), got {drawn!r}")
         options, seed = drawn
         # FaraAT2Env's options only (an unknown key would be its TypeError, a render_mode
         # taken silently: the vector env renders nothing).
-        options = check_keys(f"episode_options({i}, rng) options", options, _EPISODE_KEYS)
+        if not isinstance(options, EnvConfig):  # an EnvConfig is the episode's config as it is
+            options = check_keys(f"episode_options({i}, rng) options", options, _EPISODE_KEYS)
         seed = check_optional_seed(f"episode_options({i}, rng) seed", seed)
-        arm = _ArmOptions(**{**self._arm_base[i], **options})
+        arm = (options if isinstance(options, EnvConfig)
+               else EnvConfig(**{**self._arm_base[i], **options}))
         lo, hi = self.observation_space.low[i], self.observation_space.high[i]
-        if not (np.array_equal(arm.observation_space.low, lo)
-                and np.array_equal(arm.observation_space.high, hi)):
+        low, high = arm.observation_bounds()
+        if not (np.array_equal(low, lo) and np.array_equal(high, hi)):
             # Every accepted episode has the built arm's bounds, so the current arm's
             # values are the ones allowed.
             now = self.arms[i]

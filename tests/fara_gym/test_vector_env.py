@@ -103,8 +103,8 @@ def _branch_inputs(n: int = 64, seed: int = 0):
                    "max_position": [2 * np.pi, 0.3][(i // 16) % 2],
                    "episode_length_s": [None, 0.0105][(i // 3) % 2],
                    "torque_limit": rng.uniform(100, 1000, size=3)}
-        from fara_gym.vector_env import _ArmOptions
-        arms.append(_ArmOptions(**options))
+        from fara_gym.config import EnvConfig
+        arms.append(EnvConfig(**options))
     from fara_gym.batch import arm_coefficients, arm_parameters
     p = np.stack([arm_parameters(a) for a in arms])
     coef = np.stack([arm_coefficients(a) for a in arms])
