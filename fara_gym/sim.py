@@ -3,16 +3,14 @@
 Everything PyBullet adds beyond the rigid-body equations of the paper is switched off
 here, once, so that a step is exactly semi-implicit Euler on ``W q̈ + Q q̇ + g = τ``:
 the default velocity motors (they brake every joint), the default link damping of 0.04,
-inertia recomputed from collision shapes, joint velocity caps.
+inertia recomputed from collision shapes, joint velocity caps. Loading, the kept URDF
+files, the lots of arms per multibody and the pool of idle worlds are
+``fara_gym.bullet_pool``'s.
 """
 
 from __future__ import annotations
 
-import atexit
 import os
-import re
-import shutil
-import tempfile
 from collections import deque
 from itertools import chain, repeat
 from operator import itemgetter
@@ -21,26 +19,9 @@ import numpy as np
 import pybullet as pb
 from numpy.typing import NDArray
 
-from fara_gym.assets import URDF_PATH
+from fara_gym import bullet_pool as pool
+from fara_gym.bullet_pool import ARM_SPACING, ARMS_PER_BODY, drain_idle, idle_clients  # noqa: F401
 from fara_gym.model import GRAVITY, N_JOINTS, ArmParameters
-
-
-def _urdf_with_inertia(params: ArmParameters) -> str:
-    """The packaged URDF text with the three actuated links' <inertial> blocks replaced."""
-    text = URDF_PATH.read_text()
-    body = text.index("<robot")  # the header comment mentions <inertial> too
-    blocks = list(re.finditer(r"<inertial>.*?</inertial>", text[body:], flags=re.S))[1:]  # skip base
-    for i, match in reversed(list(enumerate(blocks))):
-        # repr of a Python float is the shortest round-trip decimal; numpy >= 2 would
-        # print np.float64 as "np.float64(0.1)", which the URDF parser reads as 0.
-        c = [repr(float(x)) for x in params.com[i]]
-        ixx, iyy, izz = (repr(float(x)) for x in params.inertia[i])
-        new = (f'<inertial><origin xyz="{c[0]} {c[1]} {c[2]}"/>'
-               f'<mass value="{float(params.mass[i])!r}"/>'
-               f'<inertia ixx="{ixx}" ixy="0" ixz="0" iyy="{iyy}" iyz="0" izz="{izz}"/>'
-               f"</inertial>")
-        text = text[: body + match.start()] + new + text[body + match.end():]
-    return text
 
 
 def _check_display() -> None:
@@ -68,229 +49,9 @@ def _check_display() -> None:
     x11.XCloseDisplay(handle)
 
 
-_URDF_CACHE: dict[bytes, str] = {}
-
-
-def _params_key(params: ArmParameters) -> bytes:
-    return b"".join(np.ascontiguousarray(a).tobytes() for a in
-                    (params.joint_origins, params.com, params.mass, params.inertia))
-
-
-# Inertia from the file; visual shapes parsed once per world and shared by its arms.
-_LOAD_FLAGS = pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_ENABLE_CACHED_GRAPHICS_SHAPES
 _TORQUE = pb.TORQUE_CONTROL
 _UNUSED = (0.0,) * N_JOINTS  # setJointMotorControlArray's slots torque control ignores
 _Q, _QD = itemgetter(0), itemgetter(1)  # q, q̇ of one joint's getJointStates entry
-ARM_SPACING = 3.0  # m between the bases of the arms of one world (reach ≈ 0.7 m)
-
-
-def _mount(i: int) -> tuple[float, float]:
-    """(x, y) [m] of arm ``i``'s base in its world: a grid of 16 columns ``ARM_SPACING``
-    apart (one place for both layouts: a lone-arm body and a combined file's mount)."""
-    return ARM_SPACING * (i % 16), ARM_SPACING * (i // 16)
-
-
-_KEPT_URDF: dict[tuple, str] = {}  # the files of _kept_urdf_file, per distinct arm
-_KEPT_DIR: list = []  # [pid, folder] of this process's kept files
-
-
-def _kept_urdf_file(params: ArmParameters | None) -> str:
-    """The URDF file of the arm with ``params``' inertia (None: the packaged one), one
-    path per distinct arm for the life of the process (deleted at exit), for bodies
-    reloaded again and again in one client (``BulletWorld.replace_arm``): PyBullet keeps
-    an entry per file *name* it has loaded until the client disconnects (measured 7.3 KB
-    per load from a new temporary name, nothing from one it has seen)."""
-    if params is None:
-        return str(URDF_PATH)
-    return _kept_file(("arm", _params_key(params)), "arm", lambda: _arm_text(params))
-
-
-_KEPT_PREFIX = "fara-gym-urdf-"  # + the pid of the process the folder belongs to + "-"
-
-
-def _remove_dead_folders() -> None:
-    """Remove the kept folders of this user's processes that are gone: atexit removes a
-    process's own, but a multiprocessing worker (a Pool's, SubprocVecEnv's) exits without
-    running atexit, so each worker's folder stayed behind for good. POSIX only (there
-    ``os.kill(pid, 0)`` only asks whether the process exists)."""
-    if os.name != "posix":
-        return
-    root = tempfile.gettempdir()
-    try:
-        entries = list(os.scandir(root))
-    except OSError:
-        return
-    for entry in entries:
-        pid, dash, _ = entry.name[len(_KEPT_PREFIX):].partition("-")
-        if not (entry.name.startswith(_KEPT_PREFIX) and pid.isdigit() and dash):
-            continue  # not a folder of this naming (an older version's names no process)
-        try:
-            if entry.stat(follow_symlinks=False).st_uid != os.getuid() or not entry.is_dir(follow_symlinks=False):
-                continue
-            os.kill(int(pid), 0)
-        except ProcessLookupError:
-            shutil.rmtree(entry.path, ignore_errors=True)
-        except OSError:  # alive under another user, or the entry went away meanwhile
-            continue
-
-
-def _kept_file(key: tuple, stem: str, text) -> str:
-    """This process's kept file for ``key`` (written from ``text()`` the first time)."""
-    path = _KEPT_URDF.get(key)
-    if path is not None and os.path.isfile(path) and _KEPT_DIR[0] == os.getpid():
-        return path
-    if not _KEPT_DIR or _KEPT_DIR[0] != os.getpid() or not os.path.isdir(_KEPT_DIR[1]):
-        # Per process: a forked child must not share (or delete at its exit) its parent's.
-        _remove_dead_folders()
-        folder = tempfile.mkdtemp(prefix=f"{_KEPT_PREFIX}{os.getpid()}-")
-        atexit.register(shutil.rmtree, folder, True)
-        _KEPT_DIR[:] = [os.getpid(), folder]
-        _KEPT_URDF.clear()
-    # A vanished file is rewritten under its own name: PyBullet caches a file's contents by
-    # name for a client's life, so a name must only ever hold one arm (a new name per new
-    # key: len() counts every key of this folder, the rewritten one included).
-    path = _KEPT_URDF.get(key) or os.path.join(_KEPT_DIR[1], f"{stem}_{len(_KEPT_URDF)}.urdf")
-    fd, tmp = tempfile.mkstemp(suffix=".urdf", dir=_KEPT_DIR[1])
-    with os.fdopen(fd, "w") as f:
-        f.write(text())
-    os.replace(tmp, path)  # whole or not at all: a reader never sees a torn file
-    _KEPT_URDF[key] = path
-    return path
-
-
-def _arm_text(params: ArmParameters | None) -> str:
-    """The URDF text of the arm with ``params``' inertia (None: the packaged one), built
-    once per distinct parameters and process."""
-    key = b"" if params is None else _params_key(params)
-    text = _URDF_CACHE.get(key)
-    if text is None:
-        text = _URDF_CACHE[key] = URDF_PATH.read_text() if params is None else _urdf_with_inertia(params)
-    return text
-
-
-_NAMED = re.compile(r'(<(?:link|joint|parent|child)\s+(?:name|link)=")(\w+)(")')
-_MATERIAL = re.compile(r'<material name="(\w+)">\s*<color[^>]*/>\s*</material>')
-
-
-def _combined_text(params: list[ArmParameters | None], first: int = 0) -> str:
-    """One URDF of every arm of a world: a massless-in-effect fixed root ``world`` and
-    arm i's links and joints (names suffixed ``_i``) mounted on it by a fixed joint at its
-    place on the grid. A fixed base's subtrees do not interact in PyBullet's dynamics, so
-    each arm's numbers are a lone arm's, bit for bit (tested)."""
-    arms, materials = [], {}
-    for i, p in enumerate(params, start=first):
-        text = _arm_text(p)
-        body = text[text.index("<robot"):]
-        inner = body[body.index(">") + 1:body.rindex("</robot>")]
-        # Materials are document-wide names: declared once, not per arm.
-        for m in _MATERIAL.finditer(inner):
-            materials.setdefault(m.group(1), m.group(0))
-        inner = _MATERIAL.sub("", inner)
-        inner = _NAMED.sub(lambda m: f"{m.group(1)}{m.group(2)}_{i}{m.group(3)}", inner)
-        x, y = _mount(i)
-        arms.append(f'{inner}<joint name="mount_{i}" type="fixed"><parent link="world"/>'
-                    f'<child link="base_{i}"/><origin xyz="{x!r} {y!r} 0"/></joint>')
-    root = ('<link name="world"><inertial><origin xyz="0 0 0"/><mass value="1.0"/>'
-            '<inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial></link>')
-    return ('<?xml version="1.0"?><robot name="fara_at2_world">' + "".join(materials.values())
-            + root + "".join(arms) + "</robot>")
-
-
-def _kept_combined_file(params: list[ArmParameters | None], first: int = 0) -> str:
-    """The combined URDF (``_combined_text``) of these arms, arms ``first``… of a world,
-    one file per distinct list of arms for the life of the process (as
-    ``_kept_urdf_file``, for the same reason)."""
-    key = ("world", first, *(b"" if p is None else _params_key(p) for p in params))
-    return _kept_file(key, "world", lambda: _combined_text(params, first))
-
-
-# Arms per multibody: PyBullet's getJointStates fails on a body of 128 joints or more
-# (measured: 31 arms, 124 joints with the fixed mounts, work; 32 do not).
-ARMS_PER_BODY = 31
-
-
-def _make_torque_plant(client: int, body: int, joints: list[int]) -> None:
-    """Switch off what PyBullet adds to every link of ``body`` and the velocity motors of
-    ``joints`` (the module docstring), and its collisions."""
-    for link in range(-1, pb.getNumJoints(body, physicsClientId=client)):
-        pb.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0,
-                          jointDamping=0.0, maxJointVelocity=1e6, physicsClientId=client)
-        pb.setCollisionFilterGroupMask(body, link, 0, 0, physicsClientId=client)
-    pb.setJointMotorControlArray(body, joints, pb.VELOCITY_CONTROL,
-                                 forces=[0.0] * len(joints), physicsClientId=client)
-
-
-def _load_world(client: int, params: list[ArmParameters | None]) -> tuple[list[int], list[int], list[list[int]]]:
-    """Load the arms of a world, ``ARMS_PER_BODY`` at a time, each lot as one multibody
-    (``_combined_text``), into ``client`` as pure torque plants; returns the body ids, the
-    body of each arm and each arm's three joint indices in its body."""
-    bodies, arm_body, arm_joints = [], [], []
-    firsts = range(0, len(params), ARMS_PER_BODY)
-    # Every file before any load: a write that fails (OSError) leaves the client empty.
-    paths = [_kept_combined_file(params[first:first + ARMS_PER_BODY], first) for first in firsts]
-    for first, path in zip(firsts, paths):
-        lot = params[first:first + ARMS_PER_BODY]
-        body = pb.loadURDF(path, [0.0, 0.0, 0.0], useFixedBase=True,
-                           flags=_LOAD_FLAGS, physicsClientId=client)
-        index = {pb.getJointInfo(body, j, physicsClientId=client)[1].decode(): j
-                 for j in range(pb.getNumJoints(body, physicsClientId=client))}
-        joints = [[index[f"joint{k + 1}_{i}"] for k in range(N_JOINTS)]
-                  for i in range(first, first + len(lot))]
-        _make_torque_plant(client, body, [j for js in joints for j in js])
-        bodies.append(body)
-        arm_body += [body] * len(lot)
-        arm_joints += joints
-    return bodies, arm_body, arm_joints
-
-
-def _load_arm(client: int, path: str, index: int = 0) -> int:
-    """Load arm ``index`` of a world from the URDF at ``path`` into ``client`` as a pure
-    torque plant; returns its body id.
-
-    Arms stand on a grid ``ARM_SPACING`` apart (arm 0 at the origin): overlapping arms
-    would cost the broadphase N² pairs at every step (measured: 64 arms at one point 3.4×
-    slower per arm than spread out), and a fixed base's position does not enter PyBullet's
-    joint-space dynamics (bit for bit the numbers of a lone arm at the origin, tested).
-    Collision filtering is off, so arms never touch whatever their poses."""
-    base = [*_mount(index), 0.0]
-    body = pb.loadURDF(path, base, useFixedBase=True, flags=_LOAD_FLAGS,
-                       physicsClientId=client)
-    _make_torque_plant(client, body, list(range(N_JOINTS)))
-    return body
-
-
-# Idle worlds of closed envs, keyed by the arms' parameters: PyBullet's connect costs
-# ~20 ms and a URDF load ~2 ms, which is what made gym.make("FaraAT2-v0") slow; a closed
-# env's world (its arms reset to q = q̇ = 0, as after a load) is handed to the next env
-# built with the same arms. Bounded, and disconnected at exit.
-_IDLE: dict[tuple[bytes, ...], list[tuple[int, tuple]]] = {}  # key -> [(client, layout)]
-_IDLE_PER_KEY = 2
-_IDLE_MAX_ARMS = 256
-# And in clients: each costs ~28 MB resident however few arms it holds (measured), so 256
-# idle one-arm worlds (closed envs of distinct payloads) held ~7 GB.
-_IDLE_MAX_CLIENTS = 8
-
-
-def idle_clients() -> set[int]:
-    """PyBullet clients of closed envs kept for reuse (no env holds them)."""
-    return {c for worlds in _IDLE.values() for c, _ in worlds}
-
-
-def drain_idle() -> None:
-    """Disconnect every idle world (at exit, or to free them)."""
-    for worlds in _IDLE.values():
-        for c, _ in worlds:
-            if pb.getConnectionInfo(c)["isConnected"]:
-                pb.disconnect(c)
-    _IDLE.clear()
-
-
-atexit.register(drain_idle)
-
-
-def _idle_arms() -> int:
-    return sum(len(arm_body) if bodies is None else len(bodies)
-               for worlds in _IDLE.values() for _, (bodies, _, arm_body, _) in worlds)
 
 
 def _write_states(states, out: NDArray) -> None:
@@ -300,8 +61,7 @@ def _write_states(states, out: NDArray) -> None:
 
     Two ``np.fromiter`` over ``map(itemgetter)``, the positions then the velocities, each
     written into its three columns: the same float64 values as one pass over (q, q̇)
-    pairs and a transpose, ~10 µs less per step of 64 arms (measured, 23 → 13 µs above
-    the getJointStates calls themselves)."""
+    pairs and a transpose, and faster."""
     n = 3 * out.shape[0]
     out[:, :N_JOINTS] = np.fromiter(map(_Q, chain.from_iterable(states)), np.float64, n).reshape(-1, N_JOINTS)
     out[:, N_JOINTS:] = np.fromiter(map(_QD, chain.from_iterable(states)), np.float64, n).reshape(-1, N_JOINTS)
@@ -311,9 +71,10 @@ class BulletWorld:
     """N FARA-AT2 arms in one PyBullet client, stepped together by one ``stepSimulation``.
 
     A world of several arms holds them as **multibodies of up to ``ARMS_PER_BODY`` arms**
-    (``_combined_text``: each arm a subtree of a fixed root), so a step is one
+    (``bullet_pool``: each arm a subtree of a fixed root), so a step is one
     ``setJointMotorControlArray`` and one ``getJointStates`` per lot of 31 arms and one
-    ``stepSimulation`` (three calls up to 31 arms) instead of two calls per arm. The subtrees of a fixed base do not interact, and the arms do not
+    ``stepSimulation`` (three calls up to 31 arms) instead of two calls per arm. The
+    subtrees of a fixed base do not interact, and the arms do not
     touch (collision filtering off, bases ``ARM_SPACING`` apart), so PyBullet integrates
     each exactly as if it were alone (tested bit for bit against lone arms). A world of one
     arm, a world whose arms changed plant (``replace_arm``) and a world of packaged arms with
@@ -339,13 +100,13 @@ class BulletWorld:
         self.joints = list(range(N_JOINTS))
         self.n_arms = len(params)
         self._params = list(params)
-        self._arm_keys = [b"" if p is None else _params_key(p) for p in params]
+        self._arm_keys = [b"" if p is None else pool.params_key(p) for p in params]
         # Worlds forced to one body per arm (measurements of that layout) are not pooled:
         # the pool hands out a world of the usual layout for the same key.
         self._key = None if gui or one_body_per_arm else (repr(self.dt).encode(), *self._arm_keys)
-        idle = _IDLE.get(self._key) if self._key is not None else None
+        idle = pool.take_idle(self._key)
         if idle:
-            self.client, layout = idle.pop()
+            self.client, layout = idle
             self._set_layout(*layout)
             return
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
@@ -356,7 +117,7 @@ class BulletWorld:
             pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
             pb.setTimeStep(self.dt, physicsClientId=c)
             try:
-                world = _load_world(c, params) if self.n_arms > 1 and not one_body_per_arm else None
+                world = pool.load_world(c, params) if self.n_arms > 1 and not one_body_per_arm else None
             except OSError:
                 # No combined file (no usable temporary folder): packaged arms load from
                 # the packaged file itself, one multibody per arm (the same numbers).
@@ -376,8 +137,8 @@ class BulletWorld:
     def _load_bodies(self, paths: list[str] | None = None) -> list[int]:
         """One multibody per arm, each from its arm's kept URDF file (one per distinct arm
         and process: the packaged file itself for the packaged arm), or from ``paths``."""
-        paths = paths or [_kept_urdf_file(p) for p in self._params]
-        return [_load_arm(self.client, path, i) for i, path in enumerate(paths)]
+        paths = paths or [pool.kept_urdf_file(p) for p in self._params]
+        return [pool.load_arm(self.client, path, i) for i, path in enumerate(paths)]
 
     def _set_layout(self, bodies: list[int] | None, combined: list[int] | None,
                     arm_body: list[int] | None = None, arm_joints: list[list[int]] | None = None) -> None:
@@ -386,15 +147,7 @@ class BulletWorld:
         self.bodies, self.combined = bodies, combined
         self.arm_body, self.arm_joints = arm_body, arm_joints
         if combined is not None:
-            # Per multibody: (body, its joints in arm order, placeholder slots for
-            # setJointMotorControlArray, its joints' entries of the flat list of an
-            # (n_arms, 3) array's values).
-            self.lots: list[tuple[int, list[int], tuple, slice]] = []
-            for body in combined:
-                rows = [i for i, b in enumerate(arm_body) if b == body]
-                every = [j for i in rows for j in arm_joints[i]]
-                self.lots.append((body, every, (0.0,) * len(every),
-                                  slice(N_JOINTS * rows[0], N_JOINTS * (rows[-1] + 1))))
+            self.lots = pool.lots(arm_body, arm_joints, combined)
 
     def _arm(self, i: int) -> tuple[int, list[int]]:
         """Arm ``i``'s (body id, joint indices)."""
@@ -413,16 +166,17 @@ class BulletWorld:
         reloading all N arms at every payload change would cost N loads. Each arm is then
         its own multibody with no contacts, so the others' numbers do not change (tested
         bit for bit against lone arms)."""
-        key = b"" if params is None else _params_key(params)
+        key = b"" if params is None else pool.params_key(params)
         if self._arm_keys[i] == key:
             return
         c = self.client
         # Every file before any body is removed: a write that fails (OSError) leaves the
         # world as it was. The same file for the same arm every time: a fresh temporary
-        # name per reload grew the client's memory at every payload change (_kept_urdf_file).
-        path = _kept_urdf_file(params)
+        # name per reload grew the client's memory at every payload change
+        # (bullet_pool.kept_urdf_file).
+        path = pool.kept_urdf_file(params)
         if self.combined is not None:
-            paths = [_kept_urdf_file(p) for p in self._params]
+            paths = [pool.kept_urdf_file(p) for p in self._params]
             states = [BulletWorld.state(self, k) for k in range(self.n_arms)]
             for body in self.combined:
                 pb.removeBody(body, physicsClientId=c)
@@ -430,7 +184,7 @@ class BulletWorld:
             for k, (q, qd) in enumerate(states):
                 BulletWorld.reset(self, k, q, qd)
         pb.removeBody(self.bodies[i], physicsClientId=c)
-        self.bodies[i] = _load_arm(c, path, i)
+        self.bodies[i] = pool.load_arm(c, path, i)
         self._arm_keys[i] = key
         self._params[i] = params
         if self._key is not None:  # the idle pool files the world under its arms' plants
@@ -499,14 +253,11 @@ class BulletWorld:
         if not pb.getConnectionInfo(c)["isConnected"]:
             self.client = -1
             return
-        idle = _IDLE.setdefault(self._key, []) if self._key is not None else None
-        if (idle is not None and len(idle) < _IDLE_PER_KEY
-                and _idle_arms() + self.n_arms <= _IDLE_MAX_ARMS
-                and len(idle_clients()) < _IDLE_MAX_CLIENTS):
+        if pool.can_keep(self._key, self.n_arms):
             zeros = np.zeros(N_JOINTS)
             for i in range(self.n_arms):
                 BulletWorld.reset(self, i, zeros, zeros)  # BulletArm.reset takes no index
-            idle.append((c, (self.bodies, self.combined, self.arm_body, self.arm_joints)))
+            pool.keep_idle(self._key, c, (self.bodies, self.combined, self.arm_body, self.arm_joints))
         else:
             pb.disconnect(c)
         self.client = -1
@@ -547,7 +298,7 @@ class BulletArm(BulletWorld):
         dt: physics step [s].
         gui: open a window (``pybullet.GUI``) instead of ``pybullet.DIRECT``.
         params: link inertia to load instead of the file's (e.g. with a payload), loaded
-            from the packaged URDF rewritten once per distinct arm (``_kept_urdf_file``).
+            from the packaged URDF rewritten once per distinct arm (``bullet_pool.kept_urdf_file``).
     """
 
     def __init__(self, dt: float, gui: bool = False, params: ArmParameters | None = None) -> None:

@@ -106,20 +106,8 @@ class FaraAT2VectorEnv(VectorEnv):
         if episode_options is not None and not callable(episode_options):
             raise ValueError(f"episode_options must be None or a callable (i, rng) -> "
                              f"(options, seed), got {episode_options!r}")
-        per_arm = arm_options or [{}] * self.num_envs
-        # What an arm's episode options are put on top of (episode_options); an EnvConfig
-        # in arm_options is that arm's config as it is.
-        self._arm_base = [o.options() if isinstance(o, EnvConfig) else {**options, **dict(o)}
-                          for o in per_arm]
-        # One validated config per arm (``fara_gym.config.EnvConfig``).
-        self.arms = [o if isinstance(o, EnvConfig) else EnvConfig(**base)
-                     for o, base in zip(per_arm, self._arm_base)]
         self._episode_options = episode_options
-        self._batch = ArmBatch(self.arms, DT)
-        self.dt = DT
-        # Each arm generator's state at the start of its latest reset.
-        self._reset_rng_states: list[dict | None] = [None] * self.num_envs
-
+        self._build_arms(arm_options or [{}] * self.num_envs, options)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(self.num_envs, 3), dtype=np.float64)
         lows, highs = (np.stack(b) for b in zip(*(a.observation_bounds() for a in self.arms)))
@@ -135,6 +123,20 @@ class FaraAT2VectorEnv(VectorEnv):
         self._set_masks(self._masks_all, self._all)
         self._no_reasons = np.full(self.num_envs, "", dtype=object)
         self._pending = False  # NEXT_STEP: some arm ended, so the next step resets it
+
+    def _build_arms(self, per_arm: Sequence[Mapping[str, Any] | EnvConfig],
+                    options: Mapping[str, Any]) -> None:
+        # What an arm's episode options are put on top of (episode_options); an EnvConfig
+        # in arm_options is that arm's config as it is.
+        self._arm_base = [o.options() if isinstance(o, EnvConfig) else {**options, **dict(o)}
+                          for o in per_arm]
+        # One validated config per arm (``fara_gym.config.EnvConfig``).
+        self.arms = [o if isinstance(o, EnvConfig) else EnvConfig(**base)
+                     for o, base in zip(per_arm, self._arm_base)]
+        self._batch = ArmBatch(self.arms, DT)
+        self.dt = DT
+        # Each arm generator's state at the start of its latest reset.
+        self._reset_rng_states: list[dict | None] = [None] * self.num_envs
 
     # ------------------------------------------------------------------ properties
     def get_attr(self, name: str) -> tuple[Any, ...]:

@@ -1,4 +1,4 @@
-"""The idle pool of closed envs' PyBullet worlds (fara_gym/sim.py: ``_IDLE``) stays small
+"""The idle pool of closed envs' PyBullet worlds (fara_gym/bullet_pool.py: ``_IDLE``) stays small
 in memory whatever arms the closed envs had."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 import fara_gym  # noqa: F401  (registers FaraAT2-v0)
-from fara_gym import sim
+from fara_gym import bullet_pool as sim
 
 
 def _resident_mb() -> float:

@@ -1,4 +1,4 @@
-"""BulletWorld's kept URDF files (fara_gym/sim.py: ``_kept_file``) and a world whose
+"""BulletWorld's kept URDF files (fara_gym/bullet_pool.py: ``_kept_file``) and a world whose
 files cannot be written: the failure modes a long run or an odd machine meets."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pybullet as pb
 
-from fara_gym import sim
+from fara_gym import bullet_pool as sim
 from fara_gym.model import ArmParameters, RobotModel
 from fara_gym.sim import BulletWorld
 
@@ -22,13 +22,13 @@ def test_a_kept_file_removed_under_the_process_is_rewritten_without_clobbering_a
     monkeypatch.setattr(sim, "_KEPT_DIR", [])
     base = ArmParameters.from_urdf()
     a, b, c = base.with_payload(1.0), base.with_payload(2.0), base.with_payload(3.0)
-    first_a = sim._kept_urdf_file(a)
-    sim._kept_urdf_file(b)
+    first_a = sim.kept_urdf_file(a)
+    sim.kept_urdf_file(b)
     os.remove(first_a)
-    paths = [sim._kept_urdf_file(p) for p in (a, c)]
+    paths = [sim.kept_urdf_file(p) for p in (a, c)]
     assert paths[0] != paths[1]
     for p in (a, b, c):
-        with open(sim._kept_urdf_file(p)) as f:
+        with open(sim.kept_urdf_file(p)) as f:
             assert f.read() == sim._arm_text(p)
     # And the arm loaded from A's file is A (not C): PyBullet's W(q) against the model's;
     # they agree to ~3e-16 relative (README), while 1 and 3 kg differ by percent.
@@ -102,7 +102,7 @@ def test_the_kept_folders_of_finished_worker_processes_do_not_pile_up(monkeypatc
         pool.terminate()  # as `with Pool(...)` ends: the workers get no chance to clean up
         pool.join()
     assert left and all(os.path.isdir(f) and os.path.dirname(f) == str(tmp_path) for f in left)
-    mine = sim._kept_urdf_file(ArmParameters.from_urdf().with_payload(1.0))  # this process's folder
+    mine = sim.kept_urdf_file(ArmParameters.from_urdf().with_payload(1.0))  # this process's folder
     assert not any(os.path.exists(f) for f in left)
     assert os.path.isfile(mine) and live.is_dir() and other.is_dir() and digits.is_dir()
 

@@ -124,11 +124,11 @@ def test_a_plant_reloaded_at_many_resets_is_loaded_from_one_file(monkeypatch):
     # lives (measured: 7.3 KB per load from a new temporary name, 0 from the same name),
     # so reloading each payload from a fresh temporary file at every reset grew a
     # training run's memory without bound (29 MB per 4 000 reloads).
-    import fara_gym.sim as sim
+    import fara_gym.bullet_pool as sim
 
     loads = []
-    real = sim._load_arm
-    monkeypatch.setattr(sim, "_load_arm", lambda c, path, i=0: loads.append(path) or real(c, path, i))
+    real = sim.load_arm
+    monkeypatch.setattr(sim, "load_arm", lambda c, path, i=0: loads.append(path) or real(c, path, i))
     payloads = iter([4.0, 9.0] * 4)
     venv = FaraAT2VectorEnv(num_envs=1, autoreset_mode="Disabled",
                             episode_options=lambda i, rng: ({"payload_mass": next(payloads)}, None))
