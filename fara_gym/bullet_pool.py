@@ -1,16 +1,7 @@
-"""The speed machinery behind ``fara_gym.sim.BulletWorld``: URDF files, lots, the idle pool.
-
-* **Kept URDF files**: one file per distinct arm (and per combined world) for the life
-  of the process, in a per-process temporary folder (removed at exit; folders of dead
-  processes are swept), because PyBullet keeps an entry per file name it has loaded.
-* **Lots**: a world of several arms loads them as multibodies of up to
-  ``ARMS_PER_BODY`` arms (each arm a subtree of a fixed root), so a step is a few calls
-  per lot instead of two per arm.
-* **The idle pool**: the worlds of closed envs, keyed by their arms, handed to the next
-  env built with the same arms (a connect and a load cost ~20 ms).
-
-Nothing here changes a number: the tests compare every layout bit for bit with lone arms.
-"""
+"""The speed machinery behind ``fara_gym.sim.BulletWorld``, none of which changes a number:
+kept URDF files (one per distinct arm and per combined world, for the life of the
+process), lots (up to ``ARMS_PER_BODY`` arms per multibody, a few calls per step per lot)
+and the idle pool (closed envs' worlds handed to the next env with the same arms)."""
 
 from __future__ import annotations
 
@@ -273,17 +264,15 @@ def take_idle(key: tuple | None) -> tuple[int, tuple] | None:
     return idle.pop() if idle else None
 
 
-def can_keep(key: tuple | None, n_arms: int) -> bool:
-    """Whether a closed world of ``key`` and ``n_arms`` arms fits in the idle pool."""
-    if key is None:
+def keep_idle(key: tuple | None, client: int, layout: tuple, n_arms: int) -> bool:
+    """File a closed world (its arms at rest) of ``key`` in the idle pool if it fits
+    (None: never pooled); False if it does not (the caller disconnects it)."""
+    if key is None or not (len(_IDLE.get(key, ())) < _IDLE_PER_KEY
+                           and _idle_arms() + n_arms <= _IDLE_MAX_ARMS
+                           and len(idle_clients()) < _IDLE_MAX_CLIENTS):
         return False
-    return (len(_IDLE.get(key, ())) < _IDLE_PER_KEY and _idle_arms() + n_arms <= _IDLE_MAX_ARMS
-            and len(idle_clients()) < _IDLE_MAX_CLIENTS)
-
-
-def keep_idle(key: tuple, client: int, layout: tuple) -> None:
-    """File a closed world (its arms at rest) in the idle pool (after ``can_keep``)."""
     _IDLE.setdefault(key, []).append((client, layout))
+    return True
 
 
 def lots(arm_body: list[int], arm_joints: list[list[int]],

@@ -150,9 +150,4 @@ class EnvConfig:
 OPTION_NAMES = tuple(f.name for f in fields(EnvConfig))
 
 
-def as_config(options: EnvConfig | dict[str, Any]) -> EnvConfig:
-    """``options`` if already a config, else the config of those keyword arguments."""
-    return options if isinstance(options, EnvConfig) else EnvConfig(**options)
-
-
-__all__ = ["EnvConfig", "OPTION_NAMES", "as_config"]
+__all__ = ["EnvConfig", "OPTION_NAMES"]

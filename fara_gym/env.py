@@ -9,9 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fara_gym.batch import INFO_ARRAYS, INFO_SCALARS, ArmBatch
-from fara_gym.config import (DT, MAX_DISTURBANCE_SCALE, MAX_POSITION_BOUND,  # noqa: F401
-                             MAX_REFERENCE_ACCELERATION, MAX_TIME_S, MAX_TORQUE_LIMIT,
-                             MAX_VELOCITY_BOUND, MAX_WEIGHT, OPTION_NAMES, REFERENCES, EnvConfig)
+from fara_gym.config import DT, MAX_TIME_S, OPTION_NAMES, EnvConfig  # noqa: F401 (MAX_TIME_S)
 from fara_gym.kernels import INFO
 from fara_gym.plants import DEFAULT_PLANT, PlantReading
 from fara_gym.spaces import OBS

@@ -1,19 +1,15 @@
 """The env's per-arm laws, written once: pure functions that numpy runs and numba compiles.
 
-Every law here (the action clip, friction, τ_d(t), the 13-term basis, W and h, the 3×3
-solve, the lumped disturbance D, divergence, reward, truncation) is a plain function on
-values that are scalars or arrays alike. With numba installed they are also marked
-jitable (``numba.extending.register_jitable``, inlined), so the compiled kernels below
-call them one arm (and joint) at a time; the numpy reference path (``FARA_GYM_BACKEND=numpy``,
-or numba not installed) calls *the same functions* once on whole batches.
-
-Two shapes of value appear: element-wise laws take ``(n, 3)`` arrays or scalars (one
-joint); cross-joint laws index their argument by field first (``q[1]``, ``w[4]``), so the
-numpy path passes transposed views (``state.T``: ``q[1]`` is a column (n,)) and the
-compiled path one arm's row (``q[1]`` a scalar). A few primitives (``select``,
-``clip_unit``, ``sign``, ``copy_where``, ``basis_rows``/``row_entry``,
-``lumped_disturbance``) have a
-scalar form for compiled code and an array form for numpy; they decide nothing else.
+Each law (the action clip, friction, τ_d(t), the 13-term basis, W and h, the 3×3 solve,
+the lumped disturbance D, divergence, reward, the observation) is a function of values
+that may be scalars or arrays. With numba they are also jitable (inlined): the compiled
+kernels below call them one arm (and joint) at a time; the numpy path calls *the same
+functions* once on whole batches. Element-wise laws take (n, 3) arrays or scalars;
+cross-joint laws index their arguments field first (``q[1]``, ``w[4]``), so numpy passes
+transposed views (``state.T``: a column) and the compiled kernels one arm's row (a
+scalar). A few primitives (``select``, ``clip_unit``, ``sign``, ``copy_where``,
+``basis_rows``/``row_entry``, ``lumped_disturbance``) have a scalar compiled form and an
+array numpy form, and decide nothing else.
 """
 
 from __future__ import annotations
@@ -580,11 +576,3 @@ def solve3_kernel(w, rhs, out):  # pragma: no cover - compiled
     """x = W⁻¹ rhs for (n, 3, 3) W and (n, 3) rhs, by cofactors."""
     for b in range(w.shape[0]):
         solve3_one(w[b], rhs[b, 0], rhs[b, 1], rhs[b, 2], out[b])
-
-
-@njit
-def mass_solve_kernel(q, rhs, cw, scale, out):  # pragma: no cover - compiled
-    """x = W(q)⁻¹ rhs for q, rhs (n, 3): the env's lumped disturbance in one call."""
-    for b in range(q.shape[0]):
-        out[b, 0], out[b, 1], out[b, 2] = solve3(mass(q[b], cw, scale), rhs[b, 0], rhs[b, 1],
-                                                 rhs[b, 2])

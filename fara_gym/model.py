@@ -164,18 +164,11 @@ def _christoffel(dw: NDArray, qd: NDArray) -> NDArray:
 
 
 def trig_basis(q: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-    """The 13 functions spanning W(q) and g(q), and their derivatives in q2 and q3.
-
-    φ = [1, cos θ_k, sin θ_k] for θ = (q2, q2+q3, 2q2, 2(q2+q3), 2q2+q3, q3): (..., 13) each.
-    """
-    theta = q @ _THETA  # (..., 6)
-    c, s = np.cos(theta), np.sin(theta)
-    one = np.ones(theta.shape[:-1] + (1,))
-    phi = np.concatenate((one, c, s), axis=-1)
-    zero = np.zeros_like(one)
-    d2 = np.concatenate((zero, -s * _THETA[1], c * _THETA[1]), axis=-1)
-    d3 = np.concatenate((zero, -s * _THETA[2], c * _THETA[2]), axis=-1)
-    return phi, d2, d3
+    """The 13 functions spanning W(q) and g(q), and their derivatives in q2 and q3
+    (``kernels.trig_basis_terms``): φ = [1, cos θ_k, sin θ_k] for
+    θ = (q2, q2+q3, 2q2, 2(q2+q3), 2q2+q3, q3): (..., 13) each."""
+    return tuple(np.stack(np.broadcast_arrays(*terms), axis=-1)
+                 for terms in kernels.trig_basis_terms(q[..., 1], q[..., 2]))
 
 
 def _rows_times(phi: NDArray, coef: NDArray) -> NDArray:
@@ -188,12 +181,6 @@ def _rows_times(phi: NDArray, coef: NDArray) -> NDArray:
     of the plain product (recorded references unchanged).
     """
     return (phi[..., None, :] @ coef)[..., 0, :]
-
-
-# θ = q @ _THETA; row j holds ∂θ/∂q_j (the waist angle q1 never enters).
-_THETA = np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                   [1.0, 1.0, 2.0, 2.0, 2.0, 0.0],
-                   [0.0, 1.0, 0.0, 2.0, 1.0, 1.0]])
 
 
 class RobotModel:
@@ -247,12 +234,11 @@ class RobotModel:
     def mass_solve(self, q: ArrayLike, rhs: ArrayLike) -> NDArray:
         """x = W(q)⁻¹ rhs: (..., 3) [rad/s² for rhs in N·m], for q, rhs (..., 3)."""
         q, rhs = np.asarray(q, dtype=np.float64), np.asarray(rhs, dtype=np.float64)
-        if self._numba:
+        if self._numba:  # W by the kernel, the cofactor solve of the env's core
             shape = np.broadcast_shapes(q.shape, rhs.shape)
-            fq = np.ascontiguousarray(np.broadcast_to(q, shape).reshape(-1, 3))
-            fr = np.ascontiguousarray(np.broadcast_to(rhs, shape).reshape(-1, 3))
-            out = np.empty_like(fq)
-            kernels.mass_solve_kernel(fq, fr, self._cw, self.scale, out)
+            w = self.mass_matrix(np.broadcast_to(q, shape).reshape(-1, 3))
+            out = np.empty((w.shape[0], 3))
+            kernels.solve3_kernel(w, np.ascontiguousarray(np.broadcast_to(rhs, shape).reshape(-1, 3)), out)
             return out.reshape(shape)
         return np.linalg.solve(self.mass_matrix(q), rhs[..., None])[..., 0]
 
@@ -369,9 +355,7 @@ class RobotModel:
             w = np.empty((flat.shape[0], 3, 3))
             kernels.mass_kernel(flat, self._cw, self.scale, w)
             return w.reshape(q.shape[:-1] + (3, 3))
-        theta = q @ _THETA
-        phi = np.concatenate((np.ones(theta.shape[:-1] + (1,)), np.cos(theta), np.sin(theta)), axis=-1)
-        return (self.scale * _rows_times(phi, self._cw)).reshape(q.shape[:-1] + (3, 3))
+        return (self.scale * _rows_times(trig_basis(q)[0], self._cw)).reshape(q.shape[:-1] + (3, 3))
 
     def mass_matrix_derivative(self, q: ArrayLike) -> NDArray:
         """∂W/∂q_k stacked on axis -3: (..., k=3, 3, 3) [kg·m²/rad]."""
@@ -403,15 +387,12 @@ class RobotModel:
         return self._dynamics_numpy(q, qd)
 
     def _dynamics_numpy(self, q: NDArray, qd: NDArray) -> tuple[NDArray, NDArray]:
-        """The reference implementation of ``dynamics`` (what the numba kernel must match)."""
-        w, g, dw2, dw3 = self._fast_terms(q)
-        # (Q q̇)_a = Σ_c (∂W/∂q_c q̇)_a q̇_c − ½ q̇ᵀ (∂W/∂q_a) q̇, with ∂W/∂q1 = 0.
-        v2 = (dw2 @ qd[..., None])[..., 0]
-        v3 = (dw3 @ qd[..., None])[..., 0]
-        quad = np.stack((np.zeros_like(qd[..., 0]), np.sum(qd * v2, axis=-1),
-                         np.sum(qd * v3, axis=-1)), axis=-1)
-        h = v2 * qd[..., 1:2] + v3 * qd[..., 2:3] - 0.5 * quad + g
-        return self.scale * w, self.scale * h
+        """``dynamics`` on numpy: the compiled kernel's law (``kernels.dynamics``) on arrays."""
+        q, qd = np.broadcast_arrays(q, qd)
+        w, h = kernels.dynamics(np.moveaxis(q, -1, 0), np.moveaxis(qd, -1, 0), self._cw, self._cg,
+                                self.scale)
+        w = np.stack(np.broadcast_arrays(*w), axis=-1).reshape(q.shape[:-1] + (3, 3))
+        return w, np.stack(h, axis=-1)
 
     def bias(self, q: ArrayLike, qd: ArrayLike) -> NDArray:
         """h(q, q̇) = Q(q, q̇) q̇ + g(q): (..., 3) [N·m]."""

@@ -177,8 +177,7 @@ def file_arm() -> ArmParameters:
 
 
 AS_PRINTED = PlantReading(
-    "as_printed", note="every printed number taken as positive, missing operators read as '−' "
-                       "(the plant of this project before issue 11)")
+    "as_printed", note="every printed number taken as positive, missing operators read as '−'")
 
 IDENTIFIED = AS_PRINTED.with_flips(("com3.z", "p0.2", "p0.3", "ref2.cos"), name="identified")
 IDENTIFIED = replace(IDENTIFIED, note=(

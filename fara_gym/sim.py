@@ -201,10 +201,9 @@ class BulletWorld:
         arm's new (q, q̇) into ``out`` (n_arms, 6) [rad, rad/s]."""
         c, joints, unused = self.client, self.joints, _UNUSED
         control, get = pb.setJointMotorControlArray, pb.getJointStates
-        # Positional arguments only: PyBullet's keyword parsing cost ~0.6 µs of each
-        # ~1.5 µs setJointMotorControlArray call and ~0.35 µs of each getJointStates
-        # (measured). Torque control reads only ``forces``; the target and gain slots
-        # before ``physicsClientId`` are parsed and ignored (pybullet.c), so ``unused``.
+        # Positional arguments only (PyBullet's keyword parsing is a large part of a
+        # call). Torque control reads only ``forces``; the target and gain slots before
+        # ``physicsClientId`` are parsed and ignored (pybullet.c), so ``unused``.
         if self.combined is not None:  # one call each way per lot of arms
             flat = tau.ravel().tolist()  # one conversion, a list slice per lot
             for body, every, u, entries in self.lots:
@@ -219,8 +218,7 @@ class BulletWorld:
             s0, s1, s2 = get(body, joints, c)
             out[0] = (s0[0], s1[0], s2[0], s0[1], s1[1], s2[1])
             return
-        # Every per-arm call through map (C-level loops, no Python bytecode per arm):
-        # ~24 µs less per step of 16 arms than a for loop (measured, 73 → 49 µs).
+        # Every per-arm call through map (C-level loops, no Python bytecode per arm).
         bodies = self.bodies
         deque(map(control, bodies, repeat(joints), repeat(_TORQUE), repeat(unused),
                   repeat(unused), tau.tolist(), repeat(unused), repeat(unused), repeat(c)), 0)
@@ -253,12 +251,12 @@ class BulletWorld:
         if not pb.getConnectionInfo(c)["isConnected"]:
             self.client = -1
             return
-        if pool.can_keep(self._key, self.n_arms):
+        if self._key is not None:
             zeros = np.zeros(N_JOINTS)
             for i in range(self.n_arms):
                 BulletWorld.reset(self, i, zeros, zeros)  # BulletArm.reset takes no index
-            pool.keep_idle(self._key, c, (self.bodies, self.combined, self.arm_body, self.arm_joints))
-        else:
+        layout = (self.bodies, self.combined, self.arm_body, self.arm_joints)
+        if not pool.keep_idle(self._key, c, layout, self.n_arms):
             pb.disconnect(c)
         self.client = -1
 
