@@ -42,8 +42,12 @@ from typing import Callable
 
 import numpy as np
 
-from fara_gym.experiments.report import PAPER_CHATTERING, PAPER_RMSE_STEADY, PAPER_RMSE_TRANSIENT
-from fara_gym.plants import ALL_FLIPS, AS_PRINTED, PlantReading
+import controllers
+from fara_app.report import PAPER_CHATTERING, PAPER_RMSE_STEADY, PAPER_RMSE_TRANSIENT
+from fara_gym.env import FaraAT2Env
+from fara_gym.experiments.metrics import chattering, observer_metrics, rmse, tracking_metrics
+from fara_gym.experiments.rollout import rollout
+from fara_gym.plants import ALL_FLIPS, AS_PRINTED, DEFAULT_PLANT, PLANTS, PlantReading
 
 METHODS = ("A1", "A2", "A3", "A4")
 PAPER_TR = np.array([PAPER_RMSE_TRANSIENT[m] for m in METHODS])  # (4, 3) rad
@@ -74,10 +78,6 @@ def reading(flips: tuple[str, ...]) -> PlantReading:
 
 
 def _run(flips: tuple[str, ...], method: str, duration: float, extra: dict | None = None):
-    import controllers
-    from fara_gym.env import FaraAT2Env
-    from fara_gym.experiments.rollout import rollout
-
     env = FaraAT2Env(plant=reading(flips))
     try:
         if method == "SMC":
@@ -98,7 +98,6 @@ def _run(flips: tuple[str, ...], method: str, duration: float, extra: dict | Non
 
 def transient(flips: tuple[str, ...]) -> list[list[float]]:
     """RMSE of e1 over 0–1.5 s (4, 3) [rad] for A1–A4 on this reading."""
-    from fara_gym.experiments.metrics import rmse
 
     out = []
     for m in METHODS:
@@ -109,7 +108,6 @@ def transient(flips: tuple[str, ...]) -> list[list[float]]:
 
 def steady(flips: tuple[str, ...]) -> dict:
     """30 s of A1–A4 on this reading: Table 2 and 3 per method."""
-    from fara_gym.experiments.metrics import tracking_metrics
 
     out = {}
     for m in METHODS:
@@ -122,7 +120,6 @@ def steady(flips: tuple[str, ...]) -> dict:
 
 def full(flips: tuple[str, ...]) -> dict:
     """30 s of A1–A4 and Example 1 on this reading: Table 2, 3 and the qualitative claims."""
-    from fara_gym.experiments.metrics import observer_metrics, tracking_metrics
 
     rec: dict = {"methods": {}}
     for m in METHODS:
@@ -169,7 +166,6 @@ REACHING = ("saturation", "sign")  # Example 1's base SMC: the two laws compared
 def rho_res_run(args: tuple) -> dict:
     """A4 for 30 s with ``rho_res``: Table 2/3 numbers and θ̂ (max over joints) over time."""
     flips, rho = args
-    from fara_gym.experiments.metrics import tracking_metrics
 
     tr = _run(flips, "A4", 30.0, extra={"rho_res": rho})
     met = tracking_metrics(tr["t"], tr["e"], tr["u"])
@@ -181,7 +177,6 @@ def rho_res_run(args: tuple) -> dict:
 def reaching_run(args: tuple) -> dict:
     """Example 1 with the base SMC's reaching law ``law``: the observers' numbers."""
     flips, law = args
-    from fara_gym.experiments.metrics import chattering, observer_metrics
 
     tr = _run(flips, "SMC", 30.0, extra={"reaching": law})
     t, d = tr["t"][:-2], tr["d"][:-1]
@@ -295,8 +290,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.jobs < 1 or not 0 < args.matter < 10 or not 1 <= args.max_exhaustive <= 10:
         ap.error("--jobs >= 1, 0 < --matter < 10, 1 <= --max-exhaustive <= 10")
     if args.sensitivity is not None:
-        from fara_gym.plants import DEFAULT_PLANT, PLANTS
-
         flips = (PLANTS[DEFAULT_PLANT].flips() if args.sensitivity == "default"
                  else tuple(f for f in args.sensitivity.split("+") if f))
         try:
@@ -319,11 +312,7 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
     """Stages 1-5 (or only the sensitivity runs with ``--sensitivity``); see the module doc."""
     start = time.perf_counter()
     if args.sensitivity is not None:  # the reading's sorted flips, checked by main
-        doc = sensitivity(pool, args.sensitivity)
-        doc["wall_time_s"] = time.perf_counter() - start
-        (out / "sensitivity.json").write_text(json.dumps(doc, indent=1))
-        print(sensitivity_markdown(doc))
-        return 0
+        return _sensitivity_only(pool, args.sensitivity, out, start)
     score = lambda tr: log_error(tr, PAPER_TR)  # noqa: E731
 
     # Stage 1: every single flip from the printed reading (all characters, to show which
@@ -341,20 +330,7 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
         lambda keys, desc: [score(r) for r in pool.map(transient, keys, desc)],
         base, base_score, TASK_FLIPS, "stage 2")
 
-    # Stage 3: exhaustive over the task characters that matter at the optimum.
-    matter = sorted((f for f in TASK_FLIPS if abs(margins[f]) > args.matter), key=lambda f: margins[f])
-    matter = matter[: args.max_exhaustive]
-    others = tuple(f for f in best if f not in matter)
-    combos = [tuple(sorted(others + c)) for n in range(len(matter) + 1)
-              for c in itertools.combinations(matter, n)]
-    res = pool.map(transient, combos, f"stage 3: 2^{len(matter)} readings")
-    ranked = sorted(((score(v), k) for (fn, k), v in pool.cache.items()
-                     if fn == "transient" and set(k) <= set(TASK_FLIPS)), key=lambda x: x[0])
-    # Readings within TIE of the best are not told apart by the transient (the CoM and
-    # disturbance characters alone move it by up to ~0.007). Among them prefer readings
-    # that need no "+" to have been lost (the extraction keeps "+"), then fewer flips.
-    tied = [k for s_, k in ranked if s_ <= ranked[0][0] + TIE]
-    task = min(tied, key=lambda k: (sum(f.endswith(".const") for f in k), len(k), k))
+    matter, ranked, tied, task = _exhaustive(pool, best, margins, args, score)
 
     # Stage 4: coordinate descent on the steady-state score (30 s, A1–A4) over the CoM x/z
     # and disturbance characters, from the chosen task reading.
@@ -371,15 +347,7 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
     plant_part = tuple(f for f in cur if f not in TASK_FLIPS)
     finalists = list(dict.fromkeys([cur] + [tuple(sorted(k + plant_part)) for k in tied[:3]]
                                    + [task, ()]))
-    fulls = pool.map(full, finalists, "stage 5: finalists")
-    stage5 = []
-    for k, rec in zip(finalists, fulls):
-        ss = np.array([rec["methods"][m]["rmse_steady"] for m in METHODS])
-        ch = np.array([rec["methods"][m]["chattering"] for m in METHODS])
-        tr = np.array([rec["methods"][m]["rmse_transient"] for m in METHODS])
-        stage5.append({"flips": list(k), "transient_score": log_error(tr, PAPER_TR),
-                       "steady_score": log_error(ss, PAPER_SS), "chattering_score": log_error(ch, PAPER_CH),
-                       "claims": claims(rec), "record": rec})
+    stage5 = _finalists_in_full(pool, finalists)
     wall = time.perf_counter() - start
 
     doc = {"score": "RMS over the numbers of ln(ours / paper)", "paper_transient": PAPER_TR.tolist(),
@@ -396,6 +364,54 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
                              if fn == "steady"},
            "stage5": stage5, "n_transient_readings": len(ranked),
            "n_steady_readings": sum(fn == "steady" for fn, _ in pool.cache), "wall_time_s": wall}
+    _write_study(out, doc, ranked, pool)
+    print(f"\n{len(ranked)} + {doc['n_steady_readings']} readings scored in {wall:.0f} s; files in {out}", file=sys.stderr)
+    return 0
+
+
+def _sensitivity_only(pool: "Pool", flips: tuple[str, ...], out: Path, start: float) -> int:
+    doc = sensitivity(pool, flips)
+    doc["wall_time_s"] = time.perf_counter() - start
+    (out / "sensitivity.json").write_text(json.dumps(doc, indent=1))
+    print(sensitivity_markdown(doc))
+    return 0
+
+
+def _exhaustive(pool: "Pool", best: tuple[str, ...], margins: dict, args: argparse.Namespace,
+                score: Callable) -> tuple[list, list, list, tuple[str, ...]]:
+    """Stage 3: exhaustive over the task characters that matter at the optimum; the
+    ranked task readings, those tied with the best, and the one chosen among them."""
+    matter = sorted((f for f in TASK_FLIPS if abs(margins[f]) > args.matter), key=lambda f: margins[f])
+    matter = matter[: args.max_exhaustive]
+    others = tuple(f for f in best if f not in matter)
+    combos = [tuple(sorted(others + c)) for n in range(len(matter) + 1)
+              for c in itertools.combinations(matter, n)]
+    pool.map(transient, combos, f"stage 3: 2^{len(matter)} readings")
+    ranked = sorted(((score(v), k) for (fn, k), v in pool.cache.items()
+                     if fn == "transient" and set(k) <= set(TASK_FLIPS)), key=lambda x: x[0])
+    # Readings within TIE of the best are not told apart by the transient (the CoM and
+    # disturbance characters alone move it by up to ~0.007). Among them prefer readings
+    # that need no "+" to have been lost (the extraction keeps "+"), then fewer flips.
+    tied = [k for s_, k in ranked if s_ <= ranked[0][0] + TIE]
+    task = min(tied, key=lambda k: (sum(f.endswith(".const") for f in k), len(k), k))
+    return matter, ranked, tied, task
+
+
+def _finalists_in_full(pool: "Pool", finalists: list) -> list[dict]:
+    """Stage 5: each finalist's full record (Example 1 too), scores and claims."""
+    stage5 = []
+    for k, rec in zip(finalists, pool.map(full, finalists, "stage 5: finalists")):
+        ss = np.array([rec["methods"][m]["rmse_steady"] for m in METHODS])
+        ch = np.array([rec["methods"][m]["chattering"] for m in METHODS])
+        tr = np.array([rec["methods"][m]["rmse_transient"] for m in METHODS])
+        stage5.append({"flips": list(k), "transient_score": log_error(tr, PAPER_TR),
+                       "steady_score": log_error(ss, PAPER_SS), "chattering_score": log_error(ch, PAPER_CH),
+                       "claims": claims(rec), "record": rec})
+    return stage5
+
+
+def _write_study(out: Path, doc: dict, ranked: list, pool: "Pool") -> None:
+    """plant_identification.json, .csv and .png, and the report on stdout."""
     (out / "plant_identification.json").write_text(json.dumps(doc, indent=1))
     with open(out / "plant_identification.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -405,8 +421,6 @@ def _study(args: argparse.Namespace, out: Path, pool: "Pool") -> int:
                        + [f"{x:.5g}" for x in np.ravel(pool.cache[("transient", k)])])
     _figure(doc, out / "plant_identification.png")
     print(markdown(doc))
-    print(f"\n{len(ranked)} + {doc['n_steady_readings']} readings scored in {wall:.0f} s; files in {out}", file=sys.stderr)
-    return 0
 
 
 def _figure(doc: dict, path: Path) -> None:
