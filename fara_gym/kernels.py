@@ -75,9 +75,16 @@ if HAVE_NUMBA:  # pragma: no cover - depends on the install
         """Plain Python for numpy; inlined into the compiled kernels, where it runs on
         scalars (inlined, loop-invariant arithmetic is hoisted out of the loops)."""
         return register_jitable(inline="always")(fn)
+
+    def law(fn):
+        """Plain Python for numpy; a compiled function of its own for the kernels (not
+        inlined into numba's IR, which would multiply their compile time)."""
+        return register_jitable(fn)
 else:  # pragma: no cover
     def jitable(fn):
         return fn
+
+    law = jitable
 
 
 # ---------------------------------------------------------------------- primitives
@@ -164,19 +171,19 @@ if HAVE_NUMBA:  # pragma: no cover - compiled
 
 
 # ---------------------------------------------------------------------- the laws
-@jitable
+@law
 def clip_action(a, limit):
     """The action clip, element-wise: (|a| > 1, τ = clip(a, −1, 1) · τ_max)."""
     return np.abs(a) > 1.0, clip_unit(a) * limit
 
 
-@jitable
+@law
 def friction(qd, coulomb, viscous):
     """Coulomb + viscous joint friction f_r(q̇) [N·m], element-wise (section 4.1)."""
     return coulomb * sign(qd) + viscous * qd
 
 
-@jitable
+@law
 def disturbance_terms(t):
     """The five time functions of τ_d(t) at t [s]: sin t, sin 2t, sin(t − π),
     cos(2t − π/2), sin(3t/2) (scalars or arrays of t's shape)."""
@@ -184,7 +191,7 @@ def disturbance_terms(t):
             np.sin(1.5 * t))
 
 
-@jitable
+@law
 def disturbance_torque(f, a, s):
     """τ_d = s · (a_i1 f_i1 + a_i2 f_i2) per joint, from ``disturbance_terms`` ``f`` and
     the six signed amplitudes ``a`` [N·m] (a11, a12, a21, a22, a31, a32): the paper's
@@ -195,7 +202,7 @@ def disturbance_torque(f, a, s):
             s * (a[4] * f[4] + a[5] * f[3]))
 
 
-@jitable
+@law
 def trig_basis_terms(q2, q3):
     """φ and ∂φ/∂q2, ∂φ/∂q3 (13 values each) at q2, q3: φ = [1, cos θ_k, sin θ_k] for
     θ = (q2, q2+q3, 2q2, 2(q2+q3), 2q2+q3, q3)."""
@@ -213,7 +220,7 @@ def trig_basis_terms(q2, q3):
     return phi, d2, d3
 
 
-@jitable
+@law
 def mass_entries(rows, scale):
     """W's nine entries (row-major) = scale · Σ_m φ_m c_W[m, i] from ``basis_rows``."""
     return (scale * row_entry(rows, 0), scale * row_entry(rows, 1), scale * row_entry(rows, 2),
@@ -221,20 +228,20 @@ def mass_entries(rows, scale):
             scale * row_entry(rows, 6), scale * row_entry(rows, 7), scale * row_entry(rows, 8))
 
 
-@jitable
+@law
 def mass(q, cw, scale):
     """W's nine entries at q (indexed by joint) for basis coefficients ``cw`` (13, 9, …)."""
     return mass_entries(basis_rows(trig_basis_terms(q[1], q[2])[0], cw), scale)
 
 
-@jitable
+@law
 def _times_qd(rows, i, qd):
     """Row i of (Σ_m dφ_m c_W[m]) q̇, summed left to right."""
     return ((0.0 + row_entry(rows, 3 * i) * qd[0]) + row_entry(rows, 3 * i + 1) * qd[1]) \
         + row_entry(rows, 3 * i + 2) * qd[2]
 
 
-@jitable
+@law
 def dynamics(q, qd, cw, cg, scale):
     """W (nine entries, row-major) and h = Q q̇ + g (three) of the model with basis
     coefficients ``cw`` (13, 9, …), ``cg`` (13, 3, …) times ``scale``, at q, q̇ (indexed
@@ -251,7 +258,7 @@ def dynamics(q, qd, cw, cg, scale):
     return mass_entries(basis_rows(phi, cw), scale), h
 
 
-@jitable
+@law
 def solve3(w, r0, r1, r2):
     """x = W⁻¹ r for W's nine entries (row-major) by cofactors (W is SPD, cond ≲ 15 here)."""
     a00, a01, a02, a10, a11, a12, a20, a21, a22 = w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8]
@@ -335,7 +342,7 @@ _O_QREF, _O_QDREF, _O_TAU, _O_T = OBS.q_ref.start, OBS.qd_ref.start, OBS.torque.
 assert OBS.qd.start == _O_Q + 3 and OBS.qd_ref.start == _O_REF + 3 and OBS.qdd_ref.start == _O_REF + 6
 
 
-@jitable
+@law
 def joint_torques(a, limit, td, disturbance_on, friction_on, qd, coulomb, viscous):
     """One joint's torques before PyBullet's step, element-wise: (clipped, τ, τ_d, f_r,
     τ − f_r − τ_d) from the action a, τ_max, the disturbance τ_d (applied if
@@ -346,7 +353,7 @@ def joint_torques(a, limit, td, disturbance_on, friction_on, qd, coulomb, viscou
     return clipped, tau, td, fr, tau - fr - td
 
 
-@jitable
+@law
 def lumped_one_solve(q, tau, resist, cw, ratio, scale):
     """D when Ŵ = s W, ĥ = s h (s = ``ratio``): D = W⁻¹(τ − h − f_r − τ_d) − W⁻¹(τ/s − h)
     = W⁻¹(τ (1 − 1/s) − f_r − τ_d), one solve and no h. ``resist``: f_r + τ_d."""
@@ -354,7 +361,7 @@ def lumped_one_solve(q, tau, resist, cw, ratio, scale):
     return solve3(mass(q, cw, scale), tau[0] * c - resist[0], tau[1] * c - resist[1], tau[2] * c - resist[2])
 
 
-@jitable
+@law
 def lumped_two_solves(q, qd, tau, resist, coef, scale, nominal_scale):
     """D = W⁻¹(τ − h − f_r − τ_d) − Ŵ⁻¹(τ − ĥ) from the true and the nominal model
     (``coef``: the arm's (13, COEF.size, …) coefficients)."""
@@ -384,7 +391,7 @@ if HAVE_NUMBA:  # pragma: no cover - compiled
         return impl
 
 
-@jitable
+@law
 def divergence(x, max_velocity, max_position):
     """(finite, max |q̇|, max |q|, code) of a new state x (q, q̇ indexed 0…5): code OK, or
     NON_FINITE, TOO_FAST (|q̇| > max_velocity), TOO_FAR (|q| > max_position); the maxima
@@ -398,20 +405,20 @@ def divergence(x, max_velocity, max_position):
     return finite, vmax, pmax, code
 
 
-@jitable
+@law
 def squares3(x0, x1, x2):
     """x0² + x1² + x2², summed left to right."""
     return (x0 * x0 + x1 * x1) + x2 * x2
 
 
-@jitable
+@law
 def reward_terms(e, ed, rate, p):
     """(−w_pos Σe², −w_vel Σė², −w_rate Σ(Δτ/τ_max)²) from the three joints' e, ė, rate."""
     return (-p[_P_WP] * squares3(e[0], e[1], e[2]), -p[_P_WV] * squares3(ed[0], ed[1], ed[2]),
             -p[_P_WR] * squares3(rate[0], rate[1], rate[2]))
 
 
-@jitable
+@law
 def observe(finite, new, ref_row, time, state, obs, info):
     """Write a step's observation (left as it was on a non-finite state) into ``obs``, the
     state into ``state``, and return the errors (e, ė) of the observation."""
@@ -425,14 +432,14 @@ def observe(finite, new, ref_row, time, state, obs, info):
              obs[_O_QD + 2] - obs[_O_QDREF + 2]))
 
 
-@jitable
+@law
 def arm_outcome(code, truncated, k, max_steps):
     """(terminated, truncated) of an arm: a divergence code, truncation by episode
     length, or the step limit ``max_steps`` (−1: none)."""
     return code != 0, truncated | ((max_steps >= 0) & (k >= max_steps))
 
 
-@jitable
+@law
 def post_step_arm(new, ref_row, k, p, dt, state, prev_tau, obs, info):
     """Everything after PyBullet's step for one arm (compiled) or a batch (numpy, views
     indexed field first): the divergence check, the new state and observation (kept on a
