@@ -122,7 +122,7 @@ def _env_attr(env: Any, name: str) -> Any:
     if hasattr(env, "get_attr"):  # SB3 VecEnv or Gymnasium VectorEnv
         values = env.get_attr(name)
         return values[0]
-    return getattr(env.unwrapped, name)
+    return getattr(getattr(env, "unwrapped", env), name)  # an env, or an EnvConfig
 
 
 def _warn_if_transformed(env: Any, who: str) -> None:
