@@ -100,8 +100,9 @@ def _make_random_env(length: int):
                     max_episode_steps=length)
 
 
-@pytest.mark.parametrize("backend", ["numpy", pytest.param("numba", marks=pytest.mark.skipif(
-    not HAVE_NUMBA, reason="numba is not installed"))])
+# The numpy backend runs the same laws uncompiled, ~5 s a controller: slow (CI's slow stage).
+@pytest.mark.parametrize("backend", [pytest.param("numpy", marks=pytest.mark.slow), pytest.param(
+    "numba", marks=pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed"))])
 @needs_sb3
 @pytest.mark.parametrize("cls", CONTROLLERS, ids=IDS)
 def test_batched_run_equals_one_controller_per_env(cls, backend, monkeypatch):
