@@ -23,6 +23,8 @@ from fara_gym.spaces import OBS_DIM
 from fara_gym.validation import (SEED_MAX, ValidationError, check_int, check_keys, check_length,
                                  check_optional_seed, check_real_array, check_seed, check_vector3)
 
+# The most arms one vector env builds: a world of 2**16 arms is ~10 GB of PyBullet bodies.
+MAX_ARMS = 2**16
 _STEP_KEYS = tuple(name for name, width in INFO.fields if width == 3) + (
     "reward_tracking", "reward_velocity", "reward_torque_rate", "action_clipped",
     "termination_reason")
@@ -80,9 +82,9 @@ class FaraAT2VectorEnv(VectorEnv):
                  episode_options: Callable[[int, np.random.Generator],
                                            tuple[Mapping[str, Any], int | None]] | None = None,
                  **options: Any) -> None:
-        num_envs = check_int("num_envs", num_envs, 1)
-        if max_episode_steps is not None:
-            max_episode_steps = check_int("max_episode_steps", max_episode_steps, 1)
+        num_envs = check_int("num_envs", num_envs, 1, MAX_ARMS)
+        if max_episode_steps is not None:  # the compiled outcome counts steps in int64
+            max_episode_steps = check_int("max_episode_steps", max_episode_steps, 1, 2**62)
         try:
             mode = AutoresetMode(autoreset_mode)
         except ValueError:
@@ -214,13 +216,14 @@ class FaraAT2VectorEnv(VectorEnv):
         """reset(options={"initial_position": value}): (3,) for every arm or (N, 3), this
         episode's starts, each checked as the single env checks it."""
         n, name = self.num_envs, "reset options initial_position"
-        try:
-            one = not isinstance(value, (str, bytes, Mapping)) and np.shape(value) == (3,)
+        try:  # one value for every joint (as the single env takes it), one row, or a row per arm
+            shape = None if isinstance(value, (str, bytes, Mapping)) else np.shape(value)
         except ValueError:  # ragged: refused below, by name
-            one = False
+            shape = None
+        one = shape in ((), (3,))
         rows = np.broadcast_to(check_real_array(
-            name, value, (3,) if one else (n, 3), f"real numbers of shape (3,) or ({n}, 3) (a row per arm)"),
-            (n, 3))
+            name, value, shape if one else (n, 3),
+            f"real numbers of shape (), (3,) or ({n}, 3) (a row per arm)"), (n, 3))
         return [arm.check_start(check_vector3(f"{name}[{i}]", rows[i]), f"{name}[{i}]")
                 for i, arm in enumerate(self.arms)]
 

@@ -103,8 +103,8 @@ def _lock_fd(folder: Path, what: str) -> int:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            raise FolderInUse(f"{folder} is in use by another {what} (it holds {folder}/{LOCK}); "
-                              f"wait for it or choose another --out") from None
+            raise FolderInUse(f"{folder} is in use by another fara-gym command (it holds "
+                              f"{folder}/{LOCK}); wait for it or choose another --out") from None
         try:  # the lock file still the one at that name (a finishing writer may remove it)
             if os.fstat(fd).st_ino == os.stat(folder / LOCK).st_ino:
                 return fd
@@ -173,6 +173,8 @@ def probe(folder: str | Path, nbytes: int | None = None) -> None:
 def writing(folder: str | Path, what: str, outputs: Iterable[str] = (),
             folders: Iterable[str] = ()) -> Iterator[Path]:
     """The output folder of one command, ready to write (see the module's docstring)."""
+    if "\0" in str(folder):
+        raise ValueError(f"--out must be a path without a NUL character, got {str(folder)!r}")
     folder = Path(folder).expanduser()
     outputs, folders = tuple(outputs), tuple(folders)
     obstacles(folder, outputs, folders)

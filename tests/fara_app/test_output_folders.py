@@ -226,3 +226,15 @@ def test_an_obstacle_is_found_before_any_simulation(case, make, argv, tmp_path, 
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "Traceback" not in err[0], err
     assert _tree(tmp_path) == before
+
+
+@pytest.mark.parametrize("command", ["reproduce", "evaluate", "bench"])
+def test_a_nul_character_in_out_is_one_line_naming_out(command, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    argv = {"reproduce": ["reproduce", "--duration", "2", "--no-figures"],
+            "evaluate": ["evaluate", "--controllers", "A4", "--episodes", "1", "--duration", "2"],
+            "bench": ["bench", "--quick"]}[command]
+    assert main([*argv, "--out", "x\x00y"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0] and "NUL" in err[0], err
+    assert list(tmp_path.iterdir()) == []

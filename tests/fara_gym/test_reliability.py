@@ -366,7 +366,7 @@ def test_a_second_reproduction_into_the_same_folder_is_refused(tmp_path):
     from fara_gym.experiments.io import folder_lock
 
     with folder_lock(tmp_path, "reproduction"):
-        with pytest.raises(ValueError, match="in use by another reproduction"):
+        with pytest.raises(ValueError, match="in use by another fara-gym command"):
             _reproduce_quiet(tmp_path)
     assert not (tmp_path / "runs").exists()
 

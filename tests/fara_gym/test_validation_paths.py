@@ -71,10 +71,10 @@ def test_vector_env_seeds_in_range_and_its_last_arm_too(venv):
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"num_envs": 0}, r"num_envs must be an integer in \[1, inf\), got 0"),
+    ({"num_envs": 0}, r"num_envs must be an integer in \[1, 65536\], got 0"),
     ({"num_envs": True}, r"num_envs must be an integer"),
     ({"num_envs": 2.0}, r"num_envs must be an integer"),
-    ({"max_episode_steps": 0}, r"max_episode_steps must be an integer in \[1, inf\)"),
+    ({"max_episode_steps": 0}, r"max_episode_steps must be an integer in \[1, 4611686018427387904\]"),
     ({"max_episode_steps": True}, r"max_episode_steps must be an integer"),
 ])
 def test_vector_env_sizes_are_validated(kwargs, match):

@@ -111,3 +111,23 @@ def test_a_copy_is_refused_with_a_clear_error(how, venv):
     with pytest.raises(TypeError, match="FaraAT2VectorEnv cannot be copied or pickled"):
         how(venv)
     venv.step(np.zeros((2, 3)))  # still usable
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"num_envs": 10**400}, "num_envs"), ({"num_envs": 2**16 + 1}, "num_envs"),
+    ({"num_envs": 2, "max_episode_steps": 2**63}, "max_episode_steps"),
+    ({"num_envs": 2, "max_episode_steps": 10**400}, "max_episode_steps")])
+def test_a_count_beyond_its_range_is_refused_at_construction(kwargs, field):
+    # Not an OverflowError at the first step (the compiled outcome counts in int64).
+    with pytest.raises(ValueError, match=rf"{field} must be an integer in \[1, "):
+        FaraAT2VectorEnv(**kwargs)
+
+
+def test_one_initial_position_for_every_joint_is_taken_as_by_the_single_env(venv):
+    single = FaraAT2Env()
+    try:
+        expected, _ = single.reset(seed=0, options={"initial_position": 0.1})
+    finally:
+        single.close()
+    obs, _ = venv.reset(seed=0, options={"initial_position": 0.1})
+    np.testing.assert_array_equal(obs, np.stack([expected] * 2))
