@@ -701,7 +701,7 @@ def test_vector_reset_options_follow_the_single_env():
         venv.reset(options={"initial_positon": q0})
     with pytest.raises(ValueError, match="max_position"):
         venv.reset(options={"initial_position": [[0.0, 0.0, 0.0], [9.0, 0.0, 0.0]]})
-    with pytest.raises(ValueError, match=r"shape \(3,\) or \(2, 3\)"):
+    with pytest.raises(ValueError, match=r"shape \(\), \(3,\) or \(2, 3\)"):
         venv.reset(options={"initial_position": np.zeros((3, 3))})
     venv.close()
     single.close()
