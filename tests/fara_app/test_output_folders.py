@@ -230,6 +230,9 @@ def test_an_obstacle_is_found_before_any_simulation(case, make, argv, tmp_path, 
 
 @pytest.mark.parametrize("command", ["reproduce", "evaluate", "bench"])
 def test_a_nul_character_in_out_is_one_line_naming_out(command, tmp_path, capsys, monkeypatch):
+    if command == "reproduce":  # without the repro extra it stops first, naming the extra
+        pytest.importorskip("matplotlib")
+        pytest.importorskip("tqdm")
     monkeypatch.chdir(tmp_path)
     argv = {"reproduce": ["reproduce", "--duration", "2", "--no-figures"],
             "evaluate": ["evaluate", "--controllers", "A4", "--episodes", "1", "--duration", "2"],
