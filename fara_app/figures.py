@@ -1,16 +1,26 @@
-"""The paper's Figures 4–8 from the saved traces of a reproduction (matplotlib, no screen)."""
+"""The paper's Figures 4–8 from the saved traces of a reproduction (matplotlib, no screen).
+
+matplotlib (the repro extra) is imported by the drawing functions only, so that a
+reproduction without figures, and this module's names (``FIGURE_FILES``), need none.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from fara_gym.experiments.io import atomic_write
 
-from fara_gym.experiments.io import atomic_write  # noqa: E402
+
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend (no screen)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 COLORS = {"A1": "tab:blue", "A2": "tab:green", "A3": "tab:purple", "A4": "tab:red",
           "observer1": "tab:blue", "observer2": "tab:green", "observer3": "tab:red"}
@@ -44,7 +54,7 @@ def _save(fig, path: Path) -> str:
     fig.subplots_adjust(left=0.8 / width, right=1.0 - 0.3 / width, bottom=0.55 / height,
                         top=1.0 - 0.35 / height, wspace=0.28, hspace=0.32)
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), binary=True)
-    plt.close(fig)
+    _pyplot().close(fig)
     return path.name
 
 
@@ -53,7 +63,7 @@ def fig_observers(out: Path) -> str | None:
     if tr is None:
         return None
     t = tr["t"][: len(tr["d"])]
-    fig, ax = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
+    fig, ax = _pyplot().subplots(2, 3, figsize=(13, 6.5), sharex=True)
     for j in range(3):
         ax[0, j].plot(t, tr["d"][:, j], "k", lw=2.0, label="true D")
         for o in ("observer1", "observer2", "observer3"):
@@ -75,7 +85,7 @@ def fig_tracking(out: Path, methods: list[str]) -> str | None:
     traces = _load_all(out, methods)
     if not traces:
         return None
-    fig, ax = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
+    fig, ax = _pyplot().subplots(2, 3, figsize=(13, 6.5), sharex=True)
     ref = next(iter(traces.values()))
     for j in range(3):
         ax[0, j].plot(ref["t"], ref["q_ref"][:, j], "k--", lw=1.5, label="reference")
@@ -96,7 +106,7 @@ def fig_sliding(out: Path, methods: list[str]) -> str | None:
     traces = _load_all(out, methods, needs="s")
     if not traces:
         return None
-    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    fig, ax = _pyplot().subplots(1, 3, figsize=(13, 3.8))
     for j in range(3):
         for m, tr in traces.items():
             ax[j].plot(tr["t"][: len(tr["s"])], tr["s"][:, j], color=COLORS.get(m[:2]), lw=0.9, label=m)
@@ -118,7 +128,7 @@ def _two_rows_per_joint(out: Path, methods: list[str], file: str, draw, titles: 
     traces = _load_all(out, methods)
     if not traces:
         return None
-    fig, ax = plt.subplots(2, 3, figsize=(13, 6.5))
+    fig, ax = _pyplot().subplots(2, 3, figsize=(13, 6.5))
     for j in range(3):
         for m, tr in traces.items():
             draw(ax[0, j], ax[1, j], j, tr, COLORS.get(m[:2]), m)

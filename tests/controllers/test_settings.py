@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fara_gym.kernels import HAVE_NUMBA
+
 PROBE = Path(__file__).with_name("settings_probe.py")
 
 
@@ -34,7 +36,9 @@ def default():
 # of a few floating-point operations (measured: 0 and 3e-14 rad after 60 steps); 1e-11
 # leaves a margin of ~300 over that, and a wrong law or parameter would be off by > 1e-6.
 @pytest.mark.parametrize("setting", [{"NUMBA_DISABLE_JIT": "1"}, {"FARA_GYM_BACKEND": "numpy"},
-                                     {"NUMBA_DISABLE_JIT": "1", "FARA_GYM_BACKEND": "numba"}],
+                                     pytest.param({"NUMBA_DISABLE_JIT": "1", "FARA_GYM_BACKEND": "numba"},
+                                                  marks=pytest.mark.skipif(not HAVE_NUMBA, reason=(
+                                                      "FARA_GYM_BACKEND=numba needs numba")))],
                          ids=["NUMBA_DISABLE_JIT=1", "FARA_GYM_BACKEND=numpy", "both"])
 def test_every_controller_runs_under_each_setting(setting, default):
     got = _probe(**setting)
