@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 import controllers
+from fara_app.figures import FIGURE_FILES, draw_one, figure_runs
 from fara_app.report import tables_markdown
 from fara_gym import __version__
 from fara_gym.env import FaraAT2Env
@@ -283,8 +284,6 @@ def reproduce(out_dir: str | Path = "results", duration_s: float = 30.0,
         raise ValueError(f"--plant must be one of {tuple(PLANTS)}, got {plant!r}")
     out = validate(out_dir, duration_s, experiments, seed, jobs)
     names = [n for e in experiments for n in EXPERIMENTS[e]]
-    from fara_app.figures import FIGURE_FILES
-
     with writing(out, "reproduction", ("tables.md", "results.json", *FIGURE_FILES), ("runs",)):
         for name in remove_stale_temporaries(out / "runs"):
             _note(f"removed {name}, left by an interrupted write")
@@ -359,8 +358,6 @@ def _reproduce_locked(out: Path, names: list[str], duration_s: float, seed: int,
     if figure_error:
         print(f"figures skipped ({figure_error}); install the 'repro' extra for them")
     if figures and not figure_error:
-        from fara_app.figures import figure_runs
-
         runs.to_draw = figure_runs(names)
     if todo and jobs == 1:
         for n in todo:
@@ -399,14 +396,10 @@ def _write_results(runs: _Runs, figures: bool, start: float) -> dict:
     out = runs.dest
     for fig, needs in runs.to_draw.items():
         if fig not in runs.drawn:  # sequential runs, or every run reused: drawn here
-            from fara_app.figures import draw_one
-
             runs.drawn[fig] = draw_one(out, fig, {r: runs.traces[r] for r in needs})
     results = assemble({n: runs.records[n] for n in runs.names}, runs.duration_s, runs.seed,
                        time.perf_counter() - start, runs.plant)
     write_text(out / "tables.md", tables_markdown(results))
-    from fara_app.figures import FIGURE_FILES
-
     stale = sorted(FIGURE_FILES)
     if figures:
         results["figures"] = [runs.drawn[f] for f in FIGURE_FILES if runs.drawn.get(f)]
@@ -432,8 +425,6 @@ def _figures_unavailable() -> str | None:
 
 def _draw_figure(out: str, figure: str, traces: dict[str, dict]) -> str | None:
     """A pool task: draw one figure from the verified traces it reads."""
-    from fara_app.figures import draw_one
-
     return draw_one(Path(out), figure, traces)
 
 
